@@ -1,0 +1,34 @@
+# Every target that needs the environment depends on .venv/.installed, so a fresh clone needs no
+# separate step. The stamp is keyed on pyproject.toml: nothing changed, nothing reinstalled.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+PROFILE ?= local
+PYTEST_ARGS ?=
+export MUJOCO_GL ?= egl
+
+.PHONY: install test bench bench-render contact-sheet clean-venv
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip setuptools wheel
+	$(PY) -m pip install --quiet -e '.[test]'
+	@touch $(STAMP)
+
+test: $(STAMP)
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+# The nearest real job until the study lands: every env rendered into one labelled sheet.
+contact-sheet: $(STAMP)
+	$(PY) -m tadpol.cli render all --size 128 --out results/$(PROFILE)/envs.png
+
+bench: bench-render
+
+bench-render: $(STAMP)
+	$(PY) benchmarks/render_speed.py --out results/$(PROFILE)/bench_render.md
+
+clean-venv:
+	rm -rf $(VENV)

@@ -1,0 +1,64 @@
+"""Pick a headless OpenGL backend for MuJoCo before anything imports `mujoco`.
+
+MuJoCo's Python bindings read ``MUJOCO_GL`` once, at import time, and cannot switch afterwards,
+so a backend is probed in a short subprocess (an in-process failure would poison this process).
+The choice is written back to ``os.environ`` so that every child process (Ray workers, Tune
+trials, test subprocesses) inherits it without probing again.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+from tadpol.errors import TadpolError
+
+# Order matters: EGL renders in hardware on a GPU machine and in software (Mesa) elsewhere;
+# OSMesa is the pure-software fallback; GLFW needs a display and is never a headless choice.
+HEADLESS_BACKENDS = ("egl", "osmesa")
+
+_PROBE = """
+import mujoco
+ctx = mujoco.GLContext(16, 16)
+ctx.make_current()
+model = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom size="1"/></worldbody></mujoco>')
+with mujoco.Renderer(model, 16, 16) as r:
+    r.update_scene(mujoco.MjData(model))
+    r.render()
+ctx.free()
+"""
+
+_INSTALL_HINT = (
+    "no headless OpenGL backend works for MuJoCo (tried MUJOCO_GL=egl, osmesa); install one, e.g. "
+    "`apt-get install libegl1 libgl1` (EGL) or `apt-get install libosmesa6` (OSMesa), "
+    "or set MUJOCO_GL yourself"
+)
+
+
+def _backend_works(backend: str) -> bool:
+    env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
+    try:
+        done = subprocess.run(
+            [sys.executable, "-c", _PROBE], env=env, capture_output=True, timeout=60
+        )
+    except subprocess.TimeoutExpired:
+        return False
+    return done.returncode == 0
+
+
+def ensure_headless_gl() -> str:
+    """Return the MuJoCo GL backend in use, choosing and exporting one if none is set.
+
+    A backend the user set explicitly (``MUJOCO_GL``) is respected without probing.
+    """
+    chosen = os.environ.get("MUJOCO_GL", "").strip().lower()
+    if chosen:
+        os.environ.setdefault("PYOPENGL_PLATFORM", chosen if chosen != "glfw" else "")
+        return chosen
+    for backend in HEADLESS_BACKENDS:
+        if _backend_works(backend):
+            os.environ["MUJOCO_GL"] = backend
+            os.environ["PYOPENGL_PLATFORM"] = backend
+            return backend
+    raise TadpolError(_INSTALL_HINT)
