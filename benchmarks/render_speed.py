@@ -74,8 +74,9 @@ def stock_renderer(name: str, size: int):
                        width=size, height=size)
         return env, env.render
     # dm_control: our DogEnv holds the suite's physics; dm_control's physics.render is stock.
-    env = tenvs.make(name)
-    physics = env.unwrapped.physics
+    # quality='full' leaves the model exactly as shipped ('fast' edits its lights/materials).
+    env = tenvs.make(name, quality="full")
+    physics = env.unwrapped.dm_env.physics
     return env, lambda: physics.render(height=size, width=size, camera_id=0)
 
 

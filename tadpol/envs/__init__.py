@@ -6,7 +6,7 @@
     info["frame"], info["x_velocity"]
 """
 
-from tadpol.envs.gl import ensure_headless_gl
+from tadpol.envs.gl import ensure_headless_gl, preload_before_gl
 
 # MuJoCo fixes its GL backend when it is first imported: choose one before anything imports it.
 # If no backend works, envs still build and step; rendering then raises the install hint.
@@ -15,6 +15,8 @@ try:
 except ValueError as _error:  # TadpolError
     GL_BACKEND = None
     GL_ERROR = str(_error)
+# Before any GL context exists (ours, or dm_control's own): see preload_before_gl.
+preload_before_gl()
 
 from tadpol.envs.base import EnvOptions, TadpolEnv  # noqa: E402
 from tadpol.envs.registry import ENV_NAMES, ENVS, entry, make, register_gymnasium, register_rllib  # noqa: E402

@@ -95,6 +95,14 @@ class TadpolEnv(gym.Wrapper):
         """The current state rendered as `uint8 [H, W, 3]`."""
         return self.renderer.render(self._physics.mj_data)
 
+    @property
+    def render_mode(self) -> str:
+        return "rgb_array"
+
+    def render(self) -> np.ndarray:
+        """gymnasium's render(): the same frames (e.g. for RecordVideo)."""
+        return self.render_frame()
+
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
         self._x_start = self._x_prev = float(self._physics.x_position())

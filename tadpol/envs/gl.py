@@ -62,3 +62,25 @@ def ensure_headless_gl() -> str:
             os.environ["PYOPENGL_PLATFORM"] = backend
             return backend
     raise TadpolError(_INSTALL_HINT)
+
+
+_PRELOADED = False
+
+
+def preload_before_gl() -> None:
+    """Import triton (torch's compiler) before the first GL context, if it is installed.
+
+    Mesa's software renderer (llvmpipe) loads its own LLVM; triton bundles another, and importing
+    triton after a software GL context exists crashes the process (segfault, seen here with
+    torch 2.14 / Mesa llvmpipe). Anything that imports `torch._dynamo` (diffusers does) imports
+    triton, so a reward model loaded after the first rendered frame would crash. Loaded in this
+    order, both coexist.
+    """
+    global _PRELOADED
+    if _PRELOADED:
+        return
+    _PRELOADED = True
+    try:
+        import triton  # noqa: F401
+    except Exception:  # noqa: BLE001 - absent or broken triton: nothing to protect against
+        pass

@@ -3,8 +3,10 @@
 Shipped MuJoCo scenes spend most of a software-rendered frame on a 4096^2 shadow map, and most
 of the rest on 4x multisample anti-aliasing. Three qualities:
 
-- `fast` (default): no shadows, reflections, skybox or multisampling. The agent and the floor are
-  drawn with the same geometry, materials and lights; edges are aliased.
+- `fast` (default): no shadows, reflections or multisampling. The agent, the floor and the sky
+  are drawn with the same geometry, materials, textures and lights; edges are aliased. (The
+  skybox is kept: it costs nothing measurable, and a black sky is further from the photographs
+  a text-to-image model was trained on.)
 - `smooth`: `fast` with MuJoCo's multisampling kept (anti-aliased edges, ~4x the cost on a CPU).
 - `full`: the scene as shipped.
 
@@ -20,6 +22,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from tadpol.envs.gl import preload_before_gl
 from tadpol.errors import TadpolError, choices_error
 
 QUALITIES = ("fast", "smooth", "full")
@@ -117,13 +120,13 @@ class FrameRenderer:
 
     def _ensure(self) -> mujoco.Renderer:
         if self._renderer is None:
+            preload_before_gl()
             height, width = self.size
             self._renderer = mujoco.Renderer(self.model, height=height, width=width)
             if self.quality != "full":
                 flags = self._renderer.scene.flags
                 flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
                 flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-                flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
         return self._renderer
 
     def render(self, data: mujoco.MjData) -> np.ndarray:
