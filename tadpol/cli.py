@@ -19,7 +19,7 @@ COMMAND_MODULES = (
 )
 
 
-class _Parser(argparse.ArgumentParser):
+class Parser(argparse.ArgumentParser):
     """argparse, but a usage error is one line (the usage block is what `--help` is for)."""
 
     def error(self, message):
@@ -27,20 +27,24 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="tadpol", description="Reinforcement learning from text prompts.")
-    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    parser = Parser(prog="tadpol", description="Reinforcement learning from text prompts.")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     for module_name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as missing:
-            if missing.name == module_name:
-                continue  # that command group is not part of this build yet
-            raise
-        module.register(subparsers)
+        importlib.import_module(module_name).register(subparsers)
     return parser
 
 
+def _quiet_library_warnings() -> None:
+    """Warnings libraries print about their own internals (not about the user's input) would
+    break the one-line-error promise; they stay visible to library users and tests."""
+    import warnings
+
+    warnings.filterwarnings("ignore", module="huggingface_hub")
+    warnings.filterwarnings("ignore", category=FutureWarning, module="diffusers")
+
+
 def main(argv=None) -> int:
+    _quiet_library_warnings()
     parser = build_parser()
     args = None
     try:

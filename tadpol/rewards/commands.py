@@ -1,0 +1,233 @@
+"""`tadpol score` and `tadpol models`, and the reward flags every command shares.
+
+`add_reward_flags` / `reward_spec_from_args` are the one place the reward options become flags,
+so `tadpol score` and `tadpol train` spell and mean them the same way.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from tadpol.errors import TadpolError
+
+INPUT_VIDEO_SUFFIXES = (".mp4", ".gif", ".avi", ".mov", ".webm")
+INPUT_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
+# --- flags shared with `tadpol train` ------------------------------------------------------------
+
+def add_reward_flags(parser: argparse.ArgumentParser, families=None) -> None:
+    from tadpol.rewards.spec import DTYPES, FAMILIES, PROFILES, SCHEDULES
+
+    group = parser.add_argument_group("reward")
+    group.add_argument("--reward", default="tadpol", metavar="FAMILY",
+                       help=f"reward family: {', '.join(families or FAMILIES)} (default tadpol)")
+    group.add_argument("--profile", default="local", metavar="PROFILE",
+                       help=f"default models: {', '.join(PROFILES)} (local: stub and tiny models, "
+                       "written on first use; paper: the paper's checkpoints). Default local")
+    group.add_argument("--model", default=None,
+                       help="hub id or local folder of the reward model (default: the profile's)")
+    group.add_argument("--noise-level", type=int, default=450, help="t_noise (1..999; paper 450)")
+    group.add_argument("--schedule", default="per-episode",
+                       help=f"source-noise schedule: {', '.join(SCHEDULES)} (default per-episode)")
+    group.add_argument("--kappa", type=float, default=None,
+                       help="reward temperature in exp(-kappa * mse) (default: the model's)")
+    group.add_argument("--resolution", type=int, default=None,
+                       help="square size frames are resized to (default: the model's)")
+    group.add_argument("--dtype", default="auto", help=f"{', '.join(DTYPES)} (auto: fp16 on GPU)")
+    group.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
+    group.add_argument("--contrastive", action="store_true",
+                       help="TADPol: reward how much the prompt helps beyond the empty prompt")
+    group.add_argument("--reward-option", action="append", default=[], metavar="KEY=VALUE",
+                       help="a family option, e.g. alpha=0.5 or baseline_prompts='[\"a dog\"]' "
+                       "(VALUE is JSON when it parses as JSON); repeatable")
+
+
+def parse_key_values(pairs: list[str], what: str) -> dict:
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise TadpolError(f"{what} {pair!r} is not KEY=VALUE")
+        try:
+            out[key.strip()] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key.strip()] = value
+    return out
+
+
+def reward_spec_from_args(args, prompt: str, seed: int):
+    """The RewardSpec the flags describe, for one prompt and one noise seed."""
+    from tadpol.rewards.spec import RewardSpec
+
+    return RewardSpec(
+        family=args.reward, prompt=prompt, model=args.model, noise_level=args.noise_level,
+        schedule=args.schedule, kappa=args.kappa, resolution=args.resolution, dtype=args.dtype,
+        device=args.device, seed=seed, contrastive=args.contrastive, profile=args.profile,
+        options=parse_key_values(args.reward_option, "reward option"),
+    )
+
+
+# --- tadpol score --------------------------------------------------------------------------------
+
+def register(subparsers) -> None:
+    from tadpol.envs.commands import add_render_flags
+
+    score = subparsers.add_parser(
+        "score", help="score frames (a video, a folder of PNGs, or an env rollout) with a reward",
+        description="Score every frame of INPUT (an mp4, a folder of PNGs) or of a rollout "
+        "(--env NAME --steps N) against one or more prompts; writes one csv row per frame and "
+        "prompt (column `reward`), and with --plot the reward landscape over the trajectory.")
+    score.add_argument("input", nargs="?", metavar="INPUT", help="an mp4 or a folder of PNGs")
+    score.add_argument("--prompt", action="append", default=[],
+                       help="text prompt; repeat to compare prompts side by side")
+    score.add_argument("--out", required=True, type=Path, help="output csv")
+    score.add_argument("--plot", type=Path, default=None, help="also plot the rewards to a PNG")
+    score.add_argument("--seed", type=int, default=0,
+                       help="fixes the rollout and (unless --noise-seed) the source noise")
+    score.add_argument("--noise-seed", type=int, action="append", default=None,
+                       help="source-noise seed; repeat to compare noise draws side by side")
+    score.add_argument("--env", default=None, help="score a rollout of this env instead of INPUT")
+    score.add_argument("--steps", type=int, default=0, help="rollout length with --env")
+    score.add_argument("--service", action="store_true",
+                       help="score through the shared Ray reward service instead of in-process")
+    add_reward_flags(score)
+    add_render_flags(score)
+    score.set_defaults(run=run_score, size="64")
+
+    models = subparsers.add_parser("models", help="write reward models (tiny test models, ...)")
+    from tadpol.cli import Parser
+
+    which = models.add_subparsers(dest="which", metavar="WHICH", parser_class=Parser)
+    tiny = which.add_parser("tiny", help="write the tiny real-architecture test models")
+    tiny.add_argument("--out", required=True, type=Path, help="folder to write them under")
+    tiny.add_argument("--seed", type=int, default=0)
+    tiny.add_argument("--overwrite", action="store_true")
+    tiny.set_defaults(run=run_models_tiny)
+
+
+def read_input_frames(path: Path) -> np.ndarray:
+    """uint8 [T, H, W, 3] from an mp4/gif or a folder of images (sorted by name)."""
+    import imageio.v2 as imageio
+
+    if not path.exists():
+        raise TadpolError(f"input {path} does not exist")
+    if path.is_dir():
+        files = sorted(p for p in path.iterdir() if p.suffix.lower() in INPUT_IMAGE_SUFFIXES)
+        if not files:
+            raise TadpolError(f"input folder {path} holds no {'/'.join(INPUT_IMAGE_SUFFIXES)} files")
+        frames = [imageio.imread(p) for p in files]
+    elif path.suffix.lower() in INPUT_VIDEO_SUFFIXES:
+        frames = list(imageio.mimread(path, memtest=False))
+    else:
+        raise TadpolError(f"input {path} is neither a video ({', '.join(INPUT_VIDEO_SUFFIXES)}) "
+                          "nor a folder of images")
+    frames = [f[..., :3] if f.ndim == 3 else np.repeat(f[..., None], 3, axis=-1) for f in frames]
+    shapes = {f.shape for f in frames}
+    if len(shapes) > 1:
+        raise TadpolError(f"input frames differ in size ({sorted(shapes)[:2]}...); give one size")
+    return np.stack(frames).astype(np.uint8)
+
+
+def rollout_frames(args):
+    """A random-action rollout of --env: frames o_{t+1}, episode ids, steps and per-step metrics."""
+    from tadpol.envs import make
+    from tadpol.envs.commands import render_options
+
+    if args.steps <= 0:
+        raise TadpolError(f"--steps must be positive with --env, got {args.steps}")
+    env = make(args.env, **render_options(args), render=True)
+    rng = np.random.default_rng(args.seed)
+    frames, episode_ids, steps, extra = [], [], [], []
+    try:
+        env.reset(seed=args.seed)
+        episode, t = 0, 0
+        for _ in range(args.steps):
+            action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
+            _, reward, terminated, truncated, info = env.step(action)
+            frames.append(info["frame"])
+            episode_ids.append(episode)
+            steps.append(t)
+            extra.append({"gt_reward": reward, "x_position": info["x_position"],
+                          "x_velocity": info["x_velocity"]})
+            t += 1
+            if terminated or truncated:
+                env.reset()
+                episode, t = episode + 1, 0
+    finally:
+        env.close()
+    return np.stack(frames), np.array(episode_ids), np.array(steps), extra
+
+
+def run_score(args) -> int:
+    import pandas as pd
+
+    from tadpol.io import atomic_path
+    from tadpol.rewards.profiles import stand_in_note
+    from tadpol.service import RewardClient
+
+    if not args.prompt:
+        raise TadpolError("give at least one --prompt")
+    if (args.env is None) == (args.input is None):
+        raise TadpolError("give either INPUT (an mp4 or a folder of PNGs) or --env NAME --steps N")
+    if args.out.suffix.lower() != ".csv":
+        raise TadpolError(f"--out {args.out} must end in .csv")
+    if args.plot is not None and args.plot.suffix.lower() != ".png":
+        raise TadpolError(f"--plot {args.plot} must end in .png")
+    noise_seeds = args.noise_seed or [args.seed]
+    # Every spec is built (and so validated) before any frame is rendered or scored.
+    specs = [(p, s, reward_spec_from_args(args, p, s)) for p in args.prompt for s in noise_seeds]
+
+    if args.env is not None:
+        frames, episode_ids, steps, extra = rollout_frames(args)
+        source = f"env {args.env}, random actions, seed {args.seed}"
+    else:
+        frames = read_input_frames(Path(args.input))
+        episode_ids, steps = np.zeros(len(frames), np.int64), np.arange(len(frames))
+        extra = [{} for _ in frames]
+        source = str(args.input)
+
+    if args.service:
+        import ray
+
+        ray.init(include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
+    rows = []
+    for prompt, noise_seed, spec in specs:
+        rewards = RewardClient(spec, use_service=args.service).score(frames, episode_ids, steps)
+        for i, reward in enumerate(rewards):
+            rows.append({"frame": i, "episode_id": int(episode_ids[i]), "step": int(steps[i]),
+                         "prompt": prompt, "noise_seed": noise_seed, "reward": float(reward),
+                         **extra[i]})
+    table = pd.DataFrame(rows)
+    note = stand_in_note(specs[0][2])
+    spec_summary = specs[0][2].to_dict()
+    spec_summary.pop("prompt"), spec_summary.pop("seed")
+    header = [f"# tadpol score: {source}; reward {json.dumps(spec_summary, sort_keys=True)}"]
+    if note:
+        header.insert(0, f"# NOTE: {note}")
+    with atomic_path(args.out) as tmp:
+        with open(tmp, "w") as handle:
+            handle.write("\n".join(header) + "\n")
+            table.to_csv(handle, index=False)
+    if args.plot is not None:
+        from tadpol.rewards.plots import plot_reward_landscape
+
+        plot_reward_landscape(table, args.plot, title=f"{args.reward} reward, {source}", note=note)
+    summary = table.groupby(["prompt", "noise_seed"])["reward"].agg(["mean", "std", "min", "max"])
+    print(summary.to_string(float_format=lambda v: f"{v:.4g}"))
+    print(f"wrote {args.out} ({len(table)} rows){' and ' + str(args.plot) if args.plot else ''}"
+          + (f"  [{note}]" if note else ""))
+    return 0
+
+
+def run_models_tiny(args) -> int:
+    from tadpol.rewards.tiny import write_tiny_models
+
+    written = write_tiny_models(args.out, seed=args.seed, overwrite=args.overwrite)
+    for name, path in written.items():
+        print(f"{name}: {path}")
+    return 0

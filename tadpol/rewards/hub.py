@@ -1,0 +1,60 @@
+"""Finding model weights offline: a local folder or the local hub cache, never the network.
+
+Every loader passes local_files_only, so an id that is not cached fails at once with one line
+saying how to provide it, instead of after minutes of network timeouts on a machine without hub
+access.
+"""
+
+from __future__ import annotations
+
+import os
+
+import torch
+
+from tadpol.errors import MissingModelError, TadpolError
+
+HOW_TO_PROVIDE = ("give a local folder with --model DIR, write the tiny test models with "
+                  "`tadpol models tiny --out DIR`, or run on a machine with hub access")
+
+_DTYPES = {"float32": torch.float32, "float16": torch.float16, "bfloat16": torch.bfloat16}
+
+
+def quiet_loading() -> None:
+    """No per-load progress bars: a reward service loads on every restart, tests load often."""
+    import diffusers
+    import transformers
+
+    transformers.utils.logging.disable_progress_bar()
+    diffusers.utils.logging.disable_progress_bar()
+    os.environ.setdefault("HF_HUB_DISABLE_PROGRESS_BARS", "1")
+
+
+def torch_dtype(name: str) -> torch.dtype:
+    return _DTYPES[name]
+
+
+def looks_like_path(model: str) -> bool:
+    """A string meant as a folder (hub ids look like 'org/name', paths like '/x', './x', '~/x', 'a/b/c')."""
+    return model.startswith(("/", ".", "~")) or model.count("/") >= 2 or os.sep != "/" and os.sep in model
+
+
+def require_folder(model: str, what: str) -> None:
+    """A clear MissingModelError when `model` is meant as a folder and is not one."""
+    if os.path.exists(model) and not os.path.isdir(model):
+        raise MissingModelError(f"{what} model {model!r} is a file, not a model folder; {HOW_TO_PROVIDE}")
+    if looks_like_path(model) and not os.path.isdir(model):
+        raise MissingModelError(f"{what} model folder {model!r} does not exist; {HOW_TO_PROVIDE}")
+
+
+def missing(what: str, model: str, detail: str = "") -> MissingModelError:
+    where = "folder" if os.path.isdir(model) else "id"
+    extra = f" ({detail})" if detail else ""
+    if where == "folder":
+        return MissingModelError(f"{what} model folder {model!r} is incomplete or unreadable{extra}; {HOW_TO_PROVIDE}")
+    return MissingModelError(
+        f"{what} model {model!r} is not on this machine (not in the local hub cache){extra}; {HOW_TO_PROVIDE}")
+
+
+def device_ok(device: str) -> None:
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise TadpolError(f"device {device!r} was asked for but this machine has no CUDA GPU; use --device cpu or auto")

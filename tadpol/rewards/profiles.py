@@ -1,0 +1,80 @@
+"""Default models per profile, and telling real models from stand-ins.
+
+  paper: the paper's checkpoints (hub ids; present only where the hub cache has them)
+  local: the tiny models, written on first use under $TADPOL_CACHE (default ~/.cache/tadpol)
+
+Stub and tiny models know nothing about what a prompt means; `stand_in_note` is the sentence that
+every csv, table, plot and caption made with one carries.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from tadpol.errors import choices_error
+from tadpol.rewards.spec import FAMILIES, PROFILES, RewardSpec
+from tadpol.rewards.tiny import TINY_FOR_FAMILY, read_marker, write_tiny_model
+
+PAPER_MODELS = {
+    # The paper's text-to-image model (section 4; the authors' later code names the same one).
+    "tadpol": "stabilityai/stable-diffusion-2-1-base",
+    # The CLIP of VLM-RM's paper runs: open_clip architecture/pretrained tag.
+    "clip": "ViT-bigG-14/laion2b_s39b_b160k",
+}
+
+STAND_IN_NOTE = "stub/tiny models: tests the pipeline, not the paper"
+
+TINY_SEED = 0
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("TADPOL_CACHE") or "~/.cache/tadpol").expanduser()
+
+
+def tiny_dir() -> Path:
+    """Where the 'local' profile keeps its tiny models (seed TINY_SEED)."""
+    return cache_dir() / "tiny-models"
+
+
+def default_model(family: str, profile: str) -> str | None:
+    """The model id or folder a spec with model=None uses (None for the stub: it needs none).
+
+    For 'local' this only names the folder; `ensure_default_model` writes it.
+    """
+    if family not in FAMILIES:
+        raise choices_error("reward family", family, FAMILIES)
+    if profile not in PROFILES:
+        raise choices_error("profile", profile, PROFILES)
+    if family == "stub":
+        return None
+    if profile == "paper":
+        return PAPER_MODELS[family]
+    return str(tiny_dir() / TINY_FOR_FAMILY[family])
+
+
+def ensure_default_model(spec: RewardSpec) -> None:
+    """Write the tiny model a 'local' spec defaults to, if it is not there yet (atomic; safe to race)."""
+    if spec.model is None and spec.profile == "local" and spec.family in TINY_FOR_FAMILY:
+        write_tiny_model(TINY_FOR_FAMILY[spec.family], tiny_dir(), seed=TINY_SEED)
+
+
+def model_kind(spec: RewardSpec) -> str:
+    """'stub', 'tiny' (a folder written by tadpol.rewards.tiny, or any with its marker) or 'pretrained'."""
+    if spec.family == "stub":
+        return "stub"
+    marker = read_marker(spec.resolved_model)
+    if marker is not None:
+        return marker.get("kind", "tiny")
+    if spec.model is None and spec.profile == "local":
+        return "tiny"
+    return "pretrained"
+
+
+def is_stand_in(spec: RewardSpec) -> bool:
+    """True for stub, tiny or untrained models: their numbers say nothing about the prompt."""
+    return model_kind(spec) != "pretrained"
+
+
+def stand_in_note(spec: RewardSpec) -> str | None:
+    return STAND_IN_NOTE if is_stand_in(spec) else None

@@ -1,0 +1,315 @@
+"""The reward service: one named Ray actor per reward model (backbone), shared by everyone.
+
+Every env runner and Tune trial that scores with the same weights (`RewardSpec.backbone_key`)
+finds the same actor by name, whatever its prompt, noise level or kappa, so a sweep over five
+prompts and three noise levels loads the UNet once. Requests carry their spec; the actor keeps
+one RewardModel per spec (prompt embeddings computed once) on the shared backbone, and scores all
+the requests waiting at that moment in shared forward batches (`Backbone.score_many`), so one
+batch may mix rows of several trials, prompts and noise levels.
+
+Why a plain actor and not Ray Serve: measured on this 2-core machine (Ray 2.60, 64^2 frames, a
+model that costs nothing), a plain named actor answered a batch-1 call in 2.5 ms against 13.5 ms
+for a Serve deployment handle, and both moved ~11.8k frames/s at fragment-sized batches;
+`benchmarks/reward_service.py` measures ours. What Serve would add (coalescing, restarts,
+replicas) is small here: coalescing is the queue below, restarts are Ray's own actor
+fault tolerance (`max_restarts=-1`, `max_task_retries=-1`: a dead actor is restarted and the
+calls in flight are retried), replicas are N actors of one name prefix.
+
+Fault tolerance is exact, not approximate: the source noise is a pure function of
+(seed, episode id, step), so a restarted actor gives the same numbers for a retried request.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import itertools
+import json
+import os
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from tadpol.rewards.spec import RewardSpec
+
+NAMESPACE = "tadpol"
+NAME_PREFIX = "tadpol-reward"
+
+
+def service_name(spec: RewardSpec, replica: int = 0) -> str:
+    """The actor name for the weights `spec` scores with: stable across processes and runs."""
+    digest = hashlib.sha1(json.dumps(list(map(str, spec.backbone_key))).encode()).hexdigest()[:12]
+    return f"{NAME_PREFIX}-{spec.family_group}-{digest}-{replica}"
+
+
+@dataclass(frozen=True)
+class ServiceOptions:
+    """How a reward service is placed and how it batches."""
+
+    replicas: int = 1
+    # Rows per forward chunk; None: the family's default (DEFAULT_MAX_BATCH).
+    max_batch: int | None = None
+    # Resources the actor reserves. The defaults take none, so on a 2-core laptop the service
+    # never keeps a trial pending; on a GPU cluster give it num_gpus=1 (the 'paper' profile does).
+    num_cpus: float = 0.0
+    num_gpus: float = 0.0
+
+
+class RewardServiceActor:
+    """The actor's body (wrapped with ray.remote in `_actor_class`). Async: calls queue up
+    while a batch computes on a worker thread, and the next batch takes everything waiting."""
+
+    def __init__(self, backbone_spec: dict, max_batch: int | None):
+        from tadpol.rewards import load_backbone
+
+        spec = RewardSpec.from_dict(backbone_spec)
+        self._backbone = load_backbone(spec, max_batch)
+        self._models: dict[RewardSpec, object] = {}
+        self._pending: deque = deque()
+        self._wakeup: asyncio.Event | None = None
+        self._worker_task = None
+        self._lock = threading.Lock()
+        self._started = time.time()
+        self._frames = 0
+        self._busy_s = 0.0
+        self._batches: deque = deque(maxlen=1000)  # rows per forward call, most recent
+        self._requests = 0
+        self._forward_calls = 0  # one per coalesced batch (each split in max_batch chunks)
+
+    def _model(self, spec: RewardSpec):
+        from tadpol.rewards import build
+
+        model = self._models.get(spec)
+        if model is None:
+            model = self._models[spec] = build(spec, self._backbone)
+        return model
+
+    async def score(self, spec_dict: dict, frames, episode_ids, steps) -> np.ndarray:
+        spec = RewardSpec.from_dict(spec_dict)
+        loop = asyncio.get_running_loop()
+        if self._wakeup is None:
+            self._wakeup = asyncio.Event()
+            self._worker_task = loop.create_task(self._batch_loop())
+        done = loop.create_future()
+        self._pending.append((spec, frames, episode_ids, steps, done))
+        self._wakeup.set()
+        return await done
+
+    async def _batch_loop(self):
+        while True:
+            await self._wakeup.wait()
+            self._wakeup.clear()
+            while self._pending:
+                batch = list(self._pending)
+                self._pending.clear()
+                await asyncio.to_thread(self._score_batch, batch)
+
+    def _score_batch(self, batch) -> None:
+        # Errors are per request: one bad request (a refused frame shape) fails alone.
+        good, requests = [], []
+        for spec, frames, episode_ids, steps, done in batch:
+            try:
+                model = self._model(spec)
+                requests.append(self._backbone.check(model, frames, episode_ids, steps))
+                good.append(done)
+            except Exception as error:  # noqa: BLE001 - handed to the caller, who raises it
+                done.get_loop().call_soon_threadsafe(_settle, done, None, error)
+        if not requests:
+            return
+        start = time.perf_counter()
+        try:
+            raw = self._backbone.forward(requests)
+            results = [np.asarray(r.model.finish(x), dtype=np.float32)
+                       for r, x in zip(requests, raw)]
+        except Exception as error:  # noqa: BLE001
+            for done in good:
+                done.get_loop().call_soon_threadsafe(_settle, done, None, error)
+            return
+        elapsed = time.perf_counter() - start
+        rows = sum(r.size for r in requests)
+        with self._lock:
+            self._busy_s += elapsed
+            self._frames += rows
+            self._requests += len(requests)
+            self._forward_calls += 1
+            self._batches.append(rows)
+        for done, result in zip(good, results):
+            done.get_loop().call_soon_threadsafe(_settle, done, result, None)
+
+    def stats(self) -> dict:
+        with self._lock:
+            batches = list(self._batches)
+            return {
+                "frames": self._frames,
+                "requests": self._requests,
+                "forward_calls": self._forward_calls,
+                "busy_s": self._busy_s,
+                "uptime_s": time.time() - self._started,
+                "frames_per_s_busy": self._frames / self._busy_s if self._busy_s else 0.0,
+                "mean_batch": float(np.mean(batches)) if batches else 0.0,
+                "max_batch_seen": max(batches) if batches else 0,
+                "prompts_cached": len(self._models),
+                "pid": os.getpid(),
+            }
+
+    def ping(self) -> int:
+        return os.getpid()
+
+
+def _settle(future, result, error):
+    if future.done():
+        return
+    if error is not None:
+        future.set_exception(error)
+    else:
+        future.set_result(result)
+
+
+_ACTOR_CLASS = None
+
+
+def _actor_class():
+    global _ACTOR_CLASS
+    if _ACTOR_CLASS is None:
+        import ray
+
+        # max_restarts / max_task_retries: a crashed service is restarted and the calls that
+        # were in flight are sent again; max_concurrency lets calls queue while a batch runs.
+        _ACTOR_CLASS = ray.remote(max_restarts=-1, max_task_retries=-1, max_concurrency=1000)(
+            RewardServiceActor)
+    return _ACTOR_CLASS
+
+
+def get_or_create(spec: RewardSpec, options: ServiceOptions = ServiceOptions()) -> list:
+    """Handles of the service replicas for `spec`'s weights, creating any that do not exist.
+
+    Actors are detached, so they outlive the trial or runner that happened to create them and
+    are shared by every later one; `shutdown_services()` (the study driver calls it at the end)
+    or the end of the Ray cluster removes them.
+    """
+    import ray
+
+    handles = []
+    backbone_spec = spec.to_dict()
+    for replica in range(options.replicas):
+        handle = _actor_class().options(
+            name=service_name(spec, replica), namespace=NAMESPACE, get_if_exists=True,
+            lifetime="detached", num_cpus=options.num_cpus, num_gpus=options.num_gpus,
+        ).remote(backbone_spec, options.max_batch)
+        handles.append(handle)
+    return handles
+
+
+def shutdown_services() -> int:
+    """Kill every reward service in the cluster; returns how many there were."""
+    import ray
+    from ray.util import list_named_actors
+
+    killed = 0
+    for entry in list_named_actors(all_namespaces=True):
+        if entry.get("namespace") == NAMESPACE and entry["name"].startswith(NAME_PREFIX):
+            ray.kill(ray.get_actor(entry["name"], namespace=NAMESPACE), no_restart=True)
+            killed += 1
+    return killed
+
+
+_LOCAL_BACKBONES: dict = {}
+
+
+def local_backbone(spec: RewardSpec):
+    """This process's backbone for `spec`'s weights, loaded once (the in-process twin of the
+    service: several in-process clients with one model share its weights)."""
+    from tadpol.rewards import load_backbone
+
+    backbone = _LOCAL_BACKBONES.get(spec.backbone_key)
+    if backbone is None:
+        backbone = _LOCAL_BACKBONES[spec.backbone_key] = load_backbone(spec)
+    return backbone
+
+
+class RewardClient:
+    """Scores frames for one RewardSpec: through the shared service, or in-process.
+
+    `score(frames, episode_ids, steps) -> float32 [B]` is the same call either way, so the
+    relabelling code, the CLI and the tests do not care where the model runs. Large inputs are
+    sent in chunks of `request_rows` so a replica set shares one big fragment's work.
+    """
+
+    def __init__(self, spec: RewardSpec, use_service: bool = True,
+                 options: ServiceOptions = ServiceOptions(), request_rows: int = 4096):
+        self.spec = spec
+        self.use_service = use_service
+        self.options = options
+        self.request_rows = request_rows
+        self._spec_dict = spec.to_dict()
+        self._handles = None
+        self._local = None
+        self._round_robin = itertools.count()
+        self.frames = 0
+        self.seconds = 0.0
+
+    @property
+    def handles(self) -> list:
+        """The service replicas' actor handles (created on first use)."""
+        self._ensure()
+        return self._handles
+
+    @property
+    def local_model(self):
+        """The in-process RewardModel (use_service=False only)."""
+        if self.use_service:
+            raise ValueError("this client scores through the service; it has no local model")
+        self._ensure()
+        return self._local
+
+    def _ensure(self):
+        if self.use_service:
+            if self._handles is None:
+                self._handles = get_or_create(self.spec, self.options)
+        elif self._local is None:
+            from tadpol.rewards import build
+
+            self._local = build(self.spec, local_backbone(self.spec))
+
+    def score(self, frames, episode_ids, steps) -> np.ndarray:
+        from tadpol.rewards.frames import check_frames
+        from tadpol.rewards.noise import as_keys
+
+        # Checked here, before anything is sent: bad input fails in the caller's process with
+        # the library's one-line message, not as a remote traceback.
+        frames = check_frames(frames)
+        episode_ids, steps = as_keys(episode_ids, steps, batch=frames.shape[0])
+        self._ensure()
+        start = time.perf_counter()
+        if not self.use_service:
+            rewards = self._local.score(frames, episode_ids, steps)
+        else:
+            import ray
+
+            cuts = range(0, len(frames), self.request_rows)
+            refs = [
+                self._handles[next(self._round_robin) % len(self._handles)].score.remote(
+                    self._spec_dict, frames[i:i + self.request_rows],
+                    episode_ids[i:i + self.request_rows], steps[i:i + self.request_rows])
+                for i in cuts
+            ]
+            rewards = np.concatenate(ray.get(refs)) if len(refs) > 1 else ray.get(refs[0])
+        self.seconds += time.perf_counter() - start
+        self.frames += len(rewards)
+        return rewards
+
+    @property
+    def frames_per_second(self) -> float:
+        """Frames scored per second of this client's waiting (what training metrics show)."""
+        return self.frames / self.seconds if self.seconds else 0.0
+
+    def service_stats(self) -> list[dict]:
+        if not self.use_service:
+            return []
+        import ray
+
+        self._ensure()
+        return ray.get([h.stats.remote() for h in self._handles])

@@ -1,0 +1,106 @@
+"""`tadpol score` and `tadpol models tiny` as a user runs them."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import imageio.v2 as imageio
+import numpy as np
+import pandas as pd
+import pytest
+
+
+def tadpol(*args, env=None):
+    return subprocess.run([sys.executable, "-m", "tadpol.cli", *args], capture_output=True,
+                          text=True, timeout=600, env=env)
+
+
+@pytest.fixture(scope="module")
+def cache_env(tmp_path_factory):
+    import os
+
+    return dict(os.environ, TADPOL_CACHE=str(tmp_path_factory.mktemp("cache")))
+
+
+def read(path):
+    return pd.read_csv(path, comment="#")
+
+
+def test_rollout_is_reproducible_and_prompts_differ(tmp_path, cache_env):
+    args = ["score", "--reward", "stub", "--prompt", "a stick figure walking", "--prompt",
+            "a dog", "--env", "walker2d", "--steps", "30", "--seed", "3", "--size", "32"]
+    first, second = tmp_path / "a.csv", tmp_path / "b.csv"
+    done = tadpol(*args, "--out", str(first), "--plot", str(tmp_path / "a.png"), env=cache_env)
+    assert done.returncode == 0, done.stderr
+    assert tadpol(*args, "--out", str(second), env=cache_env).returncode == 0
+    a, b = read(first), read(second)
+    pd.testing.assert_frame_equal(a, b)
+    assert len(a) == 60 and set(a["prompt"]) == {"a stick figure walking", "a dog"}
+    walking = a[a["prompt"] == "a stick figure walking"]["reward"].to_numpy()
+    dog = a[a["prompt"] == "a dog"]["reward"].to_numpy()
+    assert not np.allclose(walking, dog)
+    assert first.read_text().startswith("# NOTE: stub/tiny models: tests the pipeline, not the paper")
+    assert (tmp_path / "a.png").stat().st_size > 10_000
+
+
+def test_tiny_tadpol_noise_seeds_and_schedules(tmp_path, cache_env):
+    out = tmp_path / "r.csv"
+    done = tadpol("score", "--reward", "tadpol", "--prompt", "a dog walking", "--noise-seed", "0",
+                  "--noise-seed", "1", "--env", "hopper", "--steps", "12", "--size", "32",
+                  "--out", str(out), env=cache_env)
+    assert done.returncode == 0, done.stderr
+    table = read(out)
+    by_seed = {s: g["reward"].to_numpy() for s, g in table.groupby("noise_seed")}
+    assert not np.allclose(by_seed[0], by_seed[1]), "the noise seed changed nothing"
+    assert {"x_position", "x_velocity", "gt_reward"} <= set(table.columns)
+
+
+def test_models_tiny_then_score_a_png_folder_and_a_video_by_path(tmp_path, cache_env):
+    done = tadpol("models", "tiny", "--out", str(tmp_path / "models"), env=cache_env)
+    assert done.returncode == 0, done.stderr
+    frames_dir = tmp_path / "frames"
+    frames_dir.mkdir()
+    rng = np.random.default_rng(0)
+    clip = rng.integers(0, 256, (5, 40, 48, 3), dtype=np.uint8)
+    for i, frame in enumerate(clip):
+        imageio.imwrite(frames_dir / f"{i:03d}.png", frame)
+    out = tmp_path / "png.csv"
+    done = tadpol("score", str(frames_dir), "--reward", "tadpol", "--model",
+                  str(tmp_path / "models" / "tiny-sd"), "--prompt", "a dog", "--out", str(out),
+                  env=cache_env)
+    assert done.returncode == 0, done.stderr
+    assert read(out)["step"].tolist() == [0, 1, 2, 3, 4]
+
+    video = tmp_path / "walk.mp4"
+    assert tadpol("render", "walker2d", "--steps", "7", "--size", "32", "--out", str(video),
+                  env=cache_env).returncode == 0
+    out = tmp_path / "clip.csv"
+    done = tadpol("score", str(video), "--reward", "clip", "--model",
+                  str(tmp_path / "models" / "tiny-clip"), "--prompt", "a dog", "--out", str(out),
+                  env=cache_env)
+    assert done.returncode == 0, done.stderr
+    assert len(read(out)) == 8
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--prompt", "", "--env", "hopper", "--steps", "3"], "prompt is empty"),
+    (["--prompt", "x", "--env", "hopper", "--steps", "3", "--noise-level", "0"], "noise level 0"),
+    (["--prompt", "x", "--env", "hopper", "--steps", "3", "--noise-level", "1000"], "noise level 1000"),
+    (["--prompt", "x", "--env", "hopper", "--steps", "3", "--reward", "dalle"], "unknown reward family 'dalle'"),
+    (["--prompt", "x", "--env", "hopper", "--steps", "3", "--schedule", "hourly"], "unknown noise schedule"),
+    (["--prompt", "x", "--env", "hopper", "--steps", "3", "--model", "/nowhere/sd"], "does not exist"),
+    (["--prompt", "x", "--env", "hopper", "--steps", "3", "--model", "org/absent-model"], "not on this machine"),
+    (["--prompt", "x", "/nowhere.mp4"], "does not exist"),
+    (["--prompt", "x"], "give either INPUT"),
+    (["--prompt", "x", "--env", "hopper", "--steps", "0"], "--steps must be positive"),
+    (["--prompt", "x", "--env", "hoper", "--steps", "3"], "unknown env 'hoper'"),
+])
+def test_bad_input_is_one_line_and_keeps_earlier_results(tmp_path, cache_env, args, message):
+    out = tmp_path / "keep.csv"
+    out.write_text("earlier,result\n")
+    done = tadpol("score", "--reward", "tadpol", *args, "--out", str(out), env=cache_env)
+    assert done.returncode == 2, done.stderr
+    assert message in done.stderr
+    assert "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
+    assert out.read_text() == "earlier,result\n"

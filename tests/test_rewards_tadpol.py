@@ -1,0 +1,164 @@
+"""TADPol on the tiny Stable Diffusion: the library equals the formula computed here by hand."""
+
+import time
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from tadpol.errors import MissingModelError, TadpolError
+from tadpol.rewards import RewardSpec, build, load_backbone
+from tadpol.rewards.tiny import write_tiny_model, write_tiny_sd
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    # One copy per test session (write_tiny_model skips folders that exist), shared by modules.
+    return write_tiny_model("tiny-sd", tmp_path_factory.getbasetemp() / "tiny-models")
+
+
+@pytest.fixture(scope="module")
+def tiny_v(tmp_path_factory):
+    return write_tiny_sd(tmp_path_factory.mktemp("vpred") / "tiny-sd-v", seed=0, prediction_type="v_prediction")
+
+
+@pytest.fixture(scope="module")
+def backbone(tiny):
+    return load_backbone(RewardSpec("tadpol", "a dog walking", model=str(tiny)))
+
+
+def frames(b, h=32, w=32, seed=0):
+    return np.random.default_rng(seed).integers(0, 256, (b, h, w, 3), dtype=np.uint8)
+
+
+@torch.no_grad()
+def by_hand(bb, frames_u8, eps, t, prompt, resolution=32):
+    """Every step of the issue's formula, written out with the raw components."""
+    x = torch.from_numpy(frames_u8).permute(0, 3, 1, 2).float() / 255.0 * 2.0 - 1.0
+    x = F.interpolate(x, size=(resolution, resolution), mode="bilinear", antialias=True, align_corners=False)
+    z = bb.vae.encode(x).latent_dist.mean * bb.vae.config.scaling_factor
+    abar = bb.scheduler.alphas_cumprod[t]
+    noisy = abar.sqrt() * z + (1 - abar).sqrt() * eps
+    ids = bb.tokenizer(prompt, padding="max_length", max_length=77, truncation=True, return_tensors="pt").input_ids
+    emb = bb.text_encoder(ids)[0].expand(len(x), -1, -1)
+    pred = bb.unet(noisy, torch.full((len(x),), t), encoder_hidden_states=emb).sample
+    if bb.scheduler.config.prediction_type == "v_prediction":
+        target = abar.sqrt() * eps - (1 - abar).sqrt() * z
+    else:
+        target = eps
+    return ((target - pred) ** 2).mean(dim=(1, 2, 3)).numpy()
+
+
+def test_scheduler_is_sd_scaled_linear_ddim(backbone):
+    abar = backbone.scheduler.alphas_cumprod
+    assert type(backbone.scheduler).__name__ == "DDIMScheduler"
+    np.testing.assert_allclose([abar[400], abar[450], abar[500]], [0.424, 0.347, 0.276], atol=1e-3)
+
+
+@pytest.mark.parametrize("noise_level,kappa", [(450, None), (200, 3.0)])
+def test_epsilon_reward_equals_hand_formula(backbone, noise_level, kappa):
+    spec = RewardSpec("tadpol", "a dog walking", model=backbone.key[1], noise_level=noise_level, kappa=kappa)
+    model = build(spec, backbone)
+    f = frames(6, 97, 131)  # odd size: resized to 32x32
+    ep, st = np.array([0, 0, 0, 7, 7, 2**40]), np.arange(6)
+    eps = model.noise_for(ep, st)
+    mse = by_hand(backbone, f, eps, noise_level, "a dog walking")
+    k = 1.0 if kappa is None else kappa  # the tiny model's marker default
+    np.testing.assert_allclose(model.score(f, ep, st), np.exp(-k * mse), rtol=1e-5)
+    assert model.score(f, ep, st).dtype == np.float32
+
+
+def test_v_prediction_compares_velocity(tiny_v):
+    model = build(RewardSpec("tadpol", "a dog walking", model=str(tiny_v), kappa=2.0))
+    bb = model.backbone
+    assert bb.scheduler.config.prediction_type == "v_prediction"
+    f, ep, st = frames(4, seed=1), np.array([1, 1, 2, 2]), np.arange(4)
+    mse = by_hand(bb, f, model.noise_for(ep, st), 450, "a dog walking")
+    np.testing.assert_allclose(model.score(f, ep, st), np.exp(-2.0 * mse), rtol=1e-5)
+    # ... and an epsilon target would have given a different number.
+    eps = model.noise_for(ep, st)
+    with torch.no_grad():
+        x = F.interpolate(torch.from_numpy(f).permute(0, 3, 1, 2).float() / 127.5 - 1, size=(32, 32),
+                          mode="bilinear", antialias=True)
+        z = bb.vae.encode(x).latent_dist.mean * bb.vae.config.scaling_factor
+        noisy = bb.scheduler.add_noise(z, eps, torch.tensor(450))
+        emb = bb.embed_prompt("a dog walking").expand(4, -1, -1)
+        pred = bb.unet(noisy, torch.full((4,), 450), encoder_hidden_states=emb).sample
+    eps_mse = ((eps - pred) ** 2).mean(dim=(1, 2, 3)).numpy()
+    assert not np.allclose(eps_mse, mse, rtol=1e-3)
+    np.testing.assert_allclose(model.errors(f, ep, st).mse_cond, mse, rtol=1e-5)
+
+
+@pytest.mark.parametrize("form", ["symlog", "raw", "authors"])
+def test_contrastive_equals_hand_formula(backbone, form):
+    spec = RewardSpec("tadpol", "a dog walking", model=backbone.key[1], contrastive=True,
+                      options={"contrastive_form": form, "contrastive_scale": 50.0})
+    model = build(spec, backbone)
+    f, ep, st = frames(3, 40, 24, seed=2), np.array([3, 3, 4]), np.array([0, 1, 0])
+    eps = model.noise_for(ep, st)
+    mse_c = by_hand(backbone, f, eps, 450, "a dog walking")
+    mse_u = by_hand(backbone, f, eps, 450, "")
+    d = mse_u - mse_c
+    symlog = lambda x: np.sign(x) * np.log1p(np.abs(x))  # noqa: E731
+    if form == "raw":
+        expected = d
+    elif form == "symlog":
+        expected = symlog(50.0 * d)
+    else:
+        # mean((eps_c - eps_u)^2) = the difference of the two predictions, by hand too.
+        err = model.errors(f, ep, st)
+        expected = symlog(500.0 * err.mse_cond_uncond) + symlog(50.0 * d)
+        assert np.all(err.mse_cond_uncond > 0)
+    np.testing.assert_allclose(model.score(f, ep, st), expected, rtol=1e-4, atol=1e-6)
+
+
+def test_score_many_mixed_specs_equals_alone(backbone):
+    path = backbone.key[1]
+    a = build(RewardSpec("tadpol", "a dog walking", model=path), backbone)
+    b = build(RewardSpec("tadpol", "a cat jumping", model=path, noise_level=300, schedule="per-frame", kappa=2.5), backbone)
+    c = build(RewardSpec("tadpol", "a horse", model=path, contrastive=True, seed=5), backbone)
+    assert a.spec.backbone_key == b.spec.backbone_key == c.spec.backbone_key
+    reqs = [(a, frames(5, 97, 131, 3), np.arange(5), np.arange(5)),
+            (b, frames(4, 32, 32, 4), np.zeros(4, int), np.arange(4)),
+            (c, frames(3, 50, 20, 5), np.array([9, 9, 9]), np.arange(3))]
+    alone = [m.score(f, e, s) for m, f, e, s in reqs]
+    old = backbone.max_batch
+    try:
+        backbone.max_batch = 4  # chunks that straddle requests
+        mixed = backbone.score_many(reqs)
+    finally:
+        backbone.max_batch = old
+    # Specs in place of models: built once on the backbone and kept.
+    by_spec = backbone.score_many([(m.spec, f, e, s) for m, f, e, s in reqs])
+    assert backbone.model_for(a.spec) is backbone.model_for(a.spec)
+    for x, y in zip(alone, by_spec):
+        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)
+    for x, y in zip(alone, mixed):
+        # (the contrastive form multiplies a difference of errors by 200: float noise grows with it)
+        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)
+    assert not np.allclose(alone[0][:4], alone[1])
+
+
+def test_prompt_embedding_cached_once(backbone):
+    spec = RewardSpec("tadpol", "a cached prompt", model=backbone.key[1])
+    m = build(spec, backbone)
+    assert m.prompt_embedding is backbone.embed_prompt("a cached prompt")
+    assert m.prompt_embedding.shape == (77, 32)
+
+
+def test_bad_resolution_and_missing_models(tiny, tmp_path):
+    with pytest.raises(TadpolError, match="multiple of 8"):
+        build(RewardSpec("tadpol", "x", model=str(tiny), resolution=36))
+    with pytest.raises(MissingModelError, match="does not exist.*tadpol models tiny"):
+        load_backbone(RewardSpec("tadpol", "x", model=str(tmp_path / "no" / "such" / "model")))
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(MissingModelError, match="incomplete or unreadable"):
+        load_backbone(RewardSpec("tadpol", "x", model=str(tmp_path / "empty")))
+    start = time.time()
+    with pytest.raises(MissingModelError) as err:
+        load_backbone(RewardSpec("tadpol", "x", profile="paper"))
+    msg = str(err.value)
+    assert "stabilityai/stable-diffusion-2-1-base" in msg and "not on this machine" in msg and "\n" not in msg
+    assert "--model" in msg and "hub access" in msg
+    assert time.time() - start < 20  # offline lookup, no network timeouts
