@@ -8,7 +8,7 @@ PROFILE ?= local
 PYTEST_ARGS ?=
 export MUJOCO_GL ?= egl
 
-.PHONY: install test bench bench-render contact-sheet clean-venv
+.PHONY: install test bench bench-render bench-reward contact-sheet clean-venv
 
 install: $(STAMP)
 
@@ -25,10 +25,13 @@ test: $(STAMP)
 contact-sheet: $(STAMP)
 	$(PY) -m tadpol.cli render all --size 128 --out results/$(PROFILE)/envs.png
 
-bench: bench-render
+bench: bench-render bench-reward
 
 bench-render: $(STAMP)
 	$(PY) benchmarks/render_speed.py --out results/$(PROFILE)/bench_render.md
+
+bench-reward: $(STAMP)
+	$(PY) benchmarks/reward_service.py --out results/$(PROFILE)/bench_reward_service.md
 
 clean-venv:
 	rm -rf $(VENV)

@@ -33,6 +33,7 @@ def _parse():
     p.add_argument("--batches", type=int, nargs="+", default=[1, 8, 64, 256])
     p.add_argument("--frames", type=int, default=512, help="frames scored per cell")
     p.add_argument("--size", type=int, default=64, help="frame side in pixels")
+    p.add_argument("--rounds", type=int, default=3, help="alternating rounds per cell (best kept)")
     p.add_argument("--device", default="auto")
     p.add_argument("--threads", type=int, default=1, help="torch threads (1: one core)")
     p.add_argument("--out", default=None, help="also write the table as markdown here")
@@ -104,8 +105,12 @@ def main() -> int:
         print(f"{name}: {flops / 1e9:.3f} GFLOP/frame, one frame per service call "
               f"{one:.1f} frames/s", flush=True)
         for batch in args.batches:
-            s = rate(served.score, frames, batch)
-            d = rate(direct.score, frames, batch)
+            # Alternate the two paths and keep each one's best round: on a shared 2-core machine
+            # a neighbour's burst then slows one round, not one side of the comparison.
+            s = d = 0.0
+            for _ in range(args.rounds):
+                s = max(s, rate(served.score, frames, batch))
+                d = max(d, rate(direct.score, frames, batch))
             print(f"  batch {batch:4d}: service {s:9.1f}  direct {d:9.1f}  service/direct "
                   f"{s / d:5.2f}  batched/1-per-call {s / one:6.1f}x", flush=True)
             lines.append(f"| {name} | {batch} | {s:.1f} | {d:.1f} | {s / d:.2f} | {one:.1f} | "

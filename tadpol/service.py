@@ -40,8 +40,14 @@ NAME_PREFIX = "tadpol-reward"
 
 
 def service_name(spec: RewardSpec, replica: int = 0) -> str:
-    """The actor name for the weights `spec` scores with: stable across processes and runs."""
-    digest = hashlib.sha1(json.dumps(list(map(str, spec.backbone_key))).encode()).hexdigest()[:12]
+    """The actor name for the weights `spec` scores with: stable across processes and runs.
+
+    Built from the device and dtype as written in the spec ('auto' stays 'auto'), not as
+    resolved here: a CPU-only driver and a GPU env runner must find the same actor, which
+    resolves 'auto' where it runs.
+    """
+    identity = [spec.family_group, str(spec.resolved_model), spec.dtype, spec.device]
+    digest = hashlib.sha1(json.dumps(identity).encode()).hexdigest()[:12]
     return f"{NAME_PREFIX}-{spec.family_group}-{digest}-{replica}"
 
 
@@ -52,10 +58,11 @@ class ServiceOptions:
     replicas: int = 1
     # Rows per forward chunk; None: the family's default (DEFAULT_MAX_BATCH).
     max_batch: int | None = None
-    # Resources the actor reserves. The defaults take none, so on a 2-core laptop the service
-    # never keeps a trial pending; on a GPU cluster give it num_gpus=1 (the 'paper' profile does).
+    # Resources the actor reserves. No CPUs by default, so on a 2-core laptop the service never
+    # keeps a trial pending. num_gpus None: one GPU when the cluster has one and the spec does not
+    # ask for the CPU (Ray hides GPUs from actors that reserve none).
     num_cpus: float = 0.0
-    num_gpus: float = 0.0
+    num_gpus: float | None = None
 
 
 class RewardServiceActor:
@@ -194,10 +201,14 @@ def get_or_create(spec: RewardSpec, options: ServiceOptions = ServiceOptions()) 
 
     handles = []
     backbone_spec = spec.to_dict()
+    num_gpus = options.num_gpus
+    if num_gpus is None:
+        wants_gpu = spec.family_group != "stub" and spec.device != "cpu"
+        num_gpus = 1 if wants_gpu and ray.cluster_resources().get("GPU", 0) >= 1 else 0
     for replica in range(options.replicas):
         handle = _actor_class().options(
             name=service_name(spec, replica), namespace=NAMESPACE, get_if_exists=True,
-            lifetime="detached", num_cpus=options.num_cpus, num_gpus=options.num_gpus,
+            lifetime="detached", num_cpus=options.num_cpus, num_gpus=num_gpus,
         ).remote(backbone_spec, options.max_batch)
         handles.append(handle)
     return handles
