@@ -8,7 +8,7 @@ PROFILE ?= local
 PYTEST_ARGS ?=
 export MUJOCO_GL ?= egl
 
-.PHONY: install test bench bench-render bench-reward contact-sheet clean-venv
+.PHONY: install test bench bench-render bench-reward bench-train contact-sheet clean-venv table1 tables
 
 install: $(STAMP)
 
@@ -21,14 +21,25 @@ $(STAMP): pyproject.toml
 test: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)
 
-# The nearest real job until the study lands: every env rendered into one labelled sheet.
+# The paper's tables: run the sweep (resumable: finished trials are not rerun), then aggregate
+# results/$(PROFILE)/<table>.md and .csv. PROFILE=paper for the real budgets and weights.
+table1: $(STAMP)
+	$(PY) -m study run sweeps/table1.yaml --profile $(PROFILE)
+	$(PY) -m study table table1 --profile $(PROFILE)
+
+tables: table1
+
+# Every env rendered into one labelled sheet.
 contact-sheet: $(STAMP)
 	$(PY) -m tadpol.cli render all --size 128 --out results/$(PROFILE)/envs.png
 
-bench: bench-render bench-reward
+bench: bench-render bench-reward bench-train
 
 bench-render: $(STAMP)
 	$(PY) benchmarks/render_speed.py --out results/$(PROFILE)/bench_render.md
+
+bench-train: $(STAMP)
+	$(PY) benchmarks/train_speed.py --out results/$(PROFILE)/bench_train.md
 
 bench-reward: $(STAMP)
 	$(PY) benchmarks/reward_service.py --out results/$(PROFILE)/bench_reward_service.md

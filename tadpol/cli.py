@@ -16,6 +16,7 @@ from tadpol.errors import TadpolError
 COMMAND_MODULES = (
     "tadpol.envs.commands",
     "tadpol.rewards.commands",
+    "tadpol.agents.commands",
 )
 
 

@@ -1,0 +1,223 @@
+"""Training throughput: tadpol's RPO on RLlib against RLlib's PPO as shipped, and batched text
+relabelling against scoring one frame per env step, side by side in one run.
+
+    python benchmarks/train_speed.py [--env hopper] [--steps 6144] [--no-tiny] [--out FILE.md]
+
+Rows (env steps per second over `--steps` steps, after one warm-up iteration; peak and growth of
+this process's resident memory over the measured iterations):
+
+  rllib-shipped         PPOConfig with CleanRL's hyperparameters (64-64 tanh, 2048-step batch,
+                        minibatch 64, 10 epochs, lr 3e-4, gamma 0.99, lambda 0.95, clip 0.2,
+                        grad clip 0.5), 1 env, local sampling; torch threads as the process has
+  rllib-shipped-1thread the same with torch.set_num_threads(1)
+  tadpol-gt             tadpol train --reward gt --preset cleanrl (obs/reward normalisation on)
+  tadpol-gt-render      the same with frames rendered each step (and dropped)
+  stub-batched          --reward stub through the service, one score call per sample()
+  stub-per-step         the same env and agent, but a wrapper scores each frame synchronously
+                        through the service inside env.step (the authors' later pattern)
+  tiny-batched / tiny-per-step   the same two with the tiny TADPol model (CPU: the model dominates)
+
+Only ratios measured in one run mean anything: machines and their load differ. CleanRL's own
+single-file script needs gymnasium 0.29 and is not installed here; the issue's numbers for it
+(840-1500 steps/s on this kind of machine) are quoted in the printout, not measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+ROWS_HELP = __doc__
+
+
+def _parse():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--env", default="hopper")
+    parser.add_argument("--steps", type=int, default=6144, help="measured env steps per row")
+    parser.add_argument("--text-steps", type=int, default=4096,
+                        help="measured env steps for the text-reward rows")
+    parser.add_argument("--size", default="64", help="frame size for the text-reward rows")
+    parser.add_argument("--no-tiny", dest="tiny", action="store_false",
+                        help="skip the tiny TADPol model rows")
+    parser.add_argument("--only", nargs="+", default=None, help="run only these rows")
+    parser.add_argument("--out", default=None, help="also write the table as markdown here")
+    return parser.parse_args()
+
+
+ARGS = _parse()
+
+import numpy as np  # noqa: E402
+
+import tadpol.envs as tenvs  # noqa: E402  (GL backend before mujoco)
+
+
+def rss_mb(pid: int | None = None) -> float:
+    with open(f"/proc/{pid or 'self'}/statm") as handle:
+        pages = int(handle.read().split()[1])
+    return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def measure(name: str, algo, steps: int, service_pid=None) -> dict:
+    """Warm up one iteration, then time algo.train() until `steps` env steps were sampled."""
+    def lifetime():
+        return int(algo.env_runner.num_env_steps_sampled_lifetime)
+
+    algo.train()
+    first = lifetime()
+    samples = [rss_mb()]
+    start = time.perf_counter()
+    while lifetime() - first < steps:
+        algo.train()
+        samples.append(rss_mb())
+    elapsed = time.perf_counter() - start
+    done = lifetime() - first
+    row = {"row": name, "steps": done, "seconds": elapsed, "steps_per_s": done / elapsed,
+           "peak_rss_mb": max(samples), "rss_growth_mb": samples[-1] - samples[1 if len(samples) > 1 else 0]}
+    if service_pid:
+        row["service_rss_mb"] = rss_mb(service_pid)
+    algo.stop()
+    print(f"  {name:24s} {row['steps_per_s']:8.0f} steps/s  ({done} steps in {elapsed:.1f} s, "
+          f"peak RSS {row['peak_rss_mb']:.0f} MB, growth {row['rss_growth_mb']:+.0f} MB)", flush=True)
+    return row
+
+
+def shipped_ppo(env: str):
+    from ray.rllib.algorithms.ppo import PPOConfig
+    from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
+
+    config = (
+        PPOConfig()
+        .environment(f"tadpol/{env}", env_config={})
+        .env_runners(num_env_runners=0, num_envs_per_env_runner=1)
+        .training(lr=3e-4, gamma=0.99, lambda_=0.95, train_batch_size_per_learner=2048,
+                  minibatch_size=64, num_epochs=10, clip_param=0.2, vf_clip_param=10.0,
+                  entropy_coeff=0.0, vf_loss_coeff=0.5, grad_clip=0.5,
+                  grad_clip_by="global_norm", use_kl_loss=False)
+        .rl_module(model_config=DefaultModelConfig(fcnet_hiddens=[64, 64], fcnet_activation="tanh",
+                                                   vf_share_layers=False))
+        .debugging(seed=0)
+    )
+    return config.build_algo()
+
+
+class PerStepScored:
+    """gym wrapper factory: the authors' pattern, one synchronous service call per env step."""
+
+    @staticmethod
+    def make(env_name: str, options: dict, spec_dict: dict):
+        import gymnasium as gym
+
+        from tadpol.rewards.spec import RewardSpec
+        from tadpol.service import RewardClient
+
+        class Wrapper(gym.Wrapper):
+            def __init__(self, env):
+                super().__init__(env)
+                self.client = RewardClient(RewardSpec.from_dict(spec_dict), use_service=True)
+                self.episode, self.t = 0, 0
+
+            def reset(self, **kwargs):
+                self.episode += 1
+                self.t = 0
+                obs, info = self.env.reset(**kwargs)
+                info.pop("frame", None)
+                return obs, info
+
+            def step(self, action):
+                obs, _, terminated, truncated, info = self.env.step(action)
+                frame = info.pop("frame")
+                score = self.client.score(frame[None], np.array([self.episode]), np.array([self.t]))
+                self.t += 1
+                return obs, float(score[0]), terminated, truncated, info
+
+        return Wrapper(tenvs.make(env_name, **options))
+
+
+def ours(env_name: str, reward: str, render: bool, spec=None, env_id=None, options=None):
+    from tadpol.agents.relabel import relabel_callback
+    from tadpol.agents.rpo.config import CLEANRL, rpo_config
+
+    env_config = dict(options or {}, render=render)
+    return rpo_config(env_id or f"tadpol/{env_name}", env_config, CLEANRL, total_steps=1_000_000,
+                      seed=0, callbacks=relabel_callback(spec)).build_algo()
+
+
+def main() -> int:
+    import ray
+    import torch
+    from ray.tune.registry import register_env
+
+    from tadpol.rewards.spec import RewardSpec
+    from tadpol.service import RewardClient, shutdown_services
+
+    ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False)
+    tenvs.register_rllib()
+    env = ARGS.env
+    frame_options = {"size": ARGS.size}
+    wanted = (lambda name: ARGS.only is None or name in ARGS.only)
+    print(f"train speed, env {env}, {os.cpu_count()} CPUs, torch threads {torch.get_num_threads()}")
+    rows = []
+    if wanted("rllib-shipped"):
+        rows.append(measure("rllib-shipped", shipped_ppo(env), ARGS.steps))
+    threads_before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    if wanted("rllib-shipped-1thread"):
+        rows.append(measure("rllib-shipped-1thread", shipped_ppo(env), ARGS.steps))
+    if wanted("tadpol-gt"):
+        rows.append(measure("tadpol-gt", ours(env, "gt", False), ARGS.steps))
+    if wanted("tadpol-gt-render"):
+        rows.append(measure("tadpol-gt-render", ours(env, "gt", True, options=frame_options),
+                            ARGS.text_steps))
+    families = [("stub", RewardSpec(family="stub", prompt="a person hopping", profile="local"))]
+    if ARGS.tiny:
+        families.append(("tiny", RewardSpec(family="tadpol", prompt="a person hopping",
+                                            profile="local", device="cpu")))
+    for label, spec in families:
+        client = RewardClient(spec)
+        service_pid = ray.get(client.handles[0].ping.remote())  # starts (and loads) it first
+        if wanted(f"{label}-batched"):
+            rows.append(measure(f"{label}-batched", ours(env, label, True, spec=spec,
+                                                          options=frame_options),
+                                ARGS.text_steps, service_pid))
+        if wanted(f"{label}-per-step"):
+            env_id = f"tadpol-bench/{label}-per-step-{env}"
+            spec_dict = spec.to_dict()
+            register_env(env_id, lambda cfg, _d=spec_dict: PerStepScored.make(
+                env, dict(cfg), _d))
+            rows.append(measure(f"{label}-per-step", ours(env, "gt", True, env_id=env_id,
+                                                           options=frame_options),
+                                ARGS.text_steps, service_pid))
+    shutdown_services()
+    ray.shutdown()
+    torch.set_num_threads(threads_before)
+
+    by = {r["row"]: r["steps_per_s"] for r in rows}
+
+    def ratio(a, b):
+        return f"{by[a] / by[b]:.2f}x" if a in by and b in by else "n/a"
+
+    lines = ["| row | env steps/s | steps | peak RSS MB | RSS growth MB |", "|---|---|---|---|---|"]
+    lines += [f"| {r['row']} | {r['steps_per_s']:.0f} | {r['steps']} | {r['peak_rss_mb']:.0f} | "
+              f"{r['rss_growth_mb']:+.0f} |" for r in rows]
+    lines += ["", "ratios (targets from issue 4):",
+              f"- tadpol-gt / rllib-shipped: {ratio('tadpol-gt', 'rllib-shipped')} (target >= 2.2x)",
+              f"- tadpol-gt / rllib-shipped-1thread: {ratio('tadpol-gt', 'rllib-shipped-1thread')}",
+              f"- stub-batched / stub-per-step: {ratio('stub-batched', 'stub-per-step')} (target >= 5x)",
+              f"- stub-batched / tadpol-gt-render: {ratio('stub-batched', 'tadpol-gt-render')} (target >= 0.75x)",
+              f"- tiny-batched / tiny-per-step: {ratio('tiny-batched', 'tiny-per-step')}",
+              "- CleanRL single-file RPO, not runnable here (gymnasium 0.29): the issue quotes "
+              "840-1500 steps/s on this kind of machine; tadpol-gt / 1500 = "
+              + (f"{by['tadpol-gt'] / 1500:.2f}x" if "tadpol-gt" in by else "n/a")]
+    table = "\n".join(lines)
+    print("\n" + table)
+    if ARGS.out:
+        from tadpol.io import write_text
+
+        write_text(ARGS.out, f"# benchmarks/train_speed.py ({env})\n\n{table}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,189 @@
+"""Run a sweep as one named Tune experiment, resumably.
+
+    python -m study run sweeps/table1.yaml [--profile paper] [--results DIR]
+
+Each trial is one `tadpol.agents.train.train` run whose run folder lives at a stable place,
+`<results>/<profile>/runs/<sweep>/<trial id>/`, outside Tune's own trial folders, so that
+
+- a finished trial (its summary.json exists) is never run again, whatever Tune remembers;
+- an interrupted trial (driver killed, Ctrl-C, a crashed worker) resumes from its own last
+  checkpoint (`train(..., resume=True)`), and an errored one is retried;
+- the tables read the trials' own files, so their numbers are the trials' numbers.
+
+The reward services for the sweep's reward models are created once by the driver, before any
+trial starts; every trial finds them by name (tadpol.service), so a sweep over prompts and noise
+levels loads each model once.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+from study.sweep import Profile, Sweep, Trial, load_sweep, profile_named
+
+# What Tune's progress display shows per trial (short names: they are table headers).
+PROGRESS_KEYS = {"env_steps": "env_steps", "charts/gt_return_mean": "gt_return",
+                 "charts/text_return_mean": "text_return", "eval/gt_return_mean": "eval_return",
+                 "charts/env_steps_per_s": "steps_per_s"}
+DEFAULT_RESULTS = Path(__file__).resolve().parent.parent / "results"
+
+
+def runs_dir(results: Path, profile: Profile, sweep_name: str) -> Path:
+    return Path(results) / profile.name / "runs" / sweep_name
+
+
+def trial_run_dir(results: Path, profile: Profile, trial: Trial) -> Path:
+    return runs_dir(results, profile, trial.sweep) / trial.trial_id
+
+
+def is_finished(run_dir: Path) -> bool:
+    return (run_dir / "summary.json").exists()
+
+
+def reward_spec_for(trial: Trial, profile: Profile):
+    """The RewardSpec a text-reward trial trains on (None for the ground truth)."""
+    if trial.reward == "gt":
+        return None
+    from tadpol.rewards.spec import RewardSpec
+
+    options = dict(trial.reward_options)
+    return RewardSpec(family=trial.reward, prompt=trial.prompt, profile=profile.reward_profile,
+                      seed=trial.seed, **options)
+
+
+def settings_for(trial: Trial, profile: Profile):
+    from tadpol.agents.train import RunSettings
+    from tadpol.rewards.shaping import ShapingSpec
+
+    return RunSettings.create(
+        env=trial.env, reward=trial.reward, prompt=trial.prompt, steps=trial.steps,
+        seed=trial.seed, agent=trial.agent, reward_spec=reward_spec_for(trial, profile),
+        shaping=ShapingSpec(**trial.shaping), render={"size": profile.frame_size},
+        eval_every=profile.eval_every, eval_episodes=profile.eval_episodes)
+
+
+def run_trial(config: dict) -> None:
+    """The Tune function trainable: train one trial into its stable run folder."""
+    from ray import tune
+
+    from tadpol.agents.train import train
+
+    trial = Trial(**config["trial"])
+    profile = profile_named(config["profile"])
+    run_dir = Path(config["run_dir"])
+    if is_finished(run_dir):
+        summary = json.loads((run_dir / "summary.json").read_text())
+        tune.report({"env_steps": summary["env_steps"], "done_before": True})
+        return
+    resume = (run_dir / "config.json").exists()
+    if resume:
+        from tadpol.agents.train import latest_checkpoint
+
+        if latest_checkpoint(run_dir) is None:
+            # Killed before its first checkpoint: nothing to resume, start the trial afresh.
+            import shutil
+
+            shutil.rmtree(run_dir)
+            resume = False
+
+    def report(algo, row):
+        # A few numbers for Tune's progress table; the full rows are in the run folder.
+        tune.report({PROGRESS_KEYS[k]: v for k, v in row.items()
+                     if k in PROGRESS_KEYS and isinstance(v, (int, float))})
+
+    train(settings_for(trial, profile), run_dir, resume=resume, progress=False,
+          on_iteration=report)
+
+
+def create_services(trials: list[Trial], profile: Profile) -> int:
+    """One reward service per distinct reward model of the sweep, before any trial runs."""
+    from tadpol.service import ServiceOptions, get_or_create
+
+    seen = set()
+    for trial in trials:
+        spec = reward_spec_for(trial, profile)
+        if spec is None:
+            continue
+        from tadpol.service import service_name
+
+        name = service_name(spec)
+        if name not in seen:
+            seen.add(name)
+            get_or_create(spec, ServiceOptions(num_gpus=profile.service_gpus or None))
+    return len(seen)
+
+
+def run_sweep(sweep_path: str | Path, profile_name: str = "local", results: Path = DEFAULT_RESULTS,
+              verbose: int = 1) -> dict:
+    """Run every trial of the sweep not finished yet; returns {trial_id: run_dir}."""
+    import ray
+    from ray import tune
+
+    sweep: Sweep = load_sweep(sweep_path)
+    profile = profile_named(profile_name)
+    trials = sweep.trials(profile)
+    # Validate every trial's settings before anything starts (bad options fail here, at once).
+    for trial in trials:
+        settings_for(trial, profile)
+    results = Path(results).resolve()
+    todo = {t.trial_id: t for t in trials
+            if not is_finished(trial_run_dir(results, profile, t))}
+    run_dirs = {t.trial_id: trial_run_dir(results, profile, t) for t in trials}
+    done = len(trials) - len(todo)
+    print(f"sweep {sweep.name} ({profile.name}): {len(trials)} trials, {done} finished before, "
+          f"{len(todo)} to run", flush=True)
+    if not todo:
+        return run_dirs
+
+    if not ray.is_initialized():
+        ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False,
+                 runtime_env={"env_vars": _worker_env()})
+    n_services = create_services(list(todo.values()), profile)
+    if n_services:
+        print(f"reward services: {n_services} (one per reward model, shared by all trials)",
+              flush=True)
+    storage = results / profile.name / "tune"
+    configs = {tid: {"trial": t.to_dict(), "profile": profile.name,
+                     "run_dir": str(run_dirs[tid])} for tid, t in
+               ((t.trial_id, t) for t in trials)}
+
+    def trainable_for_id(config):
+        return run_trial(configs[config["trial_id"]])
+
+    trainable = tune.with_resources(trainable_for_id, {"cpu": profile.trial_cpus})
+    # Named by the sweep and its exact trial set: the same command finds the same experiment;
+    # an edited sweep (other budgets, seeds, prompts) starts a new one.
+    grid_id = hashlib.sha1(" ".join(sorted(configs)).encode()).hexdigest()[:8]
+    experiment = f"{sweep.name}-{grid_id}"
+    experiment_path = storage / experiment
+    if tune.Tuner.can_restore(str(experiment_path)):
+        # The same experiment, interrupted: Tune picks up its unfinished and errored trials;
+        # trials whose run folder says finished return at once (run_trial).
+        tuner = tune.Tuner.restore(str(experiment_path), trainable, resume_unfinished=True,
+                                   resume_errored=False, restart_errored=True)
+    else:
+        tuner = tune.Tuner(
+            trainable, param_space={"trial_id": tune.grid_search(sorted(configs))},
+            tune_config=tune.TuneConfig(
+                max_concurrent_trials=profile.max_concurrent_trials or None),
+            run_config=tune.RunConfig(name=experiment, storage_path=str(storage), verbose=verbose,
+                                      failure_config=tune.FailureConfig(max_failures=2)),
+        )
+    grid = tuner.fit()
+    errors = [r.error for r in grid if r.error is not None]
+    finished = sum(is_finished(run_dirs[tid]) for tid in todo)
+    print(f"sweep {sweep.name}: {finished}/{len(todo)} trials finished this run"
+          + (f", {len(errors)} errored (run the same command again to retry them)" if errors else ""),
+          flush=True)
+    return run_dirs
+
+
+def _worker_env() -> dict:
+    keep = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "TADPOL_CACHE", "LP_NUM_THREADS")
+    env = {k: os.environ[k] for k in keep if k in os.environ}
+    # One torch thread per trial: trials run side by side on a small machine.
+    env.setdefault("OMP_NUM_THREADS", "1")
+    return env

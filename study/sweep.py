@@ -1,0 +1,381 @@
+"""Sweep files and profiles: YAML validated on load, expanded into trials.
+
+A sweep file (sweeps/<name>.yaml) names one table or ablation of the paper:
+
+    name: table1                      # the Tune experiment (and results) name
+    title: ...                        # one line for the table's heading
+    table: table1                     # the layout study.tables uses
+    agent: rpo                        # rpo | ppo | tdmpc
+    envs: [hopper, walker2d]
+    methods:                          # one column each: a label and its reward options
+      - {label: Environment Reward, reward: gt}
+      - {label: TADPol, reward: tadpol, noise_level: 450}
+    prompts:                          # per env (text rewards only); a list sweeps prompts
+      hopper: [a one-legged stick figure jumping forward over a grid floor]
+    profiles:                         # budget and seeds per profile (defaults in profiles.yaml)
+      local: {steps: 20000, seeds: [0]}
+      paper: {steps: 1000000, seeds: [1, 2, 3]}
+
+The grid is envs x methods x prompts(env) x seeds; a ground-truth method ignores prompts.
+Profiles (sweeps/profiles.yaml) are data too: reward-model defaults, frame size, resources.
+
+Every error names the file, the line and the key, in one line, before anything runs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from tadpol.errors import TadpolError
+
+SWEEPS_DIR = Path(__file__).resolve().parent.parent / "sweeps"
+PROFILES_FILE = SWEEPS_DIR / "profiles.yaml"
+AGENTS = ("rpo", "ppo", "tdmpc")
+TABLES = ("table1", "table2", "table3", "prompts", "ablation")
+GT = "gt"
+
+# Keys a method may carry beside label/reward: RewardSpec fields and shaping weights.
+METHOD_REWARD_KEYS = ("model", "noise_level", "schedule", "kappa", "resolution", "dtype",
+                      "contrastive", "options")
+METHOD_SHAPING_KEYS = ("c1", "c2", "velocity_weight")
+
+
+class SweepError(TadpolError):
+    """A malformed sweep or profile file: `file:line: message`."""
+
+
+# --- a YAML loader that remembers where each value was written --------------------------------
+
+@dataclass
+class Located:
+    """A loaded YAML value with the line it started on (1-based)."""
+
+    value: Any
+    line: int
+
+
+def _load_located(path: Path) -> Located:
+    try:
+        text = path.read_text()
+    except OSError as error:
+        raise SweepError(f"{path}: cannot read the sweep file ({error.strerror})") from None
+    try:
+        node = yaml.compose(text)
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f"{path}:{mark.line + 1}" if mark else str(path)
+        raise SweepError(f"{where}: not valid YAML ({getattr(error, 'problem', error)})") from None
+    if node is None:
+        raise SweepError(f"{path}:1: the file is empty")
+    return _convert(node, path)
+
+
+def _convert(node, path: Path) -> Located:
+    line = node.start_mark.line + 1
+    if isinstance(node, yaml.MappingNode):
+        out = {}
+        for key_node, value_node in node.value:
+            key = key_node.value
+            if key in out:
+                raise SweepError(f"{path}:{key_node.start_mark.line + 1}: key {key!r} given twice")
+            out[key] = _convert(value_node, path)
+        return Located(out, line)
+    if isinstance(node, yaml.SequenceNode):
+        return Located([_convert(v, path) for v in node.value], line)
+    # Scalars: let YAML's own resolver type them (ints, floats, bools, null, strings).
+    return Located(yaml.safe_load(yaml.serialize(node)) if node.tag != "tag:yaml.org,2002:str"
+                   else node.value, line)
+
+
+class _Reader:
+    """Typed access to a Located mapping, with errors that say file:line: key."""
+
+    def __init__(self, path: Path, located: Located, where: str):
+        self.path, self.where = path, where
+        if not isinstance(located.value, dict):
+            raise SweepError(f"{path}:{located.line}: {where} must be a mapping of keys")
+        self.items, self.line = located.value, located.line
+
+    def fail(self, key: str | None, message: str):
+        line = self.items[key].line if key in self.items else self.line
+        label = f"{self.where}.{key}" if key else self.where
+        raise SweepError(f"{self.path}:{line}: {label}: {message}")
+
+    def check_keys(self, known: tuple[str, ...], required: tuple[str, ...] = ()):
+        for key in self.items:
+            if key not in known:
+                self.fail(key, f"unknown key; known keys: {', '.join(known)}")
+        for key in required:
+            if key not in self.items:
+                self.fail(None, f"missing required key {key!r}")
+
+    def get(self, key: str, kind, default=None, allowed=None):
+        if key not in self.items:
+            return default
+        value = self.items[key].value
+        if kind is int and (isinstance(value, bool) or not isinstance(value, int)):
+            self.fail(key, f"must be an integer, got {value!r}")
+        if kind is str and (not isinstance(value, str) or not value.strip()):
+            self.fail(key, f"must be a non-empty string, got {value!r}")
+        if kind is float and (isinstance(value, bool) or not isinstance(value, (int, float))):
+            self.fail(key, f"must be a number, got {value!r}")
+        if kind is bool and not isinstance(value, bool):
+            self.fail(key, f"must be true or false, got {value!r}")
+        if allowed is not None and value not in allowed:
+            self.fail(key, f"unknown value {value!r}; choose one of: {', '.join(map(str, allowed))}")
+        return value
+
+    def list_of(self, key: str, kind, default=None, allowed=None, nonempty=True) -> list:
+        if key not in self.items:
+            return default
+        located = self.items[key]
+        if not isinstance(located.value, list):
+            self.fail(key, f"must be a list, got {_plain(located)!r}")
+        if nonempty and not located.value:
+            self.fail(key, "is empty; give at least one value")
+        out = []
+        for item in located.value:
+            value = item.value
+            ok = isinstance(value, kind) and not (kind is int and isinstance(value, bool))
+            if not ok or (kind is str and not value.strip()):
+                raise SweepError(f"{self.path}:{item.line}: {self.where}.{key}: "
+                                 f"{value!r} is not a {kind.__name__}")
+            if allowed is not None and value not in allowed:
+                raise SweepError(f"{self.path}:{item.line}: {self.where}.{key}: unknown value "
+                                 f"{value!r}; choose one of: {', '.join(allowed)}")
+            out.append(value)
+        return out
+
+
+def _plain(located):
+    if isinstance(located, Located):
+        return _plain(located.value)
+    if isinstance(located, dict):
+        return {k: _plain(v) for k, v in located.items()}
+    if isinstance(located, list):
+        return [_plain(v) for v in located]
+    return located
+
+
+# --- profiles ------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Profile:
+    """How a sweep runs on one kind of machine (sweeps/profiles.yaml)."""
+
+    name: str
+    description: str
+    reward_profile: str          # RewardSpec.profile: which default models text rewards use
+    frame_size: int              # rendered frame side for text rewards
+    steps: int                   # default budget per trial (env steps)
+    seeds: tuple[int, ...]       # default seeds
+    trial_cpus: float            # CPUs a trial reserves (its env runner and learner)
+    max_concurrent_trials: int   # 0: as many as resources allow
+    service_gpus: float          # GPUs each reward service reserves
+    eval_every: int              # iterations between deterministic evaluations
+    eval_episodes: int
+    family_substitutes: dict = field(default_factory=dict)  # family -> family for this profile
+    stand_in: bool = False       # text-reward numbers from stub/tiny models (pipeline check)
+
+
+PROFILE_KEYS = tuple(f.name for f in dataclasses.fields(Profile) if f.name != "name")
+
+
+def load_profiles(path: Path = PROFILES_FILE) -> dict[str, Profile]:
+    from tadpol.rewards.spec import FAMILIES, PROFILES
+
+    root = _Reader(path, _load_located(path), "profiles")
+    profiles = {}
+    for name, located in root.items.items():
+        r = _Reader(path, located, name)
+        r.check_keys(PROFILE_KEYS, required=("description", "reward_profile", "frame_size",
+                                             "steps", "seeds"))
+        substitutes = _plain(r.items.get("family_substitutes", Located({}, r.line)))
+        if not isinstance(substitutes, dict) or any(
+                k not in FAMILIES or v not in FAMILIES for k, v in substitutes.items()):
+            r.fail("family_substitutes", f"must map reward families ({', '.join(FAMILIES)}) "
+                   "to reward families")
+        profile = Profile(
+            name=name,
+            description=r.get("description", str),
+            reward_profile=r.get("reward_profile", str, allowed=PROFILES),
+            frame_size=_positive(r, "frame_size"),
+            steps=_positive(r, "steps"),
+            seeds=tuple(r.list_of("seeds", int)),
+            trial_cpus=float(r.get("trial_cpus", float, 1.0)),
+            max_concurrent_trials=r.get("max_concurrent_trials", int, 0),
+            service_gpus=float(r.get("service_gpus", float, 0.0)),
+            eval_every=r.get("eval_every", int, 5),
+            eval_episodes=_positive(r, "eval_episodes", 5),
+            family_substitutes=substitutes,
+            stand_in=r.get("stand_in", bool, False),
+        )
+        profiles[name] = profile
+    return profiles
+
+
+def _positive(r: _Reader, key: str, default=None) -> int:
+    value = r.get(key, int, default)
+    if value is None or value <= 0:
+        r.fail(key, f"must be a positive integer, got {value!r}")
+    return value
+
+
+# --- sweeps --------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Method:
+    """One column of a table: a label, a reward family and its options."""
+
+    label: str
+    reward: str
+    reward_options: dict
+    shaping: dict
+
+    @property
+    def is_gt(self) -> bool:
+        return self.reward == GT
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One training run of a sweep: everything `study.run` hands to the trainer."""
+
+    sweep: str
+    env: str
+    method: str        # the method's label
+    reward: str        # family after the profile's substitutes, or 'gt'
+    prompt: str | None
+    seed: int
+    steps: int
+    agent: str
+    reward_options: dict
+    shaping: dict
+
+    @property
+    def trial_id(self) -> str:
+        """Stable across runs: a resumed sweep recognises its finished trials by it."""
+        blob = json.dumps(dataclasses.asdict(self), sort_keys=True)
+        return hashlib.sha1(blob.encode()).hexdigest()[:10]
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class Sweep:
+    path: Path
+    name: str
+    title: str
+    table: str
+    agent: str
+    envs: tuple[str, ...]
+    methods: tuple[Method, ...]
+    prompts: dict
+    budgets: dict   # profile -> {"steps": int, "seeds": [...]} as written
+
+    def trials(self, profile: Profile) -> list[Trial]:
+        budget = self.budgets.get(profile.name, {})
+        steps = budget.get("steps", profile.steps)
+        seeds = budget.get("seeds", list(profile.seeds))
+        out = []
+        for env in self.envs:
+            for method in self.methods:
+                prompts = [None] if method.is_gt else self.prompts[env]
+                reward = method.reward if method.is_gt else profile.family_substitutes.get(
+                    method.reward, method.reward)
+                for prompt in prompts:
+                    for seed in seeds:
+                        out.append(Trial(self.name, env, method.label, reward, prompt, seed,
+                                         steps, self.agent, dict(method.reward_options),
+                                         dict(method.shaping)))
+        return out
+
+
+SWEEP_KEYS = ("name", "title", "table", "agent", "envs", "methods", "prompts", "profiles")
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    """Parse and validate a sweep file; every problem is one `file:line: key: message` error."""
+    from tadpol.envs import ENV_NAMES
+    from tadpol.rewards.spec import FAMILIES
+
+    path = Path(path)
+    if not path.exists():
+        raise SweepError(f"{path}: no such sweep file")
+    root = _Reader(path, _load_located(path), "sweep")
+    root.check_keys(SWEEP_KEYS, required=("name", "table", "envs", "methods"))
+    name = root.get("name", str)
+    envs = tuple(root.list_of("envs", str, allowed=ENV_NAMES))
+    methods_located = root.items["methods"]
+    if not isinstance(methods_located.value, list) or not methods_located.value:
+        root.fail("methods", "must be a non-empty list of {label, reward, ...}")
+    methods, labels = [], set()
+    for i, located in enumerate(methods_located.value):
+        r = _Reader(path, located, f"methods[{i}]")
+        r.check_keys(("label", "reward") + METHOD_REWARD_KEYS + METHOD_SHAPING_KEYS,
+                     required=("label", "reward"))
+        label = r.get("label", str)
+        if label in labels:
+            r.fail("label", f"label {label!r} is used twice")
+        labels.add(label)
+        reward = r.get("reward", str, allowed=(GT, *FAMILIES))
+        options = {k: _plain(r.items[k]) for k in METHOD_REWARD_KEYS if k in r.items}
+        shaping = {k: _plain(r.items[k]) for k in METHOD_SHAPING_KEYS if k in r.items}
+        if reward == GT and (options or shaping):
+            r.fail(next(iter(options or shaping)), "a ground-truth method takes no reward options")
+        methods.append(Method(label, reward, options, shaping))
+
+    prompts: dict[str, list[str]] = {}
+    needs_prompts = any(not m.is_gt for m in methods)
+    if "prompts" in root.items:
+        pr = _Reader(path, root.items["prompts"], "prompts")
+        for env in pr.items:
+            if env not in ENV_NAMES:
+                pr.fail(env, f"unknown env; choose one of: {', '.join(ENV_NAMES)}")
+            if env not in envs:
+                pr.fail(env, f"has prompts but is not in envs ({', '.join(envs)})")
+            value = pr.items[env].value
+            prompts[env] = [value] if isinstance(value, str) else pr.list_of(env, str)
+            if any(not p.strip() for p in prompts[env]):
+                pr.fail(env, "holds an empty prompt")
+    if needs_prompts:
+        missing = [e for e in envs if e not in prompts]
+        if missing:
+            root.fail("prompts", f"text-reward methods need prompts for {', '.join(missing)}")
+
+    budgets = {}
+    if "profiles" in root.items:
+        known_profiles = load_profiles()
+        pr = _Reader(path, root.items["profiles"], "profiles")
+        for profile_name, located in pr.items.items():
+            if profile_name not in known_profiles:
+                pr.fail(profile_name, f"unknown profile; choose one of: {', '.join(known_profiles)}")
+            b = _Reader(path, located, f"profiles.{profile_name}")
+            b.check_keys(("steps", "seeds"))
+            budget = {}
+            if "steps" in b.items:
+                budget["steps"] = _positive(b, "steps")
+            if "seeds" in b.items:
+                budget["seeds"] = b.list_of("seeds", int)
+            budgets[profile_name] = budget
+    return Sweep(path=path, name=name, title=root.get("title", str, name),
+                 table=root.get("table", str, allowed=TABLES),
+                 agent=root.get("agent", str, "rpo", allowed=AGENTS), envs=envs,
+                 methods=tuple(methods), prompts=prompts, budgets=budgets)
+
+
+def profile_named(name: str) -> Profile:
+    profiles = load_profiles()
+    if name not in profiles:
+        from tadpol.errors import choices_error
+
+        raise choices_error("profile", name, list(profiles))
+    return profiles[name]

@@ -1,0 +1,213 @@
+"""Aggregate a sweep's trials into the paper's tables: markdown + csv, with provenance.
+
+    python -m study table table1 [--profile local]
+
+Numbers come from the trials' own run folders (metrics.jsonl, summary.json), never from Tune's
+bookkeeping, so a table equals what its trials logged. Per trial:
+
+- `best`:  the best ground-truth episode return reached during training. The paper's section 4.4
+  reports this measure ("the best performance achieved during training"); its Table 1 numbers look
+  like the same measure, so the paper's columns are compared with ours here.
+- `final`: the mean ground-truth return of the training episodes in the last 10% of the budget.
+- `eval`:  the final deterministic evaluation's mean ground-truth return.
+- `distance`, `velocity`: the final evaluation's mean |x_T - x_0| and sum_t v_x (Table 2).
+
+Across seeds: mean +- std (sample std; 0 for one seed) and the number of seeds. A cell whose
+trials are not all finished says which are missing instead of averaging what is there.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from study import paper
+from study.run import DEFAULT_RESULTS, is_finished, trial_run_dir
+from study.sweep import Profile, Sweep, Trial, load_sweep, profile_named
+
+METRICS = {
+    "best": "best gt return during training",
+    "final": "mean gt return, last 10% of training",
+    "eval": "final deterministic evaluation, mean gt return",
+    "distance": "final evaluation, mean |x_T - x_0|",
+    "velocity": "final evaluation, mean sum_t v_x",
+}
+FINAL_FRACTION = 0.1
+
+
+def trial_metrics(run_dir: Path) -> dict:
+    """The per-trial numbers (see module doc) from one finished run folder."""
+    from tadpol.agents.metrics import read_rows
+
+    summary = json.loads((run_dir / "summary.json").read_text())
+    rows = read_rows(run_dir)
+    train_rows = [r for r in rows if r.get("charts/gt_return_max") is not None]
+    best = max((r["charts/gt_return_max"] for r in train_rows), default=None)
+    total = summary["env_steps"]
+    last = [r for r in train_rows if r["env_steps"] >= (1 - FINAL_FRACTION) * total] or train_rows[-1:]
+    weights = np.array([r.get("charts/episodes") or 1 for r in last], float)
+    final = (float(np.average([r["charts/gt_return_mean"] for r in last], weights=weights))
+             if last else None)
+    evaluation = summary.get("final_eval") or {}
+    return {
+        "best": best, "final": final,
+        "eval": evaluation.get("eval/gt_return_mean"),
+        "distance": evaluation.get("eval/distance_mean"),
+        "velocity": evaluation.get("eval/total_velocity_mean"),
+        "env_steps": total,
+        "note": summary.get("note"),
+    }
+
+
+def collect(sweep: Sweep, profile: Profile, results: Path = DEFAULT_RESULTS) -> pd.DataFrame:
+    """One row per trial of the sweep: its keys, whether it finished, and its metrics."""
+    rows = []
+    for trial in sweep.trials(profile):
+        run_dir = trial_run_dir(results, profile, trial)
+        row = {"env": trial.env, "method": trial.method, "prompt": trial.prompt,
+               "seed": trial.seed, "trial_id": trial.trial_id, "finished": is_finished(run_dir)}
+        if row["finished"]:
+            row.update(trial_metrics(run_dir))
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def aggregate(trials: pd.DataFrame, by: list[str]) -> pd.DataFrame:
+    """mean, std and n per group and metric; `missing` lists unfinished seeds."""
+    out = []
+    for keys, group in trials.groupby(by, dropna=False, sort=False):
+        keys = keys if isinstance(keys, tuple) else (keys,)
+        base = dict(zip(by, keys))
+        missing = sorted(group.loc[~group["finished"], "seed"].tolist())
+        done = group[group["finished"]]
+        for metric in METRICS:
+            values = done[metric].dropna().to_numpy(float) if metric in done else np.array([])
+            out.append({**base, "metric": metric,
+                        "mean": float(values.mean()) if len(values) and not missing else None,
+                        "std": float(values.std(ddof=1)) if len(values) > 1 and not missing
+                        else (0.0 if len(values) == 1 and not missing else None),
+                        "n": int(len(values)), "missing_seeds": ",".join(map(str, missing))})
+    return pd.DataFrame(out)
+
+
+def _cell(stats: pd.DataFrame, metric: str, **keys) -> str:
+    sel = stats[(stats["metric"] == metric)]
+    for k, v in keys.items():
+        sel = sel[sel[k].isna()] if v is None else sel[sel[k] == v]
+    if sel.empty:
+        return "-"
+    row = sel.iloc[0]
+    if row["missing_seeds"]:
+        return f"missing seeds {row['missing_seeds']}"
+    if row["mean"] is None or pd.isna(row["mean"]):
+        return "n/a"
+    return f"{row['mean']:.1f} ± {row['std']:.1f} (n={row['n']})"
+
+
+def _git_commit() -> str:
+    try:
+        done = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, cwd=Path(__file__).parent, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain"], capture_output=True, text=True,
+                               cwd=Path(__file__).parent, timeout=10).stdout.strip()
+        return done.stdout.strip() + ("+uncommitted" if dirty else "") if done.returncode == 0 else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def provenance(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> dict:
+    steps = sorted(set(trials["env_steps"].dropna().astype(int))) if "env_steps" in trials else []
+    return {
+        "sweep": str(sweep.path.name), "profile": profile.name,
+        "budget_env_steps": steps or [t.steps for t in sweep.trials(profile)][:1],
+        "seeds": sorted(set(trials["seed"])), "commit": _git_commit(),
+        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "command": " ".join(["python -m study"] + sys.argv[1:]) if sys.argv[0].endswith(
+            ("__main__.py", "study")) else " ".join(sys.argv),
+    }
+
+
+def _header(sweep: Sweep, profile: Profile, prov: dict, trials: pd.DataFrame) -> list[str]:
+    lines = [f"# {sweep.title}", ""]
+    notes = set(trials["note"].dropna()) if "note" in trials else set()
+    if profile.stand_in or notes:
+        lines += [f"> **{profile.name} profile: the text-reward columns come from stub/tiny "
+                  "reward models, which know nothing about what a prompt means. They test the "
+                  "pipeline, not the paper's claims.**", ""]
+    lines += [f"- profile: `{prov['profile']}`; budget: {prov['budget_env_steps']} env steps per "
+              f"trial; seeds: {prov['seeds']}",
+              f"- made by `{prov['command']}` at commit `{prov['commit']}`, {prov['date']}",
+              ""]
+    return lines
+
+
+def table1(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, pd.DataFrame]:
+    stats = aggregate(trials, ["env", "method"])
+    methods = [m.label for m in sweep.methods]
+    header = ["Environment"]
+    for method in methods:
+        header += [f"{method}: best", f"{method}: final", f"{method}: eval"]
+    header += [f"{m} (paper)" for m in methods if m in ("Environment Reward", "TADPol")]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for env in sweep.envs:
+        cells = [paper.TABLE1.get(env, {}).get("env_version", env) + f" (ours: {env})"]
+        for method in methods:
+            cells += [_cell(stats, metric, env=env, method=method) for metric in ("best", "final", "eval")]
+        cells += [f"{paper.TABLE1[env][m]:.2f}" for m in methods
+                  if m in ("Environment Reward", "TADPol") and env in paper.TABLE1]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "The paper's columns are compared with our `best` (the best ground-truth episode "
+              "return during training; see study/tables.py). `final` is the mean over the last "
+              f"{int(FINAL_FRACTION * 100)}% of training, `eval` the final deterministic "
+              "evaluation. Ours run Gymnasium v5 tasks unless the sweep says v4; the paper's "
+              "versions are named in the first column."]
+    return "\n".join(lines), stats
+
+
+LAYOUTS = {"table1": table1}
+
+
+def write_table(name: str, profile_name: str = "local", results: Path = DEFAULT_RESULTS) -> Path:
+    """Aggregate a sweep's trials into results/<profile>/<sweep name>.md and .csv.
+
+    `name` is a sweep name (sweeps/<name>.yaml) or the path of a sweep file."""
+    from study.sweep import SWEEPS_DIR
+    from tadpol.io import atomic_path, write_text
+
+    path = Path(name) if name.endswith((".yaml", ".yml")) else SWEEPS_DIR / f"{name}.yaml"
+    sweep = load_sweep(path)
+    name = sweep.name
+    profile = profile_named(profile_name)
+    trials = collect(sweep, profile, results)
+    layout = LAYOUTS.get(sweep.table)
+    if layout is None:
+        from tadpol.errors import TadpolError
+
+        raise TadpolError(f"no table layout for {sweep.table!r} yet; known: {', '.join(LAYOUTS)}")
+    body, stats = layout(sweep, profile, trials)
+    prov = provenance(sweep, profile, trials)
+    missing = trials[~trials["finished"]]
+    lines = _header(sweep, profile, prov, trials) + [body]
+    if len(missing):
+        lines += ["", f"**{len(missing)} of {len(trials)} trials are missing** (not finished): "
+                  + ", ".join(f"{r.env}/{r.method}/seed {r.seed}" for r in missing.itertuples())]
+    out_dir = Path(results) / profile.name
+    md = out_dir / f"{name}.md"
+    write_text(md, "\n".join(lines) + "\n")
+    stats = stats.assign(**{k: str(v) for k, v in prov.items()})
+    with atomic_path(out_dir / f"{name}.csv") as tmp:
+        stats.to_csv(tmp, index=False)
+    with atomic_path(out_dir / f"{name}_trials.csv") as tmp:
+        trials.to_csv(tmp, index=False)
+    from study.plots import learning_curves
+
+    note = ("stub/tiny reward models: tests the pipeline, not the paper" if profile.stand_in
+            else None)
+    learning_curves(sweep, profile, Path(results), out_dir / f"{name}_curves.png", note=note)
+    return md

@@ -1,0 +1,28 @@
+# Profiles: how a sweep runs on one kind of machine. Sweeps may override steps and seeds.
+local:
+  description: >-
+    Two-core test mode: text rewards come from stub and tiny untrained reward models, budgets are
+    tiny. It tests the pipeline end to end, not the paper's claims.
+  reward_profile: local        # tiny models written on first use under $TADPOL_CACHE
+  frame_size: 32               # the tiny models' native size; rendering + scoring fit 2 cores
+  steps: 16384                 # eight RPO rollouts of 2048 steps
+  seeds: [0]
+  trial_cpus: 1
+  max_concurrent_trials: 2
+  service_gpus: 0
+  eval_every: 1
+  eval_episodes: 3
+  stand_in: true
+paper:
+  description: >-
+    The paper's budgets and real weights (Stable Diffusion 2.1 base, OpenCLIP ViT-bigG-14, ...),
+    reward services on GPUs of a Ray cluster.
+  reward_profile: paper
+  frame_size: 512
+  steps: 1000000
+  seeds: [1, 2, 3]
+  trial_cpus: 2
+  max_concurrent_trials: 0
+  service_gpus: 1
+  eval_every: 10
+  eval_episodes: 10

@@ -1,0 +1,197 @@
+"""`tadpol train` and `tadpol video`, and the shaping flags.
+
+The reward flags come from tadpol.rewards.commands and the render flags from
+tadpol.envs.commands, so `tadpol score`, `tadpol render` and `tadpol train` spell them alike.
+Hyperparameters: `--preset cleanrl` (every value in tadpol.agents.rpo.config.RPOPreset), each
+overridable with `--hp NAME=VALUE` (names and types checked against the dataclass).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+from tadpol.errors import TadpolError
+
+
+# --- shaping flags ----------------------------------------------------------------------------------
+
+def add_shaping_flags(parser: argparse.ArgumentParser) -> None:
+    """The shaping terms (tadpol.rewards.ShapingSpec), all off by default as in the paper."""
+    group = parser.add_argument_group("reward shaping")
+    group.add_argument("--variance-c1", type=float, default=0.0,
+                       help="variance penalty scale c1 (paper A.2; 0 = off)")
+    group.add_argument("--variance-c2", type=float, default=1.0,
+                       help="variance penalty sharpness c2 (default 1)")
+    group.add_argument("--velocity-weight", type=float, default=0.0,
+                       help="weight of the bounded |x velocity| bonus (paper B.4 uses 1; 0 = off)")
+
+
+def shaping_from_args(args):
+    from tadpol.rewards.shaping import ShapingSpec
+
+    return ShapingSpec(c1=args.variance_c1, c2=args.variance_c2, velocity_weight=args.velocity_weight)
+
+
+def parse_hyperparameters(pairs: list[str]) -> dict:
+    """`--hp NAME=VALUE` pairs -> overrides, typed like RPOPreset's fields."""
+    from tadpol.agents.rpo.config import RPOPreset
+
+    fields = {f.name: f for f in dataclasses.fields(RPOPreset)}
+    out = {}
+    for pair in pairs:
+        name, sep, text = pair.partition("=")
+        name = name.strip().replace("-", "_")
+        if not sep or name not in fields:
+            raise TadpolError(f"--hp {pair!r}: give NAME=VALUE with NAME one of {', '.join(fields)}")
+        default = getattr(RPOPreset(), name)
+        try:
+            if isinstance(default, bool):
+                if text.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError
+                value = text.lower() in ("true", "1")
+            elif isinstance(default, tuple):
+                value = tuple(int(v) for v in text.replace(",", " ").split())
+            else:
+                value = type(default)(text)
+        except ValueError:
+            raise TadpolError(f"--hp {pair!r}: {name} takes a {type(default).__name__}") from None
+        out[name] = value
+    return out
+
+
+# --- registration -------------------------------------------------------------------------------------
+
+def register(subparsers) -> None:
+    from tadpol.envs.commands import add_render_flags
+    from tadpol.rewards.commands import add_reward_flags
+    from tadpol.rewards.spec import FAMILIES
+
+    train = subparsers.add_parser(
+        "train", help="train a policy from a text prompt (or the env reward) with RLlib PPO/RPO",
+        description="Train RPO/PPO (CleanRL's hyperparameters on RLlib) on ENV, rewarded by a "
+        "text prompt scored on rendered frames (--reward tadpol|clip|stub) or by the env's own "
+        "reward (--reward gt). Writes config.json, metrics.jsonl, TensorBoard events and "
+        "checkpoints to --out.")
+    train.add_argument("--env", required=True, help="env name (see `tadpol envs`)")
+    train.add_argument("--prompt", default=None, help="text prompt (required unless --reward gt)")
+    train.add_argument("--steps", type=int, required=True, help="total env steps")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--out", type=Path, required=True, help="run folder")
+    train.add_argument("--agent", default="rpo", help="rpo (alpha from the preset) or ppo (alpha 0)")
+    train.add_argument("--preset", default="cleanrl", help="hyperparameter preset (cleanrl)")
+    train.add_argument("--hp", action="append", default=[], metavar="NAME=VALUE",
+                       help="override one preset hyperparameter, e.g. rpo_alpha=0.01; repeatable")
+    train.add_argument("--resume", action="store_true",
+                       help="continue the run in --out from its newest checkpoint")
+    train.add_argument("--eval-every", type=int, default=10,
+                       help="deterministic evaluation every K iterations (0: only at the end)")
+    train.add_argument("--eval-episodes", type=int, default=5)
+    train.add_argument("--checkpoint-every", type=int, default=10,
+                       help="checkpoint every K iterations (and always at the end)")
+    where = train.add_mutually_exclusive_group()
+    where.add_argument("--service", dest="use_service", action="store_true", default=True,
+                       help="score through the shared Ray reward service (default)")
+    where.add_argument("--in-process", dest="use_service", action="store_false",
+                       help="score in the training process instead")
+    train.add_argument("--env-option", action="append", default=[], metavar="KEY=VALUE",
+                       help="an env option passed to tadpol.envs.make, e.g. version=v4 or "
+                       "max_episode_steps=500 (VALUE is JSON when it parses); repeatable")
+    train.add_argument("--no-progress", dest="progress", action="store_false",
+                       help="no progress bar")
+    add_reward_flags(train, families=("gt", *FAMILIES))
+    add_render_flags(train)
+    add_shaping_flags(train)
+    train.set_defaults(run=run_train, size="64")
+
+    video = subparsers.add_parser(
+        "video", help="render a trained policy (deterministic) to an mp4",
+        description="Roll out the newest checkpoint of RUN_DIR with the deterministic policy and "
+        "write the rendered frames; --with-reward draws each frame's reward under it.")
+    video.add_argument("run_dir", type=Path, metavar="RUN_DIR")
+    video.add_argument("--out", type=Path, required=True, help="output .mp4 or .gif")
+    video.add_argument("--steps", type=int, default=1000, help="frames to render (default 1000)")
+    video.add_argument("--seed", type=int, default=0)
+    video.add_argument("--fps", type=int, default=30)
+    video.add_argument("--size", default=None, help="frame size (default: the run's)")
+    video.add_argument("--with-reward", action="store_true",
+                       help="draw the run's reward (text reward, or gt) under each frame")
+    video.set_defaults(run=run_video)
+
+
+# --- tadpol train -------------------------------------------------------------------------------------
+
+def settings_from_args(args):
+    from tadpol.agents.train import GT, RunSettings
+    from tadpol.envs.commands import render_options
+    from tadpol.rewards.commands import reward_spec_from_args
+    from tadpol.rewards.spec import FAMILIES
+    from tadpol.errors import choices_error
+
+    if args.reward != GT and args.reward not in FAMILIES:
+        raise choices_error("reward", args.reward, (GT, *FAMILIES))
+    spec = None
+    if args.reward != GT:
+        if not args.prompt or not args.prompt.strip():
+            raise TadpolError(f"--prompt is required for the {args.reward!r} reward "
+                              "(only --reward gt trains without one)")
+        spec = reward_spec_from_args(args, args.prompt, args.seed)
+    render = render_options(args)
+    render.update(env_options_from_args(args))
+    return RunSettings.create(
+        env=args.env, reward=args.reward, prompt=args.prompt, steps=args.steps, seed=args.seed,
+        agent=args.agent, preset=args.preset, overrides=parse_hyperparameters(args.hp),
+        reward_spec=spec, shaping=shaping_from_args(args), render=render,
+        use_service=args.use_service, eval_every=args.eval_every,
+        eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every)
+
+
+def env_options_from_args(args) -> dict:
+    """--env-option pairs, checked against what the env accepts (Gym tasks here; the dog's
+    options are checked when its env is built)."""
+    from tadpol.envs import entry
+    from tadpol.rewards.commands import parse_key_values
+
+    options = parse_key_values(args.env_option, "--env-option")
+    if "render" in options:
+        raise TadpolError("--env-option render=... is not yours to set: text rewards render, gt does not")
+    if options and entry(args.env).suite == "gymnasium":
+        from tadpol.envs.base import split_options
+        from tadpol.envs.gym_mujoco import GYM_OPTION_KEYS
+
+        split_options(args.env, options, GYM_OPTION_KEYS)
+    return options
+
+
+def run_train(args) -> int:
+    from tadpol.agents.train import check_run_dir, train
+
+    settings = settings_from_args(args)
+    # Refuse a bad --out before Ray starts (train() checks again, that is cheap).
+    check_run_dir(args.out, settings, args.resume)
+    if settings.note:
+        print(f"NOTE: {settings.note}")
+    summary = train(settings, args.out, resume=args.resume, progress=args.progress)
+    final = summary.get("final_eval") or {}
+    print(f"trained {summary['env_steps']} env steps ({summary['iterations']} iterations) into "
+          f"{args.out}; eval gt return {final.get('eval/gt_return_mean')}, best training episode "
+          f"{summary['best_training_gt_return']}" + (f"  [{settings.note}]" if settings.note else ""))
+    return 0
+
+
+# --- tadpol video -------------------------------------------------------------------------------------
+
+def run_video(args) -> int:
+    from tadpol.agents.video import render_policy_video
+
+    if args.steps <= 0:
+        raise TadpolError(f"--steps must be positive, got {args.steps}")
+    if args.out.suffix.lower() not in (".mp4", ".gif"):
+        raise TadpolError(f"--out {args.out} must end in .mp4 or .gif")
+    info = render_policy_video(args.run_dir, args.out, steps=args.steps, seed=args.seed,
+                               fps=args.fps, size=args.size, with_reward=args.with_reward)
+    print(f"wrote {args.out} ({info['frames']} frames, {info['episodes']} episode(s), "
+          f"gt return {json.dumps(info['gt_returns'])})" + (f"  [{info['note']}]" if info["note"] else ""))
+    return 0

@@ -1,0 +1,265 @@
+"""Every TD-MPC hyperparameter in one place (`TDMPCPreset`), the presets, and the RLlib config.
+
+Presets:
+  tdmpc  TD-MPC v1's defaults (Hansen, Wang & Su 2022, `default.yaml`) for state-based DMControl
+  dog    the TD-MPC paper's dog settings: batch 2048, lr 3e-4, latent 100, 8 planning iterations,
+         512 samples, 64 elites, horizon 5, action repeat 2, 5000 seed steps
+  small  a CPU-sized model and planner for plumbing runs and CPU experiments (2 cores)
+
+`TDMPCConfig` is an `AlgorithmConfig` whose `.training(...)` takes every preset field by name
+(`config.training(horizon=3, num_samples=64)`); `config.preset()` reads them back. RLlib's own
+fields carry the ones it knows: lr, gamma (= discount), grad_clip, train_batch_size_per_learner
+(= batch_size), rollout_fragment_length.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from ray.rllib.algorithms.algorithm_config import AlgorithmConfig, NotProvided
+from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+
+from tadpol.errors import TadpolError, choices_error
+
+
+@dataclass(frozen=True)
+class TDMPCPreset:
+    """TD-MPC hyperparameters (defaults: TD-MPC v1's default.yaml)."""
+
+    # --- model -----------------------------------------------------------------------------------
+    latent_dim: int = 50
+    """size of the latent state z"""
+    mlp_dim: int = 512
+    """hidden width of dynamics, reward, policy and Q MLPs"""
+    enc_dim: int = 256
+    """hidden width of the encoder"""
+    # --- planning ----------------------------------------------------------------------------------
+    horizon: int = 5
+    """planning horizon, also the length of the training sequences"""
+    horizon_warmup: int = 25_000
+    """agent steps over which the planning horizon grows linearly from 1 to `horizon` (0: off)"""
+    iterations: int = 6
+    """planner iterations per agent step"""
+    num_samples: int = 512
+    """Gaussian action sequences per planner iteration"""
+    num_elites: int = 64
+    """elite sequences per iteration"""
+    mixture_coef: float = 0.05
+    """fraction of num_samples drawn from the policy prior instead"""
+    temperature: float = 0.5
+    """elite weights exp(temperature * (G - max G))"""
+    momentum: float = 0.1
+    """weight of the previous mean in the planner's mean update"""
+    min_std: float = 0.05
+    """noise of the policy prior (planner samples and TD targets)"""
+    max_std: float = 2.0
+    """std of the planner's first iteration"""
+    std_start: float = 0.5
+    """exploration / planner std floor at step 0 ..."""
+    std_end: float = 0.05
+    """... annealed linearly to this ..."""
+    std_steps: int = 25_000
+    """... over this many agent steps"""
+    # --- learning ------------------------------------------------------------------------------------
+    batch_size: int = 512
+    """sequences per gradient step"""
+    lr: float = 1e-3
+    """Adam learning rate (model and policy)"""
+    discount: float = 0.99
+    """gamma"""
+    rho: float = 0.5
+    """temporal weight rho^t of the losses along the horizon"""
+    consistency_coef: float = 2.0
+    """latent consistency loss weight"""
+    reward_coef: float = 0.5
+    """reward loss weight"""
+    value_coef: float = 0.1
+    """TD value loss weight"""
+    tau: float = 0.01
+    """EMA rate of the target encoder and target Qs"""
+    target_update_every: int = 2
+    """gradient steps between EMA updates (TD-MPC v1's update_freq)"""
+    grad_clip: float = 10.0
+    """gradient-norm clip, per optimiser (model, policy)"""
+    seed_steps: int = 5_000
+    """agent steps of uniform random actions before planning and learning start"""
+    pretrain_updates: int = -1
+    """gradient steps right after the seed steps (-1: as many as seed_steps, TD-MPC v1)"""
+    updates_per_step: float = 1.0
+    """gradient steps per agent step after the seed steps"""
+    buffer_capacity: int = 1_000_000
+    """replay capacity in agent steps"""
+    # --- sampling ------------------------------------------------------------------------------------
+    action_repeat: int = 2
+    """env option for the dog (agent step = this many control steps); ignored by other envs"""
+    rollout_steps: int = 500
+    """agent steps per env per iteration: updates follow each chunk (v1: one dog episode)"""
+    num_env_runners: int = 0
+    """remote env runners (0: the local one samples)"""
+    num_envs: int = 1
+    """envs per env runner"""
+    max_update_rows: int = 32_768
+    """sequences per learner call (a memory cap: calls of several gradient steps each)"""
+    torch_threads: int = 1
+    """torch threads in the driver / learner process"""
+
+    def __post_init__(self):
+        for name in ("latent_dim", "mlp_dim", "enc_dim", "horizon", "iterations", "num_samples",
+                     "num_elites", "batch_size", "target_update_every", "rollout_steps",
+                     "num_envs", "buffer_capacity", "max_update_rows", "torch_threads",
+                     "action_repeat"):
+            if int(getattr(self, name)) < 1:
+                raise TadpolError(f"TD-MPC {name} must be at least 1, got {getattr(self, name)}")
+        if not 0 <= self.mixture_coef < 1:
+            raise TadpolError(f"mixture_coef must be in [0, 1), got {self.mixture_coef}")
+        if self.seed_steps < 0 or self.num_env_runners < 0 or self.updates_per_step < 0:
+            raise TadpolError("seed_steps, num_env_runners and updates_per_step must be >= 0")
+        if self.max_update_rows < self.batch_size:
+            object.__setattr__(self, "max_update_rows", self.batch_size)
+
+    @property
+    def num_pi_trajs(self) -> int:
+        return int(self.mixture_coef * self.num_samples)
+
+    @property
+    def first_updates(self) -> int:
+        return self.seed_steps if self.pretrain_updates < 0 else self.pretrain_updates
+
+    def planner_settings(self):
+        from tadpol.agents.tdmpc.planner import PlannerSettings
+
+        return PlannerSettings(
+            horizon=self.horizon, iterations=self.iterations, num_samples=self.num_samples,
+            num_elites=self.num_elites, num_pi_trajs=self.num_pi_trajs,
+            temperature=self.temperature, momentum=self.momentum, min_std=self.min_std,
+            max_std=self.max_std, discount=self.discount)
+
+    def replace(self, **changes) -> "TDMPCPreset":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "TDMPCPreset":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise TadpolError(f"unknown TD-MPC hyperparameter(s) {', '.join(unknown)}; "
+                              f"known: {', '.join(sorted(names))}")
+        return cls(**data)
+
+
+TDMPC_V1 = TDMPCPreset()
+DOG = TDMPC_V1.replace(batch_size=2048, lr=3e-4, latent_dim=100, iterations=8, num_samples=512,
+                       num_elites=64, horizon=5, action_repeat=2, seed_steps=5000)
+SMALL = TDMPC_V1.replace(latent_dim=32, mlp_dim=128, enc_dim=128, horizon=3, horizon_warmup=0,
+                         iterations=3, num_samples=64, num_elites=8, mixture_coef=0.1,
+                         batch_size=128, lr=1e-3, seed_steps=1000, pretrain_updates=200,
+                         std_steps=5_000, buffer_capacity=200_000, rollout_steps=250)
+PRESETS = {"tdmpc": TDMPC_V1, "dog": DOG, "small": SMALL}
+
+
+def preset(name: str) -> TDMPCPreset:
+    if name not in PRESETS:
+        raise choices_error("TD-MPC preset", name, PRESETS)
+    return PRESETS[name]
+
+
+PRESET_FIELDS = tuple(f.name for f in dataclasses.fields(TDMPCPreset))
+
+
+class TDMPCConfig(AlgorithmConfig):
+    """RLlib config of the TD-MPC algorithm (tadpol.agents.tdmpc.tdmpc.TDMPC)."""
+
+    def __init__(self, algo_class=None):
+        from tadpol.agents.tdmpc.tdmpc import TDMPC
+
+        super().__init__(algo_class=algo_class or TDMPC)
+        for name, value in TDMPC_V1.to_dict().items():
+            setattr(self, name, value)
+        self.lr = TDMPC_V1.lr
+        self.gamma = TDMPC_V1.discount
+        self.grad_clip = TDMPC_V1.grad_clip
+        self.grad_clip_by = "global_norm"
+        self.train_batch_size_per_learner = TDMPC_V1.batch_size
+        self.rollout_fragment_length = TDMPC_V1.rollout_steps
+        self.num_env_runners = 0
+        self.batch_mode = "truncate_episodes"
+        # Actions live in [-1, 1] in the model and the replay; RLlib maps them to the env's box.
+        self.normalize_actions = True
+        self.clip_actions = False
+        self.store_buffer_in_checkpoints = False
+
+    def training(self, **kwargs) -> "TDMPCConfig":
+        """RLlib's training() plus every TDMPCPreset field by name."""
+        own = {k: kwargs.pop(k) for k in list(kwargs) if k in PRESET_FIELDS}
+        store = kwargs.pop("store_buffer_in_checkpoints", NotProvided)
+        super().training(**kwargs)
+        own = {k: v for k, v in own.items() if v is not NotProvided}
+        for name, value in own.items():
+            setattr(self, name, value)
+        # Keep RLlib's names and ours in agreement.
+        if "lr" in own:
+            self.lr = own["lr"]
+        if "discount" in own:
+            self.gamma = own["discount"]
+        elif "gamma" in kwargs:
+            self.discount = self.gamma
+        if "grad_clip" in own:
+            self.grad_clip = own["grad_clip"]
+        if "batch_size" in own:
+            self.train_batch_size_per_learner = own["batch_size"]
+        if "rollout_steps" in own:
+            self.rollout_fragment_length = own["rollout_steps"]
+        if store is not NotProvided:
+            self.store_buffer_in_checkpoints = bool(store)
+        return self
+
+    def preset(self) -> TDMPCPreset:
+        return TDMPCPreset.from_dict({name: getattr(self, name) for name in PRESET_FIELDS})
+
+    def get_default_rl_module_spec(self) -> RLModuleSpec:
+        from tadpol.agents.tdmpc.module import TDMPCTorchRLModule
+
+        return RLModuleSpec(module_class=TDMPCTorchRLModule)
+
+    @property
+    def _model_config_auto_includes(self) -> dict:
+        # The module builds from the preset: every field reaches its model_config.
+        return dict(super()._model_config_auto_includes, **self.preset().to_dict())
+
+    def get_default_learner_class(self):
+        if self.framework_str != "torch":
+            raise TadpolError("the TD-MPC learner is torch only")
+        from tadpol.agents.tdmpc.learner import TDMPCTorchLearner
+
+        return TDMPCTorchLearner
+
+    def validate(self) -> None:
+        super().validate()
+        self.preset()  # range checks
+        if self.num_learners > 1:
+            raise TadpolError("TD-MPC trains on one learner (num_learners 0 or 1)")
+
+
+def tdmpc_config(env: str, env_config: dict, hp: TDMPCPreset, seed: int, callbacks=None,
+                 num_gpus_per_learner: float = 0, num_gpus_per_env_runner: float = 0) -> TDMPCConfig:
+    """The RLlib config for one run: env `env` (a registered name or gymnasium id)."""
+    config = (
+        TDMPCConfig()
+        .environment(env, env_config=dict(env_config))
+        .framework("torch")
+        .env_runners(num_env_runners=hp.num_env_runners, num_envs_per_env_runner=hp.num_envs,
+                     rollout_fragment_length=hp.rollout_steps, explore=True,
+                     num_gpus_per_env_runner=num_gpus_per_env_runner,
+                     num_cpus_per_env_runner=1)
+        .learners(num_learners=1 if num_gpus_per_learner else 0,
+                  num_gpus_per_learner=num_gpus_per_learner)
+        .training(**hp.to_dict())
+        .debugging(seed=seed)
+    )
+    if callbacks is not None:
+        config.callbacks(callbacks)
+    return config

@@ -1,0 +1,341 @@
+"""Train a policy from a text prompt (or the env's own reward): one run, one folder.
+
+    settings = RunSettings.create(env="hopper", reward="tadpol", prompt="a person hopping", ...)
+    summary = train(settings, Path("runs/hopper-hop"))                # or resume=True
+
+The run folder:
+
+    config.json       the resolved settings (every hyperparameter), library versions, the
+                      stand-in note for stub/tiny reward models
+    metrics.jsonl     one row per iteration (tadpol.agents.metrics), `eval/...` rows between
+    tb/               TensorBoard
+    checkpoints/      Algorithm.save_to_path() folders `step_<N>`; `latest` names the newest
+    summary.json      the last evaluation and the best training return, written at the end
+
+A resumed run rebuilds the same Algorithm from config.json, restores the newest checkpoint
+(module weights, Adam state, observation and reward normaliser statistics, step counters) and
+continues to `--steps` total env steps; rows logged after that checkpoint are dropped and redone.
+The learning rate anneals to 0 at the run's `steps`: resuming with a larger `--steps` stretches
+the rest of the schedule. Env episodes restart at the resume (env RNG state is not saved).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tadpol.errors import TadpolError, choices_error
+
+GT = "gt"
+CHECKPOINTS = "checkpoints"
+KEEP_CHECKPOINTS = 2
+# What a resumed run must share with the run in the folder (everything but the budget and
+# the logging cadence).
+IDENTITY_FIELDS = ("env", "reward", "prompt", "seed", "agent", "preset", "hyperparameters",
+                   "reward_spec", "shaping", "env_options")
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """Everything that defines a training run (written to config.json as is)."""
+
+    env: str
+    reward: str
+    prompt: str | None
+    steps: int
+    seed: int = 0
+    agent: str = "rpo"
+    preset: str = "cleanrl"
+    hyperparameters: dict = field(default_factory=dict)   # RPOPreset.to_dict()
+    reward_spec: dict | None = None                        # RewardSpec.to_dict(); None for gt
+    shaping: dict = field(default_factory=dict)            # ShapingSpec fields
+    env_options: dict = field(default_factory=dict)        # tadpol.envs.make options
+    use_service: bool = True
+    eval_every: int = 10
+    eval_episodes: int = 5
+    checkpoint_every: int = 10
+
+    @classmethod
+    def create(cls, *, env: str, reward: str, prompt: str | None, steps: int, seed: int = 0,
+               agent: str = "rpo", preset: str = "cleanrl", overrides: dict | None = None,
+               reward_spec=None, shaping=None, render: dict | None = None, **kwargs) -> "RunSettings":
+        """Validate and resolve: the preset with `overrides` applied, the reward spec (built by
+        the caller for text rewards), rendering switched on exactly when a text reward needs it."""
+        from tadpol.agents.rpo.config import RPOPreset
+        from tadpol.agents.rpo.config import preset as get_preset
+        from tadpol.envs import ENV_NAMES
+        from tadpol.rewards.shaping import ShapingSpec
+        from tadpol.rewards.spec import FAMILIES
+
+        if env not in ENV_NAMES:
+            raise choices_error("env", env, ENV_NAMES)
+        if reward != GT and reward not in FAMILIES:
+            raise choices_error("reward", reward, (GT, *FAMILIES))
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps <= 0:
+            raise TadpolError(f"--steps must be a positive number of env steps, got {steps}")
+        hp = get_preset(preset, agent)
+        if overrides:
+            hp = RPOPreset.from_dict({**hp.to_dict(), **overrides})
+        if reward == GT:
+            reward_spec, prompt = None, None
+        elif reward_spec is None:
+            raise TadpolError(f"the {reward!r} reward needs a reward spec (and a --prompt)")
+        shaping = shaping or ShapingSpec()
+        options = dict(render or {})
+        options["render"] = reward != GT
+        for name in ("eval_every", "eval_episodes", "checkpoint_every"):
+            if int(kwargs.get(name, 1)) < 0:
+                raise TadpolError(f"--{name.replace('_', '-')} must be 0 or more")
+        return cls(env=env, reward=reward, prompt=prompt, steps=int(steps), seed=int(seed),
+                   agent=agent, preset=preset, hyperparameters=hp.to_dict(),
+                   reward_spec=reward_spec.to_dict() if reward_spec is not None else None,
+                   shaping=dataclasses.asdict(shaping), env_options=options, **kwargs)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "RunSettings":
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in names})
+
+    def identity(self) -> dict:
+        return json.loads(json.dumps({k: getattr(self, k) for k in IDENTITY_FIELDS}, default=str))
+
+    @property
+    def hp(self):
+        from tadpol.agents.rpo.config import RPOPreset
+
+        return RPOPreset.from_dict(self.hyperparameters)
+
+    @property
+    def spec(self):
+        from tadpol.rewards.spec import RewardSpec
+
+        return RewardSpec.from_dict(self.reward_spec) if self.reward_spec else None
+
+    @property
+    def note(self) -> str | None:
+        from tadpol.rewards.profiles import stand_in_note
+
+        return stand_in_note(self.spec) if self.spec is not None else None
+
+
+# --- the run folder -------------------------------------------------------------------------------
+
+def read_settings(run_dir: Path) -> RunSettings:
+    path = Path(run_dir) / "config.json"
+    if not path.exists():
+        raise TadpolError(f"{run_dir} is not a tadpol run folder (no config.json)")
+    return RunSettings.from_dict(json.loads(path.read_text())["settings"])
+
+
+def latest_checkpoint(run_dir: Path) -> Path | None:
+    pointer = Path(run_dir) / CHECKPOINTS / "latest"
+    if not pointer.exists():
+        return None
+    path = pointer.parent / pointer.read_text().strip()
+    return path if path.is_dir() else None
+
+
+def check_run_dir(run_dir: Path, settings: RunSettings, resume: bool) -> Path | None:
+    """Refuse a folder that holds something else; return the checkpoint to resume from.
+
+    Touches nothing: every refusal leaves the folder exactly as it was.
+    """
+    run_dir = Path(run_dir)
+    has_files = run_dir.is_dir() and any(run_dir.iterdir())
+    if run_dir.exists() and not run_dir.is_dir():
+        raise TadpolError(f"--out {run_dir} is a file, not a run folder")
+    if not resume:
+        if (run_dir / "config.json").exists():
+            raise TadpolError(f"--out {run_dir} holds another run; pass --resume to continue it, "
+                              "or choose another --out")
+        if has_files:
+            raise TadpolError(f"--out {run_dir} is not empty and holds no tadpol run; choose "
+                              "another --out")
+        return None
+    if not (run_dir / "config.json").exists():
+        raise TadpolError(f"nothing to resume in {run_dir} (no config.json); drop --resume to "
+                          "start a new run there")
+    old = read_settings(run_dir)
+    mine, theirs = settings.identity(), old.identity()
+    for key in IDENTITY_FIELDS:
+        if mine[key] != theirs[key]:
+            raise TadpolError(f"--resume: this run's {key} ({json.dumps(mine[key])[:80]}) differs "
+                              f"from the run in {run_dir} ({json.dumps(theirs[key])[:80]})")
+    checkpoint = latest_checkpoint(run_dir)
+    if checkpoint is None:
+        raise TadpolError(f"--resume: {run_dir} has no checkpoint yet; remove the folder to start over")
+    return checkpoint
+
+
+def write_config(run_dir: Path, settings: RunSettings, resumed_from: str | None = None) -> None:
+    import gymnasium
+    import ray
+    import torch
+
+    from tadpol.io import write_json
+
+    path = Path(run_dir) / "config.json"
+    history = []
+    if path.exists():
+        history = json.loads(path.read_text()).get("resumes", [])
+    if resumed_from is not None:
+        history.append({"from": resumed_from, "steps": settings.steps, "time": time.time()})
+    write_json(path, {
+        "settings": settings.to_dict(),
+        "note": settings.note,
+        "versions": {"ray": ray.__version__, "torch": torch.__version__,
+                     "gymnasium": gymnasium.__version__},
+        "resumes": history,
+    })
+
+
+def save_checkpoint(algo, run_dir: Path, env_steps: int) -> Path:
+    """Algorithm.save_to_path into checkpoints/step_<N> (written aside, then renamed), point
+    `latest` at it, keep the newest KEEP_CHECKPOINTS."""
+    from tadpol.io import write_json, write_text
+
+    root = Path(run_dir) / CHECKPOINTS
+    root.mkdir(parents=True, exist_ok=True)
+    final = root / f"step_{env_steps:010d}"
+    tmp = root / f".partial_{env_steps:010d}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    algo.save_to_path(str(tmp.resolve()))
+    write_json(tmp / "tadpol.json", {"env_steps": env_steps, "iteration": algo.iteration})
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    write_text(root / "latest", final.name + "\n")
+    kept = sorted(p for p in root.iterdir() if p.is_dir() and p.name.startswith("step_"))
+    for old in kept[:-KEEP_CHECKPOINTS]:
+        shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+# --- the algorithm --------------------------------------------------------------------------------
+
+def ensure_ray() -> None:
+    import ray
+
+    if not ray.is_initialized():
+        ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False)
+
+
+def build_algorithm(settings: RunSettings, keep_last_batch: bool = False, callbacks=None):
+    """The RLlib Algorithm for `settings` (Ray must be up). `callbacks` replaces the relabeller
+    (a list whose last item should be the relabel_callback; tests put recorders before it)."""
+    import tadpol.envs as tenvs
+    from tadpol.agents.relabel import relabel_callback
+    from tadpol.agents.rpo.config import rpo_config
+    from tadpol.rewards.shaping import ShapingSpec
+
+    tenvs.register_rllib()
+    relabel = relabel_callback(settings.spec, ShapingSpec(**settings.shaping), settings.use_service)
+    config = rpo_config(f"tadpol/{settings.env}", settings.env_options, settings.hp,
+                        total_steps=settings.steps, seed=settings.seed,
+                        callbacks=callbacks if callbacks is not None else relabel,
+                        keep_last_batch=keep_last_batch)
+    return config.build_algo()
+
+
+def env_steps_of(algo) -> int:
+    return int(algo.env_runner.num_env_steps_sampled_lifetime)
+
+
+def train(settings: RunSettings, run_dir: Path, resume: bool = False, progress: bool = True,
+          keep_last_batch: bool = False, callbacks=None, on_iteration=None) -> dict:
+    """Run (or resume) training to `settings.steps` env steps; returns the summary dict.
+
+    `on_iteration(algo, row)` is called after every iteration (tests, sweeps)."""
+    from tadpol.agents.metrics import RunLog, episode_summary, iteration_row, truncate_rows
+    from tadpol.agents.relabel import relabeler_of
+    from tadpol.io import write_json
+
+    run_dir = Path(run_dir)
+    checkpoint = check_run_dir(run_dir, settings, resume)
+    ensure_ray()
+    algo = build_algorithm(settings, keep_last_batch=keep_last_batch, callbacks=callbacks)
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        if checkpoint is not None:
+            algo.restore_from_path(str(checkpoint.resolve()))
+            steps_done = env_steps_of(algo)
+            truncate_rows(run_dir, steps_done)
+        else:
+            steps_done = 0
+        write_config(run_dir, settings, resumed_from=checkpoint.name if checkpoint else None)
+        log = RunLog(run_dir, note=settings.note)
+        relabeler = relabeler_of(algo.env_runner)
+        bar = _progress(settings.steps, steps_done, progress)
+        best = None
+        last_eval = None
+        try:
+            while steps_done < settings.steps:
+                start = time.perf_counter()
+                result = algo.train()
+                seconds = time.perf_counter() - start
+                steps_done = env_steps_of(algo)
+                stats = relabeler.stats.drain() if relabeler is not None else None
+                learner = result.get("learners", {}).get("default_policy", {})
+                row = iteration_row(algo.iteration, steps_done, seconds, stats, learner,
+                                    relabelled=settings.spec is not None)
+                if row.get("charts/gt_return_max") is not None:
+                    best = max(best or -float("inf"), row["charts/gt_return_max"])
+                iteration = algo.iteration
+                if settings.eval_every and iteration % settings.eval_every == 0:
+                    last_eval = _evaluate(algo, settings, iteration, steps_done)
+                    row.update(last_eval)
+                log.write(row)
+                if settings.checkpoint_every and iteration % settings.checkpoint_every == 0:
+                    save_checkpoint(algo, run_dir, steps_done)
+                if on_iteration is not None:
+                    on_iteration(algo, row)
+                bar.update(steps_done - bar.n)
+                bar.set_postfix_str(_postfix(row))
+            if settings.eval_episodes and (last_eval is None or last_eval["eval/env_steps"] != steps_done):
+                last_eval = _evaluate(algo, settings, algo.iteration, steps_done)
+                log.write({"iteration": algo.iteration, "env_steps": steps_done, **last_eval})
+            save_checkpoint(algo, run_dir, steps_done)
+        finally:
+            bar.close()
+            log.close()
+        summary = {"env_steps": steps_done, "iterations": algo.iteration,
+                   "best_training_gt_return": best, "note": settings.note,
+                   "final_eval": last_eval, "checkpoint": str(latest_checkpoint(run_dir))}
+        write_json(run_dir / "summary.json", summary)
+        return summary
+    finally:
+        algo.stop()
+
+
+def _evaluate(algo, settings: RunSettings, iteration: int, env_steps: int) -> dict:
+    from tadpol.agents.metrics import episode_summary
+
+    episodes = algo.env_runner.evaluate(settings.eval_episodes or 1, seed=settings.seed + 1_000_000)
+    row = episode_summary(episodes, prefix="eval/")
+    row["eval/env_steps"] = env_steps
+    return row
+
+
+def _progress(total: int, initial: int, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, unit="step", unit_scale=True, dynamic_ncols=True,
+                disable=not enabled, desc="train")
+
+
+def _postfix(row: dict) -> str:
+    parts = []
+    for key, label in (("charts/gt_return_mean", "gt"), ("charts/text_return_mean", "text"),
+                       ("eval/gt_return_mean", "eval"), ("charts/env_steps_per_s", "sps")):
+        value = row.get(key)
+        if value is not None:
+            parts.append(f"{label}={value:.4g}")
+    return " ".join(parts)

@@ -1,0 +1,153 @@
+"""The study: sweep files validated, a tiny sweep through Tune into a table, resumable runs."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from study.sweep import SweepError, load_profiles, load_sweep
+from study.tables import collect, trial_metrics, write_table
+
+ROOT = Path(__file__).resolve().parent.parent
+
+TINY = """\
+name: tinysweep
+title: "tiny sweep"
+table: table1
+envs: [inverted-double-pendulum, hopper]
+methods:
+  - {label: Environment Reward, reward: gt}
+  - {label: TADPol, reward: stub}
+prompts:
+  inverted-double-pendulum: "a stick balancing vertically"
+  hopper: "a one-legged stick figure jumping forward"
+profiles:
+  local: {steps: 2048, seeds: [0]}
+"""
+
+
+def study(*args, env=None, **kw):
+    return subprocess.run([sys.executable, "-m", "study", *args], capture_output=True, text=True,
+                          timeout=900, cwd=ROOT, env=env, **kw)
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    return dict(os.environ, TADPOL_CACHE=str(tmp_path_factory.mktemp("cache")),
+                RAY_AUTH_MODE="disabled")
+
+
+def test_every_checked_in_sweep_and_profile_loads():
+    profiles = load_profiles()
+    assert {"local", "paper"} <= set(profiles)
+    for path in sorted((ROOT / "sweeps").glob("*.yaml")):
+        if path.name == "profiles.yaml":
+            continue
+        sweep = load_sweep(path)
+        for profile in profiles.values():
+            assert sweep.trials(profile), path
+
+
+@pytest.mark.parametrize("text, message", [
+    ("name: x\ntable: table1\nenvz: [hopper]\nmethods: [{label: a, reward: gt}]\n",
+     ":3: sweep.envz: unknown key"),
+    ("name: x\ntable: table1\nenvs: [hoper]\nmethods: [{label: a, reward: gt}]\n",
+     ":3: sweep.envs: unknown value 'hoper'"),
+    ("name: x\ntable: table1\nenvs: []\nmethods: [{label: a, reward: gt}]\n", ":3: sweep.envs: is empty"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: dalle}\n",
+     ":5: methods[0].reward: unknown value 'dalle'"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: gt}\n"
+     "profiles:\n  local: {steps: -3}\n", ":7: profiles.local.steps: must be a positive integer"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: gt}\n"
+     "profiles:\n  local: {steps: many}\n", "steps: must be an integer"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: stub}\n",
+     "need prompts for hopper"),
+    ("name: [x\n", "not valid YAML"),
+])
+def test_malformed_sweeps_are_refused_with_file_line_and_key(tmp_path, text, message):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(SweepError, match=None) as error:
+        load_sweep(path)
+    assert message in str(error.value) and str(path) in str(error.value)
+
+
+def test_malformed_sweep_on_the_cli_leaves_no_results(tmp_path, env):
+    path = tmp_path / "bad.yaml"
+    path.write_text("name: x\ntable: table1\nenvs: [hopper]\nmethods: [{label: a, reward: gt, kappa: 2}]\n")
+    results = tmp_path / "results"
+    done = study("run", str(path), "--results", str(results), env=env)
+    assert done.returncode == 2
+    assert "a ground-truth method takes no reward options" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and "Traceback" not in done.stderr
+    assert not results.exists()
+
+
+def test_tiny_sweep_end_to_end_and_table_equals_the_trials(tmp_path, env):
+    sweep_file = tmp_path / "tiny.yaml"
+    sweep_file.write_text(TINY)
+    results = tmp_path / "results"
+    done = study("run", str(sweep_file), "--results", str(results), env=env)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "4 trials, 0 finished before, 4 to run" in done.stdout
+
+    done = study("table", str(sweep_file), "--results", str(results), env=env)
+    assert done.returncode == 0, done.stderr[-3000:]
+    md = (results / "local" / "tinysweep.md").read_text()
+    assert "test the pipeline, not the paper" in md and "missing" not in md
+    stats = pd.read_csv(results / "local" / "tinysweep.csv")
+    sweep = load_sweep(sweep_file)
+    profile = load_profiles()["local"]
+    trials = collect(sweep, profile, results)
+    assert trials["finished"].all() and len(trials) == 4
+    for row in trials.itertuples():
+        run_dir = results / "local" / "runs" / "tinysweep" / row.trial_id
+        own = trial_metrics(run_dir)
+        summary = json.loads((run_dir / "summary.json").read_text())
+        # The table's numbers are the trial's own: its best training episode and final eval.
+        assert own["best"] == pytest.approx(summary["best_training_gt_return"])
+        assert own["eval"] == pytest.approx(summary["final_eval"]["eval/gt_return_mean"])
+        for metric in ("best", "eval"):
+            cell = stats[(stats.env == row.env) & (stats.method == row.method)
+                         & (stats.metric == metric)]
+            assert cell["mean"].iloc[0] == pytest.approx(own[metric])
+            assert cell["n"].iloc[0] == 1
+
+    # Running again finds everything finished and runs nothing.
+    done = study("run", str(sweep_file), "--results", str(results), env=env)
+    assert done.returncode == 0 and "4 finished before, 0 to run" in done.stdout
+
+
+def test_killed_driver_resumes_without_redoing_finished_trials(tmp_path, env):
+    sweep_file = tmp_path / "tiny.yaml"
+    sweep_file.write_text(TINY.replace("name: tinysweep", "name: killsweep"))
+    results = tmp_path / "results"
+    runs = results / "local" / "runs" / "killsweep"
+    proc = subprocess.Popen([sys.executable, "-m", "study", "run", str(sweep_file), "--results",
+                             str(results)], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 600
+    while time.time() < deadline:
+        finished = list(runs.glob("*/summary.json")) if runs.exists() else []
+        if finished:
+            break
+        time.sleep(1)
+    assert finished, "no trial finished before the deadline"
+    os.killpg(proc.pid, signal.SIGKILL)  # the driver and everything it started
+    proc.wait()
+    before = {p.parent.name: p.stat().st_mtime_ns for p in runs.glob("*/summary.json")}
+    assert 1 <= len(before) < 4
+    done = study("run", str(sweep_file), "--results", str(results), env=env)
+    assert done.returncode == 0, done.stderr[-3000:]
+    after = {p.parent.name: p.stat().st_mtime_ns for p in runs.glob("*/summary.json")}
+    assert len(after) == 4
+    for trial_id, mtime in before.items():
+        assert after[trial_id] == mtime, f"finished trial {trial_id} was run again"

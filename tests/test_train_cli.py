@@ -1,0 +1,106 @@
+"""`tadpol train` / `tadpol video` refuse bad input in one line, exit 2, and touch nothing.
+
+No Ray cluster starts here: every refusal happens before the first Ray call."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from tadpol.cli import main
+
+
+def _train(out, *extra):
+    return ["train", "--env", "hopper", "--reward", "gt", "--steps", "1000", "--out", str(out), *extra]
+
+
+def _snapshot(folder):
+    return {p.relative_to(folder): (p.read_bytes(), p.stat().st_mtime_ns)
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture
+def old_run(tmp_path):
+    """A folder holding a run (config.json written the way train() writes it, plus results)."""
+    from tadpol.agents.train import RunSettings, write_config
+
+    run = tmp_path / "old"
+    run.mkdir()
+    write_config(run, RunSettings.create(env="hopper", reward="gt", prompt=None, steps=1000,
+                                         render={"size": "64", "quality": "fast"}))
+    (run / "metrics.jsonl").write_text('{"iteration": 1, "env_steps": 2048}\n')
+    (run / "checkpoints").mkdir()
+    (run / "checkpoints" / "latest").write_text("step_0000002048\n")
+    return run
+
+
+def _fails(capsys, argv, *needles):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    for needle in needles:
+        assert needle in err, err
+    return err
+
+
+@pytest.mark.parametrize("argv, needles", [
+    (["train", "--env", "moon-walker", "--reward", "gt", "--steps", "10"], ["unknown env 'moon-walker'", "hopper"]),
+    (["train", "--env", "hopper", "--reward", "vibes", "--prompt", "x", "--steps", "10"], ["unknown reward 'vibes'", "gt"]),
+    (["train", "--env", "hopper", "--reward", "gt", "--steps", "0"], ["--steps must be a positive"]),
+    (["train", "--env", "hopper", "--reward", "gt", "--steps", "-5"], ["--steps must be a positive"]),
+    (["train", "--env", "hopper", "--reward", "stub", "--steps", "10"], ["--prompt is required"]),
+    (["train", "--env", "hopper", "--reward", "tadpol", "--prompt", "  ", "--steps", "10"], ["--prompt is required"]),
+    (["train", "--env", "hopper", "--reward", "gt", "--steps", "10", "--agent", "sac"], ["unknown agent 'sac'"]),
+    (["train", "--env", "hopper", "--reward", "gt", "--steps", "10", "--preset", "fast"], ["unknown preset 'fast'"]),
+    (["train", "--env", "hopper", "--reward", "gt", "--steps", "10", "--hp", "alpha=1"], ["--hp 'alpha=1'"]),
+    (["train", "--env", "hopper", "--reward", "stub", "--prompt", "x", "--steps", "10", "--noise-level", "0"], ["noise level 0"]),
+    (["train", "--env", "hopper", "--reward", "gt", "--steps", "10", "--velocity-weight", "-1"], ["velocity_weight"]),
+    (["train", "--env", "hopper", "--reward", "gt", "--steps", "10", "--env-option", "gravity=2"], ["unknown option 'gravity'"]),
+])
+def test_bad_arguments_are_one_line_and_create_nothing(tmp_path, capsys, argv, needles):
+    out = tmp_path / "new-run"
+    _fails(capsys, argv + ["--out", str(out)], *needles)
+    assert not out.exists()
+
+
+def test_an_out_folder_with_another_run_is_refused_untouched(old_run, capsys):
+    before = _snapshot(old_run)
+    _fails(capsys, _train(old_run), "holds another run", "--resume")
+    assert _snapshot(old_run) == before
+
+
+def test_resume_must_match_the_run_and_needs_a_checkpoint(old_run, tmp_path, capsys):
+    before = _snapshot(old_run)
+    _fails(capsys, _train(old_run, "--resume", "--seed", "7"), "seed")
+    _fails(capsys, ["train", "--env", "walker2d", "--reward", "gt", "--steps", "1000", "--out",
+                    str(old_run), "--resume"], "env")
+    # Same run, but the checkpoint `latest` names is not there.
+    _fails(capsys, _train(old_run, "--resume"), "no checkpoint")
+    assert _snapshot(old_run) == before
+    _fails(capsys, _train(tmp_path / "nothing-here", "--resume"), "nothing to resume")
+    assert not (tmp_path / "nothing-here").exists()
+
+
+def test_a_folder_of_other_files_is_refused_untouched(tmp_path, capsys):
+    other = tmp_path / "photos"
+    other.mkdir()
+    (other / "cat.png").write_bytes(b"not really")
+    _fails(capsys, _train(other), "not empty")
+    assert [p.name for p in other.iterdir()] == ["cat.png"]
+
+
+def test_video_refuses_what_it_cannot_render(tmp_path, old_run, capsys):
+    _fails(capsys, ["video", str(tmp_path), "--out", str(tmp_path / "v.mp4")], "not a tadpol run folder")
+    _fails(capsys, ["video", str(old_run), "--out", str(tmp_path / "v.mp4")], "no checkpoint")
+    _fails(capsys, ["video", str(old_run), "--out", str(tmp_path / "v.avi")], ".mp4 or .gif")
+    _fails(capsys, ["video", str(old_run), "--out", str(tmp_path / "v.mp4"), "--steps", "0"], "--steps")
+    assert not list(tmp_path.glob("v.*"))
+
+
+def test_config_json_of_a_run_is_complete(old_run):
+    config = json.loads((old_run / "config.json").read_text())
+    hp = config["settings"]["hyperparameters"]
+    assert hp["learning_rate"] == 3e-4 and hp["rpo_alpha"] == 0.5 and hp["rollout_steps"] == 2048
+    assert config["settings"]["env_options"]["render"] is False  # gt runs render nothing
+    assert config["note"] is None

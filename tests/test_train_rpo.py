@@ -1,0 +1,221 @@
+"""Training on RLlib: RPO learns from the env reward, text rewards reach the learner exactly,
+resume restores everything, and the train/video commands run end to end. One Ray session."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import ray
+
+import tadpol.envs  # noqa: F401  (GL backend first)
+from ray.rllib.callbacks.callbacks import RLlibCallback
+from ray.rllib.core.columns import Columns
+
+from tadpol.agents.relabel import episode_key, relabel_callback
+from tadpol.agents.train import RunSettings, build_algorithm, latest_checkpoint, train
+from tadpol.rewards import RewardSpec, ShapingSpec, build
+from tadpol.rewards.shaping import EpisodeHistory
+from tadpol.service import shutdown_services
+
+IDP = "inverted-double-pendulum"
+
+
+@pytest.fixture(scope="module", autouse=True)
+def ray_session(tmp_path_factory):
+    cache = str(tmp_path_factory.mktemp("cache"))
+    import os
+
+    os.environ["TADPOL_CACHE"] = cache
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"TADPOL_CACHE": cache}})
+    yield
+    shutdown_services()
+    ray.shutdown()
+
+
+def _random_return(episodes=20, seed=0) -> float:
+    env = tadpol.envs.make(IDP)
+    rng = np.random.default_rng(seed)
+    returns = []
+    try:
+        for k in range(episodes):
+            env.reset(seed=seed + k)
+            done, total = False, 0.0
+            while not done:
+                action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
+                _, reward, terminated, truncated, _ = env.step(action)
+                total += reward
+                done = terminated or truncated
+            returns.append(total)
+    finally:
+        env.close()
+    return float(np.mean(returns))
+
+
+def test_rpo_learns_to_balance_from_the_env_reward(tmp_path):
+    random_return = _random_return()
+    settings = RunSettings.create(
+        env=IDP, reward="gt", prompt=None, steps=20_480, seed=3, agent="rpo",
+        overrides={"rollout_steps": 512}, eval_every=10, eval_episodes=5, checkpoint_every=0)
+    evals = []
+    summary = train(settings, tmp_path / "run", progress=False,
+                    on_iteration=lambda algo, row: evals.append(row.get("eval/gt_return_mean")))
+    evals = [e for e in evals if e is not None] + [summary["final_eval"]["eval/gt_return_mean"]]
+    # Bounded budget (20k steps, CleanRL's RPO alpha 0.5 with 512-step rollouts), threshold on
+    # the deterministic evaluation return against a random policy measured here.
+    assert max(evals) >= 3.0 * random_return, (evals, random_return)
+    assert evals[-1] >= 2.0 * random_return, (evals, random_return)
+    rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert rows[0]["charts/gt_return_mean"] is not None and "charts/env_steps_per_s" in rows[0]
+    assert "charts/text_return_mean" not in rows[0] and "note" not in rows[0]
+    assert (tmp_path / "run" / "tb").is_dir()
+
+
+class FrameRecorder(RLlibCallback):
+    """Runs before the relabeller: keeps a copy of every chunk's frames and keys."""
+
+    chunks: list = []
+
+    def on_sample_end(self, *, samples, **kwargs):
+        for episode in samples:
+            infos = episode.get_infos()
+            n = len(episode)
+            FrameRecorder.chunks.append({
+                "id": episode.id_, "t0": episode.t_started, "done": episode.is_done,
+                "frames": np.stack([infos[i]["frame"] for i in range(1, n + 1)]).copy(),
+                "velocity": np.array([infos[i]["x_velocity"] for i in range(1, n + 1)]),
+                "gt": np.array([infos[i]["gt_reward"] for i in range(1, n + 1)]),
+            })
+
+
+def test_learner_batch_rewards_are_the_service_scores_plus_shaping(tmp_path):
+    spec = RewardSpec(family="stub", prompt="a pendulum standing upright", seed=5, profile="local")
+    shaping = ShapingSpec(c1=0.3, c2=2.0, velocity_weight=0.5)
+    settings = RunSettings.create(
+        env=IDP, reward="stub", prompt=spec.prompt, steps=10_000, seed=2, reward_spec=spec,
+        shaping=shaping, render={"size": 32},
+        overrides={"rollout_steps": 200, "update_epochs": 1, "normalize_rewards": False})
+    FrameRecorder.chunks = []
+    algo = build_algorithm(settings, keep_last_batch=True,
+                           callbacks=[FrameRecorder, relabel_callback(spec, shaping, use_service=True)])
+    try:
+        reference = build(spec)
+        history: dict[str, EpisodeHistory] = {}
+        continued = 0
+        for _ in range(3):  # 200-step chunks: IDP episodes end and continue across calls
+            start = len(FrameRecorder.chunks)
+            algo.train()
+            expected, gt = [], []
+            for chunk in FrameRecorder.chunks[start:]:
+                n = len(chunk["frames"])
+                continued += chunk["id"] in history
+                scores = reference.score(chunk["frames"], np.full(n, episode_key(chunk["id"])),
+                                         chunk["t0"] + np.arange(n))
+                shaped, h = shaping.apply(scores, chunk["velocity"],
+                                          history.pop(chunk["id"], EpisodeHistory()))
+                if not chunk["done"]:
+                    history[chunk["id"]] = h
+                expected.append(shaped)
+                gt.append(chunk["gt"])
+            batch = algo.learner_group._learner.last_batch
+            np.testing.assert_allclose(batch[Columns.REWARDS], np.concatenate(expected),
+                                       rtol=1e-6, atol=1e-7)
+            assert not np.allclose(batch[Columns.REWARDS], np.concatenate(gt))
+        assert continued >= 1  # the shaping history was carried across sample() calls
+        # Frames are gone from every episode the runner still holds.
+        runner = algo.env_runner
+        for chunks in runner._ongoing_episodes_for_metrics.values():
+            for episode in chunks:
+                assert all("frame" not in info for info in episode.get_infos())
+        stats = runner._callbacks[-1].stats
+        assert stats.score_calls == 3 and stats.frames_scored == 600  # one call per sample()
+    finally:
+        algo.stop()
+
+
+def _small(steps, **kw):
+    return RunSettings.create(
+        env=IDP, reward="gt", prompt=None, steps=steps, seed=4, eval_every=0, eval_episodes=1,
+        checkpoint_every=1, overrides={"rollout_steps": 256, "update_epochs": 2}, **kw)
+
+
+def test_resume_continues_steps_optimizer_and_normalizers(tmp_path):
+    run = tmp_path / "run"
+    seen = {}
+
+    def capture(algo, row):
+        learner = algo.learner_group._learner
+        optimizer = learner.get_optimizer("default_policy")
+        seen[row["env_steps"]] = {
+            "adam_step": float(next(iter(optimizer.state.values()))["step"]),
+            "exp_avg": next(iter(optimizer.state.values()))["exp_avg"].clone(),
+            "lr": optimizer.param_groups[0]["lr"],
+            "obs": algo.env_runner.obs_normalizer.get_state(),
+            "reward": algo.env_runner.reward_normalizer.get_state(),
+            "weights": {k: v.copy() for k, v in algo.env_runner.module.get_state().items()},
+        }
+
+    train(_small(512), run, progress=False, on_iteration=capture)
+    at_checkpoint = seen[512]
+    # A fresh Algorithm restored from the newest checkpoint holds exactly that state.
+    algo = build_algorithm(_small(1024))
+    try:
+        algo.restore_from_path(str(latest_checkpoint(run).resolve()))
+        optimizer = algo.learner_group._learner.get_optimizer("default_policy")
+        state = next(iter(optimizer.state.values()))
+        assert algo.env_runner.num_env_steps_sampled_lifetime == 512
+        assert float(state["step"]) == at_checkpoint["adam_step"] == 16
+        assert np.allclose(state["exp_avg"].numpy(), at_checkpoint["exp_avg"].numpy())
+        obs = algo.env_runner.obs_normalizer.get_state()
+        assert obs["count"] == at_checkpoint["obs"]["count"]
+        np.testing.assert_array_equal(obs["mean"], at_checkpoint["obs"]["mean"])
+        np.testing.assert_array_equal(obs["var"], at_checkpoint["obs"]["var"])
+        assert algo.env_runner.reward_normalizer.get_state()["returns"] == at_checkpoint["reward"]["returns"]
+        for k, v in algo.env_runner.module.get_state().items():
+            np.testing.assert_array_equal(v, at_checkpoint["weights"][k])
+    finally:
+        algo.stop()
+    # And a resumed run continues from there: the step counter, Adam's step and the lr schedule.
+    seen.clear()
+    summary = train(_small(1024), run, resume=True, progress=False, on_iteration=capture)
+    assert sorted(seen) == [768, 1024] and summary["env_steps"] == 1024
+    assert seen[768]["adam_step"] == 24
+    assert seen[768]["obs"]["count"] > at_checkpoint["obs"]["count"]
+    rows = [json.loads(l) for l in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["env_steps"] for r in rows if "iteration" in r and "charts/episodes" in r] == [256, 512, 768, 1024]
+    assert [r["iteration"] for r in rows if "charts/episodes" in r] == [1, 2, 3, 4]
+    config = json.loads((run / "config.json").read_text())
+    assert config["resumes"][0]["from"] == "step_0000000512"
+
+
+def test_train_and_video_commands_end_to_end(tmp_path, capsys):
+    from tadpol.cli import main
+
+    run = tmp_path / "stub-run"
+    code = main(["train", "--env", IDP, "--prompt", "a pendulum", "--reward", "stub", "--steps",
+                 "300", "--seed", "1", "--out", str(run), "--hp", "rollout_steps=150",
+                 "--hp", "update_epochs=1", "--eval-episodes", "1", "--size", "32", "--no-progress"])
+    assert code == 0, capsys.readouterr().err
+    config = json.loads((run / "config.json").read_text())
+    assert config["note"] == "stub/tiny models: tests the pipeline, not the paper"
+    assert config["settings"]["hyperparameters"]["rollout_steps"] == 150
+    rows = [json.loads(l) for l in (run / "metrics.jsonl").read_text().splitlines()]
+    assert all(r["note"] == config["note"] for r in rows)
+    assert any("charts/text_return_mean" in r and "charts/gt_return_mean" in r for r in rows)
+    assert latest_checkpoint(run) is not None
+    # The second time, the folder holds a run: refused, nothing changed.
+    before = (run / "metrics.jsonl").read_bytes()
+    assert main(["train", "--env", IDP, "--prompt", "a pendulum", "--reward", "stub", "--steps",
+                 "300", "--out", str(run)]) == 2
+    assert "holds another run" in capsys.readouterr().err
+    assert (run / "metrics.jsonl").read_bytes() == before
+
+    video = tmp_path / "policy.mp4"
+    assert main(["video", str(run), "--out", str(video), "--steps", "40", "--with-reward"]) == 0
+    import imageio.v2 as imageio
+
+    frames = imageio.mimread(video, memtest=False)
+    assert len(frames) == 40 and frames[0].shape[0] == 32 + 18  # caption strip under the frame
+    assert frames[5][:32].std() > 1.0  # not blank
