@@ -4,6 +4,10 @@
     reward = build(spec)                                  # loads weights, embeds the prompt once
     r = reward.score(frames_uint8_BHW3, episode_ids, steps)   # float32 [B]
 
+Families: tadpol, clip, stub, vid-tadpol, liv score frames; text2reward scores the env state
+(`spec.input_kind == "state"`): `build(spec).score_states(states, episode_ids, steps)` with one
+state dict per step (`tadpol.rewards.text2reward.read_state(env, info, action)`).
+
 Many specs that differ only in prompt / noise level / kappa share one backbone:
 
     bb = load_backbone(spec_a)                           # spec_a.backbone_key == spec_b.backbone_key
@@ -15,23 +19,26 @@ from __future__ import annotations
 
 from tadpol.errors import TadpolError
 from tadpol.rewards.base import Backbone, RewardModel
-from tadpol.rewards.options import ClipOptions, StubOptions, TadpolOptions
+from tadpol.rewards.options import (ClipOptions, LivOptions, StubOptions, TadpolOptions, Text2RewardOptions,
+                                    VidTadpolOptions)
 from tadpol.rewards.profiles import (PAPER_MODELS, STAND_IN_NOTE, cache_dir, default_model, is_stand_in,
                                      model_kind, stand_in_note)
 from tadpol.rewards.shaping import EpisodeHistory, ShapingSpec
-from tadpol.rewards.spec import FAMILIES, SCHEDULES, RewardSpec
+from tadpol.rewards.spec import FAMILIES, SCHEDULES, STATE_FAMILIES, RewardSpec
 from tadpol.rewards.tadpol_reward import DEFAULT_KAPPA
 from tadpol.rewards.tiny import write_tiny_models
 
 __all__ = [
     "Backbone", "RewardModel", "RewardSpec", "FAMILIES", "SCHEDULES", "build", "load_backbone",
-    "TadpolOptions", "ClipOptions", "StubOptions", "ShapingSpec", "EpisodeHistory", "DEFAULT_KAPPA",
+    "TadpolOptions", "ClipOptions", "StubOptions", "VidTadpolOptions", "LivOptions", "Text2RewardOptions",
+    "STATE_FAMILIES", "ShapingSpec", "EpisodeHistory", "DEFAULT_KAPPA",
     "PAPER_MODELS", "STAND_IN_NOTE", "default_model", "cache_dir", "model_kind", "is_stand_in", "stand_in_note",
     "write_tiny_models",
 ]
 
 # Default rows per forward chunk, per family group (the service may pass its own).
-DEFAULT_MAX_BATCH = {"sd": 32, "clip": 64, "stub": 4096}
+# (video: frames per chunk, so a 16-frame window batch holds max_batch // 16 windows.)
+DEFAULT_MAX_BATCH = {"sd": 32, "clip": 64, "stub": 4096, "video": 32, "liv": 64, "text2reward": 4096}
 
 
 def load_backbone(spec: RewardSpec, max_batch: int | None = None) -> Backbone:
@@ -45,6 +52,9 @@ def load_backbone(spec: RewardSpec, max_batch: int | None = None) -> Backbone:
     if group == "stub":
         from tadpol.rewards.stub import StubBackbone
         return StubBackbone(mb)
+    if group == "text2reward":
+        from tadpol.rewards.text2reward import Text2RewardBackbone
+        return Text2RewardBackbone(mb)
     ensure_default_model(spec)
     model = spec.resolved_model
     if group == "sd":
@@ -53,6 +63,12 @@ def load_backbone(spec: RewardSpec, max_batch: int | None = None) -> Backbone:
     if group == "clip":
         from tadpol.rewards.clip_reward import ClipBackbone
         return ClipBackbone.load(spec, model, mb)
+    if group == "video":
+        from tadpol.rewards.video_reward import VideoDiffusionBackbone
+        return VideoDiffusionBackbone.load(spec, model, mb)
+    if group == "liv":
+        from tadpol.rewards.liv_reward import LivBackbone
+        return LivBackbone.load(spec, model, mb)
     raise TadpolError(f"no backbone loader for family group {group!r}")  # FAMILIES and this disagree
 
 

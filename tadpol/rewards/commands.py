@@ -2,6 +2,15 @@
 
 `add_reward_flags` / `reward_spec_from_args` are the one place the reward options become flags,
 so `tadpol score` and `tadpol train` spell and mean them the same way.
+
+Families that score frames (tadpol, clip, stub, vid-tadpol, liv) take INPUT or a rollout. The
+text2reward family scores the env's state (`spec.input_kind == "state"`): only a rollout has one;
+`rollout_frames(args, with_states=True)` also returns the per-step state dicts
+(`tadpol.rewards.text2reward.read_state`), and the rewards come from
+`build(spec).score_states(states, episode_ids, steps)`, in-process (the function is cheap Python
+run in a sandbox; `--service` does not apply). `reward_spec_from_args` fills text2reward's `env`
+option from `args.env` (train has it too) and `code_file` from `--reward-code FILE`.
+Vid-TADPol windows each episode's frames within one call, so give it whole fragments/episodes.
 """
 
 from __future__ import annotations
@@ -45,6 +54,10 @@ def add_reward_flags(parser: argparse.ArgumentParser, families=None) -> None:
     group.add_argument("--reward-option", action="append", default=[], metavar="KEY=VALUE",
                        help="a family option, e.g. alpha=0.5 or baseline_prompts='[\"a dog\"]' "
                        "(VALUE is JSON when it parses as JSON); repeatable")
+    group.add_argument("--reward-code", type=Path, default=None, metavar="FILE",
+                       help="text2reward: score with this generated reward function (run in the "
+                       "sandbox; refused, with the rule, when it breaks one). Default: the "
+                       "checked-in one for the env and prompt")
 
 
 def parse_key_values(pairs: list[str], what: str) -> dict:
@@ -64,11 +77,21 @@ def reward_spec_from_args(args, prompt: str, seed: int):
     """The RewardSpec the flags describe, for one prompt and one noise seed."""
     from tadpol.rewards.spec import RewardSpec
 
+    options = parse_key_values(args.reward_option, "reward option")
+    code = getattr(args, "reward_code", None)
+    if code is not None and args.reward != "text2reward":
+        raise TadpolError(f"--reward-code is a text2reward option; the {args.reward!r} reward has none")
+    if args.reward == "text2reward":
+        # The function reads the env's state: its description comes from the command's --env.
+        if getattr(args, "env", None) and "env" not in options:
+            options["env"] = args.env
+        if code is not None:
+            options["code_file"] = str(Path(code).expanduser().resolve())
     return RewardSpec(
         family=args.reward, prompt=prompt, model=args.model, noise_level=args.noise_level,
         schedule=args.schedule, kappa=args.kappa, resolution=args.resolution, dtype=args.dtype,
         device=args.device, seed=seed, contrastive=args.contrastive, profile=args.profile,
-        options=parse_key_values(args.reward_option, "reward option"),
+        options=options,
     )
 
 
@@ -133,8 +156,9 @@ def read_input_frames(path: Path) -> np.ndarray:
     return np.stack(frames).astype(np.uint8)
 
 
-def rollout_frames(args):
-    """A random-action rollout of --env: frames o_{t+1}, episode ids, steps and per-step metrics."""
+def rollout_frames(args, with_states: bool = False):
+    """A random-action rollout of --env: frames o_{t+1}, episode ids, steps and per-step metrics;
+    with_states: also the per-step state dicts text2reward scores (a fifth list)."""
     from tadpol.envs import make
     from tadpol.envs.commands import render_options
 
@@ -142,7 +166,7 @@ def rollout_frames(args):
         raise TadpolError(f"--steps must be positive with --env, got {args.steps}")
     env = make(args.env, **render_options(args), render=True)
     rng = np.random.default_rng(args.seed)
-    frames, episode_ids, steps, extra = [], [], [], []
+    frames, episode_ids, steps, extra, states = [], [], [], [], []
     try:
         env.reset(seed=args.seed)
         episode, t = 0, 0
@@ -154,12 +178,17 @@ def rollout_frames(args):
             steps.append(t)
             extra.append({"gt_reward": reward, "x_position": info["x_position"],
                           "x_velocity": info["x_velocity"]})
+            if with_states:
+                from tadpol.rewards.text2reward.descriptions import read_state
+                states.append(read_state(env, info, action))
             t += 1
             if terminated or truncated:
                 env.reset()
                 episode, t = episode + 1, 0
     finally:
         env.close()
+    if with_states:
+        return np.stack(frames), np.array(episode_ids), np.array(steps), extra, states
     return np.stack(frames), np.array(episode_ids), np.array(steps), extra
 
 
@@ -181,9 +210,17 @@ def run_score(args) -> int:
     noise_seeds = args.noise_seed or [args.seed]
     # Every spec is built (and so validated) before any frame is rendered or scored.
     specs = [(p, s, reward_spec_from_args(args, p, s)) for p in args.prompt for s in noise_seeds]
+    state_based = specs[0][2].input_kind == "state"
+    if state_based and args.env is None:
+        raise TadpolError(f"the {args.reward} reward scores the env's state, which a video or image folder "
+                          "does not have; score a rollout with --env NAME --steps N")
 
+    states = None
     if args.env is not None:
-        frames, episode_ids, steps, extra = rollout_frames(args)
+        if state_based:
+            frames, episode_ids, steps, extra, states = rollout_frames(args, with_states=True)
+        else:
+            frames, episode_ids, steps, extra = rollout_frames(args)
         source = f"env {args.env}, random actions, seed {args.seed}"
     else:
         frames = read_input_frames(Path(args.input))
@@ -191,13 +228,18 @@ def run_score(args) -> int:
         extra = [{} for _ in frames]
         source = str(args.input)
 
-    if args.service:
+    if args.service and not state_based:  # a state-based reward is cheap Python: always in-process
         import ray
 
         ray.init(include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
     rows = []
     for prompt, noise_seed, spec in specs:
-        rewards = RewardClient(spec, use_service=args.service).score(frames, episode_ids, steps)
+        if state_based:
+            from tadpol.rewards import build
+
+            rewards = build(spec).score_states(states, episode_ids, steps)
+        else:
+            rewards = RewardClient(spec, use_service=args.service).score(frames, episode_ids, steps)
         for i, reward in enumerate(rewards):
             rows.append({"frame": i, "episode_id": int(episode_ids[i]), "step": int(steps[i]),
                          "prompt": prompt, "noise_seed": noise_seed, "reward": float(reward),

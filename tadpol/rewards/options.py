@@ -69,7 +69,84 @@ class StubOptions:
     """The 'stub' family has no options."""
 
 
-OPTION_TYPES = {"tadpol": TadpolOptions, "clip": ClipOptions, "stub": StubOptions}
+@dataclass(frozen=True)
+class VidTadpolOptions(TadpolOptions):
+    """Options of the 'vid-tadpol' family (plus TADPol's contrastive_form / contrastive_scale).
+
+    clip_length: frames per 3-D UNet window; None = the model's (16 for ModelScope, the number its
+      pipeline generates; a tiny model's folder names its own).
+    stride: frames between window starts; None = clip_length (non-overlapping windows). Must not
+      exceed clip_length (every step must lie in some window). Overlapping windows average the
+      frame's denoising error before the reward is taken.
+    videofusion_base: None (default) = the spec's noise schedule applied per frame (per-episode: one
+      eps_0 per episode, broadcast over every frame of it; global: one for the run; per-frame: fresh
+      every step, what the paper's Vid-TADPol does). A number lambda in [0, 1] = VideoFusion's
+      decomposed noise eps_t = sqrt(lambda) * b + sqrt(1 - lambda) * r_t, with the base b keyed by
+      the schedule (per-episode or global) and the residual r_t fresh every step.
+    """
+
+    clip_length: int | None = None
+    stride: int | None = None
+    videofusion_base: float | None = None
+
+    def __post_init__(self):
+        super().__post_init__()
+        for name in ("clip_length", "stride"):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+                raise TadpolError(f"vid-tadpol {name} must be an integer >= 1, got {value!r}")
+        if self.clip_length is not None and self.stride is not None and self.stride > self.clip_length:
+            raise TadpolError(f"vid-tadpol stride {self.stride} exceeds clip_length {self.clip_length}: "
+                              "steps between windows would get no reward")
+        lam = self.videofusion_base
+        if lam is not None and (isinstance(lam, bool) or not isinstance(lam, (int, float)) or not 0.0 <= lam <= 1.0):
+            raise TadpolError(f"vid-tadpol videofusion_base must be a number in [0, 1], got {lam!r}")
+
+
+@dataclass(frozen=True)
+class LivOptions:
+    """Options of the 'liv' family.
+
+    potential: False (default) = LIV's value V(o_{t+1}) = cos(image(o_{t+1}), text(prompt)), what
+      LIV calls its reward. True = the potential difference V(o_{t+1}) - V(o_t), with o_t the frame
+      of the previous step of the same episode in the same request; where that row is absent (the
+      first step of an episode, or a fragment that starts mid-episode) the difference is 0.
+    """
+
+    potential: bool = False
+
+    def __post_init__(self):
+        if not isinstance(self.potential, bool):
+            raise TadpolError(f"liv potential must be true or false, got {self.potential!r}")
+
+
+@dataclass(frozen=True)
+class Text2RewardOptions:
+    """Options of the 'text2reward' family (it scores the env state; see tadpol.rewards.text2reward).
+
+    env: the env whose state the function reads ('hopper', 'walker2d', 'inverted-double-pendulum',
+      'dog' or any 'dog-TASK'); stored as its state-description name. None: from the code file's
+      header, or the command's --env.
+    code_file: a generated reward function (`--reward-code FILE`); None = the checked-in one for
+      (env, prompt) in tadpol/rewards/text2reward/generated/.
+    time_limit_s: wall-clock limit per call of the function (the sandbox stops it there).
+    """
+
+    env: str | None = None
+    code_file: str | None = None
+    time_limit_s: float = 0.25
+
+    def __post_init__(self):
+        if self.env is not None:
+            from tadpol.rewards.text2reward.descriptions import env_kind
+            object.__setattr__(self, "env", env_kind(self.env))
+        if self.code_file is not None and (not isinstance(self.code_file, str) or not self.code_file.strip()):
+            raise TadpolError(f"text2reward code_file must be a file path, got {self.code_file!r}")
+        _check_positive("text2reward time_limit_s", self.time_limit_s)
+
+
+OPTION_TYPES = {"tadpol": TadpolOptions, "clip": ClipOptions, "stub": StubOptions,
+                "vid-tadpol": VidTadpolOptions, "liv": LivOptions, "text2reward": Text2RewardOptions}
 
 
 def parse_options(family: str, options: Mapping):

@@ -21,9 +21,18 @@ PAPER_MODELS = {
     "tadpol": "stabilityai/stable-diffusion-2-1-base",
     # The CLIP of VLM-RM's paper runs: open_clip architecture/pretrained tag.
     "clip": "ViT-bigG-14/laion2b_s39b_b160k",
+    # Vid-TADPol's VideoFusion checkpoint: ModelScope's text-to-video model by the VideoFusion
+    # authors, in diffusers' layout (unet/ is a UNet3DConditionModel).
+    "vid-tadpol": "damo-vilab/text-to-video-ms-1.7b",
+    # LIV's published checkpoint (model.pt + config.yaml): CLIP RN50 fine-tuned on EpicKitchens.
+    "liv": "jasonyma/LIV",
 }
 
 STAND_IN_NOTE = "stub/tiny models: tests the pipeline, not the paper"
+
+# For a text2reward function written here by hand (no language model configured).
+TEXT2REWARD_STAND_IN_NOTE = ("text2reward: hand-written stand-in reward function, not written by a "
+                             "language model: tests the pipeline, not the paper")
 
 TINY_SEED = 0
 
@@ -46,8 +55,8 @@ def default_model(family: str, profile: str) -> str | None:
         raise choices_error("reward family", family, FAMILIES)
     if profile not in PROFILES:
         raise choices_error("profile", profile, PROFILES)
-    if family == "stub":
-        return None
+    if family in ("stub", "text2reward"):
+        return None  # no weights (text2reward's "model" is its reward-code file, see text2reward/)
     if profile == "paper":
         return PAPER_MODELS[family]
     return str(tiny_dir() / TINY_FOR_FAMILY[family])
@@ -60,9 +69,13 @@ def ensure_default_model(spec: RewardSpec) -> None:
 
 
 def model_kind(spec: RewardSpec) -> str:
-    """'stub', 'tiny' (a folder written by tadpol.rewards.tiny, or any with its marker) or 'pretrained'."""
+    """'stub', 'tiny' (a folder written by tadpol.rewards.tiny, or any with its marker), 'random',
+    'pretrained'; for text2reward 'generated' (written by a language model) or 'stand-in' (by hand)."""
     if spec.family == "stub":
         return "stub"
+    if spec.family == "text2reward":
+        from tadpol.rewards.text2reward import provenance
+        return provenance(spec)
     marker = read_marker(spec.resolved_model)
     if marker is not None:
         return marker.get("kind", "tiny")
@@ -72,9 +85,12 @@ def model_kind(spec: RewardSpec) -> str:
 
 
 def is_stand_in(spec: RewardSpec) -> bool:
-    """True for stub, tiny or untrained models: their numbers say nothing about the prompt."""
-    return model_kind(spec) != "pretrained"
+    """True for stub, tiny or untrained models and hand-written text2reward functions: their
+    numbers are not the paper's method."""
+    return model_kind(spec) not in ("pretrained", "generated")
 
 
 def stand_in_note(spec: RewardSpec) -> str | None:
-    return STAND_IN_NOTE if is_stand_in(spec) else None
+    if not is_stand_in(spec):
+        return None
+    return TEXT2REWARD_STAND_IN_NOTE if spec.family == "text2reward" else STAND_IN_NOTE

@@ -17,12 +17,29 @@ from typing import Any, Iterator
 
 from tadpol.errors import TadpolError, choices_error
 
-# Families a spec may name today. Later families ('vid-tadpol', 'liv', 'text2reward') add their
-# own entry here and in `FAMILY_GROUPS`.
-FAMILIES = ("tadpol", "clip", "stub")
+# The reward families a spec may name:
+#   tadpol      the paper's text-to-image diffusion reward (Stable Diffusion)
+#   clip        CLIP-SimPol (open_clip cosine similarity)
+#   stub        a cheap deterministic function of the pixels (no model; plumbing tests)
+#   vid-tadpol  the paper's text-to-video diffusion reward (ModelScope / VideoFusion), per frame
+#   liv         LIV's fine-tuned CLIP RN50 value (cosine similarity, or its potential difference)
+#   text2reward a dense reward function written by a language model; it scores the env STATE
+FAMILIES = ("tadpol", "clip", "stub", "vid-tadpol", "liv", "text2reward")
 
 # Which loaded weights a family scores with: families in one group share one backbone.
-FAMILY_GROUPS = {"tadpol": "sd", "clip": "clip", "stub": "stub"}
+FAMILY_GROUPS = {"tadpol": "sd", "clip": "clip", "stub": "stub", "vid-tadpol": "video", "liv": "liv",
+                 "text2reward": "text2reward"}
+
+# Groups that load no weights (no model id; their backbone key is just the group).
+WEIGHTLESS_GROUPS = ("stub", "text2reward")
+
+# Families whose reward is exp(-kappa * mse) of a diffusion model's error (kappa, contrastive).
+DIFFUSION_FAMILIES = ("tadpol", "vid-tadpol")
+
+# Families that score the env's state (one dict per step), not rendered frames: their reward
+# models have `needs == "state"` and a `score_states(states, episode_ids, steps)` method instead of
+# a working `score(frames, ...)`. See tadpol/rewards/text2reward/__init__.py.
+STATE_FAMILIES = ("text2reward",)
 
 SCHEDULES = ("per-episode", "global", "per-frame")
 DTYPES = ("auto", "float32", "float16", "bfloat16")
@@ -107,7 +124,7 @@ class RewardSpec:
     dtype: 'auto' = float16 on CUDA, float32 on CPU.
     device: 'auto' = the first CUDA device when there is one, else 'cpu'.
     seed: keys the source noise together with episode ids and steps.
-    contrastive: TADPol only: score how much the prompt helps beyond the empty prompt.
+    contrastive: TADPol / Vid-TADPol: score how much the prompt helps beyond the empty prompt.
     options: family-specific options (see each family's options dataclass).
     """
 
@@ -151,8 +168,8 @@ class RewardSpec:
             if isinstance(self.kappa, bool) or not isinstance(self.kappa, (int, float)) or not self.kappa > 0 \
                     or self.kappa != self.kappa or self.kappa == float("inf"):
                 raise TadpolError(f"kappa must be a positive finite number, got {self.kappa!r}")
-            if self.family != "tadpol":
-                raise TadpolError(f"kappa is a TADPol option; the {self.family!r} family has none")
+            if self.family not in DIFFUSION_FAMILIES:
+                raise TadpolError(f"kappa is a TADPol option (tadpol, vid-tadpol); the {self.family!r} family has none")
         if self.resolution is not None:
             _check_int("resolution", self.resolution)
             if not 8 <= self.resolution <= 4096:
@@ -165,8 +182,8 @@ class RewardSpec:
         _check_int("seed", self.seed)
         if not isinstance(self.contrastive, bool):
             raise TadpolError(f"contrastive must be true or false, got {self.contrastive!r}")
-        if self.contrastive and self.family != "tadpol":
-            raise TadpolError(f"contrastive scoring is a TADPol option; the {self.family!r} family has none")
+        if self.contrastive and self.family not in DIFFUSION_FAMILIES:
+            raise TadpolError(f"contrastive scoring is a TADPol option (tadpol, vid-tadpol); the {self.family!r} family has none")
         if self.contrastive and self.kappa is not None:
             raise TadpolError("kappa has no effect with contrastive=True (the reward is an error difference); leave it unset")
         if self.profile not in PROFILES:
@@ -208,6 +225,11 @@ class RewardSpec:
         return FAMILY_GROUPS[self.family]
 
     @property
+    def input_kind(self) -> str:
+        """'frames' (uint8 [B, H, W, 3] to `score`) or 'state' (per-step state dicts to `score_states`)."""
+        return "state" if self.family in STATE_FAMILIES else "frames"
+
+    @property
     def resolved_device(self) -> str:
         if self.device != "auto":
             return self.device
@@ -222,8 +244,8 @@ class RewardSpec:
 
     @property
     def resolved_model(self) -> str | None:
-        """The hub id or absolute local folder that will be loaded (None for the stub)."""
-        if self.family_group == "stub":
+        """The hub id or absolute local folder that will be loaded (None for the stub and text2reward)."""
+        if self.family_group in WEIGHTLESS_GROUPS:
             return None
         if self.model is not None:
             expanded = os.path.expanduser(self.model)
@@ -235,8 +257,8 @@ class RewardSpec:
     @property
     def backbone_key(self) -> tuple:
         """Identity of the loaded WEIGHTS: specs with equal keys share one backbone."""
-        if self.family_group == "stub":
-            return ("stub",)
+        if self.family_group in WEIGHTLESS_GROUPS:
+            return (self.family_group,)
         return (self.family_group, self.resolved_model, self.resolved_dtype, self.resolved_device)
 
 

@@ -87,7 +87,7 @@ class DenoisingErrors:
 class TadpolReward(RewardModel):
     def __init__(self, spec: RewardSpec, backbone: "StableDiffusionBackbone"):
         super().__init__(spec, backbone)
-        self.options: TadpolOptions = parse_options("tadpol", spec.options)
+        self.options: TadpolOptions = parse_options(spec.family, spec.options)  # vid-tadpol: a subclass
         self.kappa = float(spec.kappa) if spec.kappa is not None else backbone.default_kappa
         self.resolution = backbone.check_resolution(spec.resolution)
         self.latent_shape = backbone.latent_shape(self.resolution)
@@ -114,6 +114,10 @@ class TadpolReward(RewardModel):
 class StableDiffusionBackbone(Backbone):
     """The diffusers components of a Stable Diffusion checkpoint, loaded once."""
 
+    # What `load` builds the UNet with and calls the model in messages (the video backbone differs).
+    UNET_CLASS = "UNet2DConditionModel"
+    WHAT = "Stable Diffusion"
+
     def __init__(self, key, vae, unet, scheduler, tokenizer, text_encoder, device, dtype, max_batch=32,
                  default_kappa: float = DEFAULT_KAPPA):
         super().__init__(key, max_batch)
@@ -133,12 +137,14 @@ class StableDiffusionBackbone(Backbone):
 
     @classmethod
     def load(cls, spec: RewardSpec, model: str, max_batch: int = 32) -> "StableDiffusionBackbone":
-        from diffusers import AutoencoderKL, DDIMScheduler, UNet2DConditionModel
+        import diffusers
+        from diffusers import AutoencoderKL, DDIMScheduler
         from transformers import CLIPTextModel, CLIPTokenizer
 
+        unet_class = getattr(diffusers, cls.UNET_CLASS)
         device, dtype = spec.resolved_device, hub.torch_dtype(spec.resolved_dtype)
         hub.device_ok(device)
-        hub.require_folder(model, "Stable Diffusion")
+        hub.require_folder(model, cls.WHAT)
         kw = dict(local_files_only=True)
         mkw = dict(kw, low_cpu_mem_usage=False)  # without `accelerate` diffusers warns unless told
         try:
@@ -149,15 +155,18 @@ class StableDiffusionBackbone(Backbone):
             tokenizer = CLIPTokenizer.from_pretrained(model, subfolder="tokenizer", **kw)
             text_encoder = CLIPTextModel.from_pretrained(model, subfolder="text_encoder", dtype=dtype, **kw)
             vae = AutoencoderKL.from_pretrained(model, subfolder="vae", torch_dtype=dtype, **mkw)
-            unet = UNet2DConditionModel.from_pretrained(model, subfolder="unet", torch_dtype=dtype, **mkw)
+            unet = unet_class.from_pretrained(model, subfolder="unet", torch_dtype=dtype, **mkw)
         except (OSError, ValueError, EnvironmentError) as e:
-            raise hub.missing("Stable Diffusion", model, _first_line(e)) from None
+            raise hub.missing(cls.WHAT, model, _first_line(e)) from None
         for m in (text_encoder, vae, unet):
             m.to(device).eval().requires_grad_(False)
         # A tiny model's folder says which kappa suits it (its errors are ~1, a trained model's ~0.1).
-        kappa = (read_marker(model) or {}).get("default_kappa", DEFAULT_KAPPA)
-        return cls(spec.backbone_key, vae, unet, scheduler, tokenizer, text_encoder, device, dtype, max_batch,
-                   default_kappa=float(kappa))
+        marker = read_marker(model) or {}
+        kappa = marker.get("default_kappa", DEFAULT_KAPPA)
+        backbone = cls(spec.backbone_key, vae, unet, scheduler, tokenizer, text_encoder, device, dtype, max_batch,
+                       default_kappa=float(kappa))
+        backbone.marker = marker
+        return backbone
 
     def make(self, spec: RewardSpec) -> TadpolReward:
         return TadpolReward(spec, self)

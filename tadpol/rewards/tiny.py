@@ -77,23 +77,35 @@ def _seeded(seed: int, build: Callable[[], object]):
         return build()
 
 
-def write_tiny_sd(out: str | os.PathLike, seed: int = 0, prediction_type: str = "epsilon") -> Path:
-    """A Stable Diffusion folder (vae/ unet/ scheduler/ tokenizer/ text_encoder/) at 32x32 pixels."""
-    from diffusers import AutoencoderKL, DDIMScheduler, UNet2DConditionModel
+def _tiny_text_encoder(tokenizer, seed: int):
+    """A 2-layer CLIP text encoder (hidden 32) over the tiny tokenizer's vocabulary."""
     from transformers import CLIPTextConfig, CLIPTextModel
 
-    out = Path(out)
-    tokenizer = clip_tokenizer(TINY_MERGES)
     text_cfg = CLIPTextConfig(vocab_size=len(tokenizer), hidden_size=32, intermediate_size=64, num_hidden_layers=2,
                               num_attention_heads=4, max_position_embeddings=77, projection_dim=32,
                               bos_token_id=tokenizer.bos_token_id, eos_token_id=tokenizer.eos_token_id,
                               pad_token_id=tokenizer.pad_token_id)
-    text_encoder = _seeded(seed, lambda: CLIPTextModel(text_cfg))
-    # Three encoder blocks: 4x downsampling, so 32x32 frames give 8x8x4 latents.
-    vae = _seeded(seed + 1, lambda: AutoencoderKL(
+    return _seeded(seed, lambda: CLIPTextModel(text_cfg))
+
+
+def _tiny_vae(seed: int):
+    """Three encoder blocks: 4x downsampling, so 32x32 frames give 8x8x4 latents."""
+    from diffusers import AutoencoderKL
+
+    return _seeded(seed, lambda: AutoencoderKL(
         in_channels=3, out_channels=3, latent_channels=4, sample_size=32, layers_per_block=1, norm_num_groups=8,
         down_block_types=("DownEncoderBlock2D",) * 3, up_block_types=("UpDecoderBlock2D",) * 3,
         block_out_channels=(16, 32, 64)))
+
+
+def write_tiny_sd(out: str | os.PathLike, seed: int = 0, prediction_type: str = "epsilon") -> Path:
+    """A Stable Diffusion folder (vae/ unet/ scheduler/ tokenizer/ text_encoder/) at 32x32 pixels."""
+    from diffusers import DDIMScheduler, UNet2DConditionModel
+
+    out = Path(out)
+    tokenizer = clip_tokenizer(TINY_MERGES)
+    text_encoder = _tiny_text_encoder(tokenizer, seed)
+    vae = _tiny_vae(seed + 1)
     unet = _seeded(seed + 2, lambda: UNet2DConditionModel(
         sample_size=8, in_channels=4, out_channels=4, layers_per_block=1, norm_num_groups=8,
         block_out_channels=(32, 64), down_block_types=("CrossAttnDownBlock2D", "DownBlock2D"),
@@ -111,6 +123,36 @@ def write_tiny_sd(out: str | os.PathLike, seed: int = 0, prediction_type: str = 
                                          # A random UNet's error is ~1 per element (it predicts ~nothing), so the
                                          # same 1/mse rule as DEFAULT_KAPPA gives 1 here, not 10.
                                          "default_kappa": 1.0})
+    return out
+
+
+# Frames per window of the tiny video model (ModelScope generates 16).
+TINY_VIDEO_CLIP_LENGTH = 4
+
+
+def write_tiny_video(out: str | os.PathLike, seed: int = 0) -> Path:
+    """A ModelScope-layout text-to-video folder (vae/ unet/ scheduler/ tokenizer/ text_encoder/) at 32x32.
+
+    The UNet is diffusers' UNet3DConditionModel (what damo-vilab/text-to-video-ms-1.7b ships), the
+    VAE, text encoder, tokenizer and scheduler are the tiny Stable Diffusion's.
+    """
+    from diffusers import DDIMScheduler, UNet3DConditionModel
+
+    out = Path(out)
+    tokenizer = clip_tokenizer(TINY_MERGES)
+    text_encoder = _tiny_text_encoder(tokenizer, seed)
+    vae = _tiny_vae(seed + 1)
+    unet = _seeded(seed + 2, lambda: UNet3DConditionModel(
+        sample_size=8, in_channels=4, out_channels=4, layers_per_block=1, norm_num_groups=8,
+        block_out_channels=(32, 64), down_block_types=("CrossAttnDownBlock3D", "DownBlock3D"),
+        up_block_types=("UpBlock3D", "CrossAttnUpBlock3D"), cross_attention_dim=32, attention_head_dim=4))
+    DDIMScheduler(**SD_SCHEDULER).save_pretrained(out / "scheduler")
+    tokenizer.save_pretrained(out / "tokenizer")
+    text_encoder.save_pretrained(out / "text_encoder")
+    vae.save_pretrained(out / "vae")
+    unet.save_pretrained(out / "unet")
+    _write_marker(out, "tiny-video", seed, {"unet_params": _count(unet), "vae_params": _count(vae),
+                                            "clip_length": TINY_VIDEO_CLIP_LENGTH, "default_kappa": 1.0})
     return out
 
 
@@ -141,11 +183,45 @@ def write_tiny_clip(out: str | os.PathLike, seed: int = 0) -> Path:
     return out
 
 
-# Name -> writer. Later families (a tiny video model, a tiny LIV) add their writer here.
-TINY_WRITERS: dict[str, Callable[..., Path]] = {"tiny-sd": write_tiny_sd, "tiny-clip": write_tiny_clip}
+# LIV's architecture (OpenAI CLIP with a ModifiedResNet image tower, QuickGELU) at toy size: a
+# 4-stage ResNet of width 8 with one bottleneck per stage, 64x64 images (a 2x2 attention pool).
+TINY_LIV_CONFIG = {
+    "embed_dim": 32,
+    "quick_gelu": True,
+    "vision_cfg": {"image_size": 64, "layers": [1, 1, 1, 1], "width": 8},
+    "text_cfg": {"context_length": 77, "vocab_size": 49408, "width": 32, "heads": 4, "layers": 2},
+}
+
+
+def write_tiny_liv(out: str | os.PathLike, seed: int = 0) -> Path:
+    """A LIV folder: `model.pt` in LIV's layout ({'liv': state dict of DataParallel(LIV)}, keys
+    'module.model.<OpenAI CLIP key>'), LIV's `config.yaml`, and `open_clip_config.json` naming the
+    (tiny) architecture -- the real checkpoint has none and is LIV's RN50."""
+    import open_clip
+    from open_clip.constants import OPENAI_DATASET_MEAN, OPENAI_DATASET_STD
+
+    from tadpol.rewards.liv_reward import LIV_PREFIX, liv_preprocess_cfg
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = dict(TINY_LIV_CONFIG)
+    model = _seeded(seed, lambda: open_clip.CLIP(**cfg))
+    state = {LIV_PREFIX + k: v.contiguous() for k, v in model.state_dict().items()}
+    torch.save({"liv": state}, out / "model.pt")
+    (out / "config.yaml").write_text("agent:\n  _target_: liv.LIV\n  modelid: tiny-rn\n  metric: cos\n")
+    preprocess = liv_preprocess_cfg(TINY_LIV_CONFIG["vision_cfg"]["image_size"])
+    assert preprocess["mean"] == list(OPENAI_DATASET_MEAN) and preprocess["std"] == list(OPENAI_DATASET_STD)
+    (out / "open_clip_config.json").write_text(json.dumps({"model_cfg": cfg, "preprocess_cfg": preprocess}, indent=2))
+    _write_marker(out, "tiny-liv", seed, {"params": _count(model)})
+    return out
+
+
+# Name -> writer.
+TINY_WRITERS: dict[str, Callable[..., Path]] = {"tiny-sd": write_tiny_sd, "tiny-clip": write_tiny_clip,
+                                                "tiny-video": write_tiny_video, "tiny-liv": write_tiny_liv}
 
 # Which tiny folder each family's 'local' profile uses.
-TINY_FOR_FAMILY = {"tadpol": "tiny-sd", "clip": "tiny-clip"}
+TINY_FOR_FAMILY = {"tadpol": "tiny-sd", "clip": "tiny-clip", "vid-tadpol": "tiny-video", "liv": "tiny-liv"}
 
 
 def write_tiny_model(name: str, out_dir: str | os.PathLike, seed: int = 0, overwrite: bool = False) -> Path:
@@ -159,6 +235,8 @@ def write_tiny_model(name: str, out_dir: str | os.PathLike, seed: int = 0, overw
     if final.exists() and not overwrite:
         return final
     out_dir.mkdir(parents=True, exist_ok=True)
+    from tadpol.rewards.hub import quiet_loading
+    quiet_loading()  # no "Writing model shards" bars
     tmp = Path(tempfile.mkdtemp(prefix=f".{name}-", dir=out_dir))
     try:
         TINY_WRITERS[name](tmp / name, seed=seed)
@@ -176,7 +254,7 @@ def write_tiny_model(name: str, out_dir: str | os.PathLike, seed: int = 0, overw
 
 
 def write_tiny_models(out_dir: str | os.PathLike, seed: int = 0, overwrite: bool = False) -> dict[str, Path]:
-    """Every tiny model under out_dir (tiny-sd, tiny-clip); what `tadpol models tiny --out DIR` runs."""
+    """Every tiny model under out_dir (tiny-sd, tiny-clip, tiny-video, tiny-liv); what `tadpol models tiny --out DIR` runs."""
     return {name: write_tiny_model(name, out_dir, seed, overwrite) for name in TINY_WRITERS}
 
 
