@@ -219,3 +219,15 @@ def test_train_and_video_commands_end_to_end(tmp_path, capsys):
     frames = imageio.mimread(video, memtest=False)
     assert len(frames) == 40 and frames[0].shape[0] == 32 + 18  # caption strip under the frame
     assert frames[5][:32].std() > 1.0  # not blank
+
+    # The same policy scored by `tadpol score --policy`: deterministic, so twice the same csv.
+    import pandas as pd
+
+    outs = []
+    for name in ("a.csv", "b.csv"):
+        out = tmp_path / name
+        assert main(["score", "--reward", "stub", "--prompt", "a pendulum", "--policy", str(run),
+                     "--steps", "25", "--size", "32", "--out", str(out)]) == 0
+        outs.append(pd.read_csv(out, comment="#"))
+    pd.testing.assert_frame_equal(outs[0], outs[1])
+    assert len(outs[0]) == 25 and "the policy of" in (tmp_path / "a.csv").read_text()

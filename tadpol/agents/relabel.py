@@ -98,7 +98,14 @@ class RewardRelabeler(RLlibCallback):
         if self.client is None:
             from tadpol.service import RewardClient
 
-            self.client = RewardClient(self.spec, use_service=self.use_service)
+            if self.spec.input_kind == "state":
+                # A state reward (Text2Reward) is a small sandboxed function, not a model: it runs
+                # here, in the env runner, on the states the env put in its infos.
+                from tadpol.rewards import build
+
+                self.client = _StateScorer(build(self.spec))
+            else:
+                self.client = RewardClient(self.spec, use_service=self.use_service)
         return self.client
 
     def on_sample_end(self, *, env_runner=None, metrics_logger=None, samples=None, **kwargs):
@@ -110,6 +117,7 @@ class RewardRelabeler(RLlibCallback):
         for episode in episodes:
             for info in episode.get_infos():
                 info.pop("frame", None)
+                info.pop("state", None)
         if metrics_logger is not None and self.relabels and not evaluation:
             metrics_logger.log_value(("tadpol", "frames_scored"), sum(len(e) for e in episodes),
                                      reduce="sum")
@@ -117,24 +125,28 @@ class RewardRelabeler(RLlibCallback):
     def relabel(self, episodes) -> None:
         """Replace the rewards of `episodes` (one sample() call) by shaped text rewards."""
         frames, keys, steps, velocities = [], [], [], []
+        # What the reward scores: the rendered frame o_{t+1}, or the state (state rewards).
+        field = "state" if self.spec.input_kind == "state" else "frame"
         for episode in episodes:
             infos = episode.get_infos()
             n = len(episode)
             if len(infos) != n + 1:
                 raise RuntimeError(f"episode chunk has {len(infos)} infos for {n} steps; "
                                    "expected one per observation")
-            missing = [i for i in range(1, n + 1) if "frame" not in infos[i]]
+            missing = [i for i in range(1, n + 1) if field not in infos[i]]
             if missing:
-                raise RuntimeError("a text reward needs a frame in every step's info; build the "
-                                   "env with render=True")
-            frames.extend(infos[i]["frame"] for i in range(1, n + 1))
+                raise RuntimeError(f"the {self.spec.family} reward needs a {field} in every "
+                                   f"step's info; build the env with {field}=True"
+                                   .replace("frame=True", "render=True"))
+            frames.extend(infos[i][field] for i in range(1, n + 1))
             keys.append(np.full(n, episode_key(episode.id_), np.int64))
             steps.append(episode.t_started + np.arange(n))
             velocities.append([infos[i].get("x_velocity", 0.0) for i in range(1, n + 1)])
         if not frames:
             return
         start = time.perf_counter()
-        scores = self._client().score(np.stack(frames), np.concatenate(keys), np.concatenate(steps))
+        batch = np.stack(frames) if field == "frame" else frames
+        scores = self._client().score(batch, np.concatenate(keys), np.concatenate(steps))
         self.stats.score_seconds += time.perf_counter() - start
         self.stats.frames_scored += len(frames)
         self.stats.score_calls += 1
@@ -176,6 +188,16 @@ class RewardRelabeler(RLlibCallback):
                 live.add(episode.id_)
         for stale in set(self._text_return) - live:
             del self._text_return[stale]
+
+
+class _StateScorer:
+    """A state reward model behind the RewardClient interface (`score(items, ids, steps)`)."""
+
+    def __init__(self, model):
+        self.model = model
+
+    def score(self, states, episode_ids, steps):
+        return self.model.score_states(list(states), episode_ids, steps)
 
 
 def relabel_callback(spec: RewardSpec | None, shaping: ShapingSpec | None = None,

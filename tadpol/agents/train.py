@@ -87,7 +87,10 @@ class RunSettings:
             raise TadpolError(f"the {reward!r} reward needs a reward spec (and a --prompt)")
         shaping = shaping or ShapingSpec()
         options = dict(render or {})
-        options["render"] = reward != GT
+        # Frames are rendered only for a pixel reward; a state reward (Text2Reward) gets states.
+        state_reward = reward_spec is not None and reward_spec.input_kind == "state"
+        options["render"] = reward != GT and not state_reward
+        options["state"] = state_reward
         for name in ("eval_every", "eval_episodes", "checkpoint_every"):
             if int(kwargs.get(name, 1)) < 0:
                 raise TadpolError(f"--{name.replace('_', '-')} must be 0 or more")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import numpy as np
@@ -14,30 +15,23 @@ def render_policy_video(run_dir: Path, out: Path, steps: int = 1000, seed: int =
     """Roll out RUN_DIR's newest checkpoint deterministically for `steps` frames (episodes
     restart when they end) and write them to `out`; with `with_reward` each frame carries the
     run's reward for it (text reward scored in-process, or the env's reward for gt runs)."""
-    import dataclasses
-
     import imageio.v2 as imageio
 
-    from tadpol.agents.train import build_algorithm, ensure_ray, latest_checkpoint, read_settings
+    from tadpol.agents.policy import trained_policy
+    from tadpol.agents.train import latest_checkpoint, read_settings
     from tadpol.envs import make
     from tadpol.envs.sheet import caption
     from tadpol.io import atomic_path
 
     run_dir = Path(run_dir)
     settings = read_settings(run_dir)
-    checkpoint = latest_checkpoint(run_dir)
-    if checkpoint is None:
+    if latest_checkpoint(run_dir) is None:
         raise TadpolError(f"{run_dir} has no checkpoint to render")
-    options = dict(settings.env_options, render=True)
+    options = dict(settings.env_options, render=True, state=False)
     if size is not None:
         options["size"] = size
     env = make(settings.env, **options)  # built first: a bad --size fails before Ray starts
-    ensure_ray()
-    # Rendering needs no reward service: score (if asked) in this process.
-    algo = build_algorithm(dataclasses.replace(settings, use_service=False))
-    try:
-        algo.restore_from_path(str(checkpoint.resolve()))
-        runner = algo.env_runner
+    with contextlib.closing(env), trained_policy(run_dir) as (_, act):
         client = None
         if with_reward and settings.spec is not None:
             from tadpol.service import RewardClient
@@ -51,10 +45,7 @@ def render_policy_video(run_dir: Path, out: Path, steps: int = 1000, seed: int =
         ret = 0.0
         keys, step_ids = [], []
         while len(frames) < steps:
-            norm = runner.obs_normalizer(np.asarray(obs)[None], update=False)
-            action, _, _ = runner.module.act(norm, False, np.random.default_rng(0))
-            obs, reward, terminated, truncated, info = env.step(
-                np.clip(action[0], runner._low, runner._high))
+            obs, reward, terminated, truncated, info = env.step(act(obs))
             ret += float(reward)
             frames.append(info["frame"])
             rewards.append(float(reward))
@@ -81,9 +72,6 @@ def render_policy_video(run_dir: Path, out: Path, steps: int = 1000, seed: int =
             values = dict(zip(stepped, scores))
             frames = [caption(f, f"{label} {values[i]:.4f}" if i in values else "reset")
                       for i, f in enumerate(frames)]
-    finally:
-        algo.stop()
-        env.close()
     with atomic_path(out) as tmp:
         imageio.mimwrite(tmp, frames, fps=fps,
                          **({"macro_block_size": 1} if tmp.suffix == ".mp4" else {}))

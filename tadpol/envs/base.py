@@ -10,6 +10,9 @@ identically for all of them:
   on: the pixels a text reward scores. The policy never sees it; it acts on the state observation.
 - `info["gt_reward"]`, `info["x_position"]`, `info["x_velocity"]` every step, where x_velocity is
   (x_{t+1} - x_t) / dt, the same finite difference the Gym locomotion rewards use.
+- `info["state"]`, when the `state` option is on: the simulator state as a dict of named
+  quantities (tadpol.rewards.text2reward.read_state), what a state-based text reward
+  (Text2Reward) scores instead of pixels.
 - on the last step of an episode (terminated or truncated): `episode_return_gt`,
   `episode_length`, `episode_distance` = |x_T - x_0| and `episode_total_velocity` = sum_t v_x
   (the paper's Table 2 metrics).
@@ -37,6 +40,7 @@ class EnvOptions:
     camera: str | None = None
     floor: str | None = None
     render: bool = False
+    state: bool = False
     quality: str = "fast"
     floor_seed: int = 0
 
@@ -124,6 +128,10 @@ class TadpolEnv(gym.Wrapper):
         info = dict(info, gt_reward=float(reward), x_position=x, x_velocity=velocity)
         if self.options.render:
             info["frame"] = self.render_frame()
+        if self.options.state:
+            from tadpol.rewards.text2reward.descriptions import read_state
+
+            info["state"] = read_state(self, info, action)
         if terminated or truncated:
             info.update(
                 episode_return_gt=self._return_gt,

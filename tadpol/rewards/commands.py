@@ -116,6 +116,9 @@ def register(subparsers) -> None:
                        help="source-noise seed; repeat to compare noise draws side by side")
     score.add_argument("--env", default=None, help="score a rollout of this env instead of INPUT")
     score.add_argument("--steps", type=int, default=0, help="rollout length with --env")
+    score.add_argument("--policy", type=Path, default=None, metavar="RUN_DIR",
+                       help="roll out this trained run's policy (deterministic) instead of "
+                       "random actions; its env is the default --env")
     score.add_argument("--service", action="store_true",
                        help="score through the shared Ray reward service instead of in-process")
     add_reward_flags(score)
@@ -157,8 +160,11 @@ def read_input_frames(path: Path) -> np.ndarray:
 
 
 def rollout_frames(args, with_states: bool = False):
-    """A random-action rollout of --env: frames o_{t+1}, episode ids, steps and per-step metrics;
-    with_states: also the per-step state dicts text2reward scores (a fifth list)."""
+    """A rollout of --env: random actions, or with --policy RUN_DIR that run's trained policy
+    (deterministic). Returns frames o_{t+1}, episode ids, steps and per-step metrics; with
+    with_states also the per-step state dicts text2reward scores (a fifth list)."""
+    import contextlib
+
     from tadpol.envs import make
     from tadpol.envs.commands import render_options
 
@@ -167,12 +173,21 @@ def rollout_frames(args, with_states: bool = False):
     env = make(args.env, **render_options(args), render=True)
     rng = np.random.default_rng(args.seed)
     frames, episode_ids, steps, extra, states = [], [], [], [], []
-    try:
-        env.reset(seed=args.seed)
+    if args.policy is not None:
+        from tadpol.agents.policy import trained_policy
+
+        policy = trained_policy(args.policy)
+    else:
+        policy = contextlib.nullcontext((None, None))
+    with contextlib.closing(env), policy as (_, act):
+        obs, _ = env.reset(seed=args.seed)
         episode, t = 0, 0
         for _ in range(args.steps):
-            action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
-            _, reward, terminated, truncated, info = env.step(action)
+            if act is not None:
+                action = act(obs)
+            else:
+                action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
+            obs, reward, terminated, truncated, info = env.step(action)
             frames.append(info["frame"])
             episode_ids.append(episode)
             steps.append(t)
@@ -183,10 +198,8 @@ def rollout_frames(args, with_states: bool = False):
                 states.append(read_state(env, info, action))
             t += 1
             if terminated or truncated:
-                env.reset()
+                obs, _ = env.reset()
                 episode, t = episode + 1, 0
-    finally:
-        env.close()
     if with_states:
         return np.stack(frames), np.array(episode_ids), np.array(steps), extra, states
     return np.stack(frames), np.array(episode_ids), np.array(steps), extra
@@ -201,6 +214,15 @@ def run_score(args) -> int:
 
     if not args.prompt:
         raise TadpolError("give at least one --prompt")
+    if args.policy is not None:
+        from tadpol.agents.train import read_settings
+
+        if args.input is not None:
+            raise TadpolError("--policy rolls out a trained policy; it takes --steps N, not INPUT")
+        run_env = read_settings(args.policy).env
+        if args.env is not None and args.env != run_env:
+            raise TadpolError(f"--policy {args.policy} was trained on {run_env}, not {args.env}")
+        args.env = run_env
     if (args.env is None) == (args.input is None):
         raise TadpolError("give either INPUT (an mp4 or a folder of PNGs) or --env NAME --steps N")
     if args.out.suffix.lower() != ".csv":
@@ -221,7 +243,8 @@ def run_score(args) -> int:
             frames, episode_ids, steps, extra, states = rollout_frames(args, with_states=True)
         else:
             frames, episode_ids, steps, extra = rollout_frames(args)
-        source = f"env {args.env}, random actions, seed {args.seed}"
+        actor = f"the policy of {args.policy}" if args.policy else "random actions"
+        source = f"env {args.env}, {actor}, seed {args.seed}"
     else:
         frames = read_input_frames(Path(args.input))
         episode_ids, steps = np.zeros(len(frames), np.int64), np.arange(len(frames))

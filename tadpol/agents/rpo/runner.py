@@ -224,7 +224,9 @@ class FastEnvRunner(SingleAgentEnvRunner):
 
         creator = _global_registry.get(ENV_CREATOR, self.config.env)
         env_config = dict(self.config.env_config)
+        # Evaluation reports the ground truth: no frames or states for a text reward.
         env_config["render"] = False
+        env_config["state"] = False
         return creator(env_config)
 
     # --- state ----------------------------------------------------------------------------------

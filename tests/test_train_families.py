@@ -1,0 +1,37 @@
+"""Every reward family trains through `tadpol train` (a short run each, tiny/stand-in models)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+PROMPT = "a stick figure walking across a grid floor"
+
+
+@pytest.fixture(scope="module")
+def cache_env(tmp_path_factory):
+    return dict(os.environ, TADPOL_CACHE=str(tmp_path_factory.mktemp("cache")))
+
+
+@pytest.mark.parametrize("family", ["tadpol", "clip", "vid-tadpol", "liv", "text2reward"])
+def test_short_train_with_each_family(tmp_path, cache_env, family):
+    out = tmp_path / "run"
+    done = subprocess.run(
+        [sys.executable, "-m", "tadpol.cli", "train", "--env", "walker2d", "--reward", family,
+         "--prompt", PROMPT, "--steps", "512", "--hp", "rollout_steps=256", "--hp",
+         "minibatch_size=64", "--size", "32", "--eval-episodes", "1", "--in-process",
+         "--no-progress", "--out", str(out)],
+        capture_output=True, text=True, timeout=600, env=cache_env)
+    assert done.returncode == 0, done.stderr[-3000:]
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    train_rows = [r for r in rows if "charts/text_reward_per_step" in r]
+    assert train_rows, "no relabelled iteration was logged"
+    assert all(r["charts/reward_calls"] == 1 for r in train_rows), "one scoring call per sample()"
+    assert rows[-1]["env_steps"] == 512
+    # Stand-in models say so in every row and in the summary.
+    summary = json.loads((out / "summary.json").read_text())
+    assert "tests the pipeline, not the paper" in summary["note"]
