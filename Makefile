@@ -8,7 +8,7 @@ PROFILE ?= local
 PYTEST_ARGS ?=
 export MUJOCO_GL ?= egl
 
-.PHONY: install test bench bench-render bench-reward bench-train contact-sheet clean-venv table1 tables
+.PHONY: install test bench bench-render bench-reward bench-train contact-sheet clean-venv table1 table2 prompts ablations tables
 
 install: $(STAMP)
 
@@ -27,7 +27,23 @@ table1: $(STAMP)
 	$(PY) -m study run sweeps/table1.yaml --profile $(PROFILE)
 	$(PY) -m study table table1 --profile $(PROFILE)
 
-tables: table1
+table2: $(STAMP)
+	$(PY) -m study run sweeps/table2.yaml --profile $(PROFILE)
+	$(PY) -m study table table2 --profile $(PROFILE)
+
+prompts: $(STAMP)
+	$(PY) -m study run sweeps/prompts.yaml --profile $(PROFILE)
+	$(PY) -m study table prompts --profile $(PROFILE)
+
+ABLATIONS := variance-penalty
+
+ablations: $(STAMP)
+	for sweep in $(ABLATIONS); do \
+	  $(PY) -m study run sweeps/$$sweep.yaml --profile $(PROFILE) && \
+	  $(PY) -m study table $$sweep --profile $(PROFILE) || exit 1; \
+	done
+
+tables: table1 table2 prompts ablations
 
 # Every env rendered into one labelled sheet.
 contact-sheet: $(STAMP)

@@ -139,8 +139,13 @@ def run_sweep(sweep_path: str | Path, profile_name: str = "local", results: Path
         return run_dirs
 
     if not ray.is_initialized():
-        ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False,
-                 runtime_env={"env_vars": _worker_env()})
+        if os.environ.get("RAY_ADDRESS"):
+            # A cluster (e.g. under `ray job submit`): the job's own runtime env (its working
+            # dir) must reach the workers, so none is set here.
+            ray.init(log_to_driver=False, configure_logging=False)
+        else:
+            ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False,
+                     runtime_env={"env_vars": _worker_env()})
     n_services = create_services(list(todo.values()), profile)
     if n_services:
         print(f"reward services: {n_services} (one per reward model, shared by all trials)",

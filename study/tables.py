@@ -35,8 +35,9 @@ METRICS = {
     "best": "best gt return during training",
     "final": "mean gt return, last 10% of training",
     "eval": "final deterministic evaluation, mean gt return",
-    "distance": "final evaluation, mean |x_T - x_0|",
+    "distance": "final evaluation, mean distance abs(x_T - x_0)",
     "velocity": "final evaluation, mean sum_t v_x",
+    "length": "final evaluation, mean episode length",
 }
 FINAL_FRACTION = 0.1
 
@@ -60,6 +61,7 @@ def trial_metrics(run_dir: Path) -> dict:
         "eval": evaluation.get("eval/gt_return_mean"),
         "distance": evaluation.get("eval/distance_mean"),
         "velocity": evaluation.get("eval/total_velocity_mean"),
+        "length": evaluation.get("eval/episode_length_mean"),
         "env_steps": total,
         "note": summary.get("note"),
     }
@@ -170,7 +172,57 @@ def table1(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, p
     return "\n".join(lines), stats
 
 
-LAYOUTS = {"table1": table1}
+def _grid(rows: list[tuple[str, dict]], metrics: list[str], stats: pd.DataFrame,
+          paper_columns: tuple[tuple[str, dict], ...] = ()) -> list[str]:
+    """A markdown table: one row per (label, selection), one column per metric, then the
+    paper's columns (header, {row label: value})."""
+    header = ["", *[METRICS[m] for m in metrics]] + [h for h, _ in paper_columns]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for label, keys in rows:
+        cells = [label] + [_cell(stats, m, **keys) for m in metrics]
+        for _, values in paper_columns:
+            value = values.get(label)
+            cells.append(f"{value:.2f}" if value is not None else "-")
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def table2(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, pd.DataFrame]:
+    stats = aggregate(trials, ["env", "method"])
+    env = sweep.envs[0]
+    rows = [(m.label, {"env": env, "method": m.label}) for m in sweep.methods]
+    lines = _grid(rows, ["distance", "velocity", "eval", "best"], stats, paper_columns=(
+        ("final x distance (paper, Walker2d-v4)",
+         {k: v["final_distance"] for k, v in paper.TABLE2.items()}),
+        ("total velocity (paper)", {k: v["total_velocity"] for k, v in paper.TABLE2.items()})))
+    lines += ["", "Distance and velocity are the final deterministic evaluation's means; the paper "
+        "does not say over which episodes its numbers are taken."]
+    return "\n".join(lines), stats
+
+
+def prompts_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, pd.DataFrame]:
+    stats = aggregate(trials, ["env", "method", "prompt"])
+    env, method = sweep.envs[0], sweep.methods[0].label
+    rows = [(p, {"env": env, "method": method, "prompt": p}) for p in sweep.prompts[env]]
+    lines = _grid(rows, ["best", "final", "eval", "distance"], stats,
+                  paper_columns=(("best during training (paper, Hopper-v3)", paper.PROMPTS),))
+    lines += ["", "The paper's column is its section 4.4's best return during training, compared "
+              "with our `best`."]
+    return "\n".join(lines), stats
+
+
+def ablation(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, pd.DataFrame]:
+    stats = aggregate(trials, ["env", "method", "prompt"])
+    rows = []
+    for env in sweep.envs:
+        for m in sweep.methods:
+            for p in ([None] if m.is_gt else sweep.prompts[env]):
+                label = f"{env} / {m.label}" + (f" / \"{p}\"" if p else "")
+                rows.append((label, {"env": env, "method": m.label, "prompt": p}))
+    return "\n".join(_grid(rows, ["best", "final", "eval", "length", "distance"], stats)), stats
+
+
+LAYOUTS = {"table1": table1, "table2": table2, "prompts": prompts_table, "ablation": ablation}
 
 
 def write_table(name: str, profile_name: str = "local", results: Path = DEFAULT_RESULTS) -> Path:
