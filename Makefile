@@ -8,7 +8,7 @@ PROFILE ?= local
 PYTEST_ARGS ?=
 export MUJOCO_GL ?= egl
 
-.PHONY: install test bench bench-render bench-reward bench-train contact-sheet clean-venv table1 table2 prompts ablations tables
+.PHONY: install test bench bench-render bench-reward bench-train contact-sheet clean-venv table1 table2 table3 prompts ablations tables
 
 install: $(STAMP)
 
@@ -35,7 +35,11 @@ prompts: $(STAMP)
 	$(PY) -m study run sweeps/prompts.yaml --profile $(PROFILE)
 	$(PY) -m study table prompts --profile $(PROFILE)
 
-ABLATIONS := variance-penalty
+table3: $(STAMP)
+	$(PY) -m study run sweeps/table3.yaml --profile $(PROFILE)
+	$(PY) -m study table table3 --profile $(PROFILE)
+
+ABLATIONS := variance-penalty noise-level resampling aux-velocity
 
 ablations: $(STAMP)
 	for sweep in $(ABLATIONS); do \
@@ -43,7 +47,7 @@ ablations: $(STAMP)
 	  $(PY) -m study table $$sweep --profile $(PROFILE) || exit 1; \
 	done
 
-tables: table1 table2 prompts ablations
+tables: table1 table2 table3 prompts ablations
 
 # Every env rendered into one labelled sheet.
 contact-sheet: $(STAMP)

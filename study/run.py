@@ -58,6 +58,15 @@ def settings_for(trial: Trial, profile: Profile):
     from tadpol.agents.train import RunSettings
     from tadpol.rewards.shaping import ShapingSpec
 
+    if trial.agent == "tdmpc":
+        from tadpol.agents.tdmpc.train import tdmpc_settings
+
+        return tdmpc_settings(
+            env=trial.env, reward=trial.reward, prompt=trial.prompt, steps=trial.steps,
+            seed=trial.seed, preset=profile.tdmpc_preset,
+            reward_spec=reward_spec_for(trial, profile), shaping=ShapingSpec(**trial.shaping),
+            render={"size": profile.frame_size}, eval_every=profile.eval_every,
+            eval_episodes=profile.eval_episodes)
     return RunSettings.create(
         env=trial.env, reward=trial.reward, prompt=trial.prompt, steps=trial.steps,
         seed=trial.seed, agent=trial.agent, reward_spec=reward_spec_for(trial, profile),
@@ -94,6 +103,8 @@ def run_trial(config: dict) -> None:
         tune.report({PROGRESS_KEYS[k]: v for k, v in row.items()
                      if k in PROGRESS_KEYS and isinstance(v, (int, float))})
 
+    if trial.agent == "tdmpc":
+        from tadpol.agents.tdmpc.train import train_tdmpc as train
     train(settings_for(trial, profile), run_dir, resume=resume, progress=False,
           on_iteration=report)
 

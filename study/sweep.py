@@ -181,6 +181,7 @@ class Profile:
     service_gpus: float          # GPUs each reward service reserves
     eval_every: int              # iterations between deterministic evaluations
     eval_episodes: int
+    tdmpc_preset: str = "small"  # TD-MPC hyperparameter preset for agent: tdmpc sweeps
     family_substitutes: dict = field(default_factory=dict)  # family -> family for this profile
     stand_in: bool = False       # text-reward numbers from stub/tiny models (pipeline check)
 
@@ -214,6 +215,7 @@ def load_profiles(path: Path = PROFILES_FILE) -> dict[str, Profile]:
             service_gpus=float(r.get("service_gpus", float, 0.0)),
             eval_every=r.get("eval_every", int, 5),
             eval_episodes=_positive(r, "eval_episodes", 5),
+            tdmpc_preset=r.get("tdmpc_preset", str, "small", allowed=("small", "dog", "tdmpc")),
             family_substitutes=substitutes,
             stand_in=r.get("stand_in", bool, False),
         )

@@ -38,6 +38,9 @@ METRICS = {
     "distance": "final evaluation, mean distance abs(x_T - x_0)",
     "velocity": "final evaluation, mean sum_t v_x",
     "length": "final evaluation, mean episode length",
+    "dog_run": "final evaluation, gt dog-run return",
+    "dog_walk": "final evaluation, gt dog-walk return",
+    "dog_stand": "final evaluation, gt dog-stand return",
 }
 FINAL_FRACTION = 0.1
 
@@ -62,6 +65,10 @@ def trial_metrics(run_dir: Path) -> dict:
         "distance": evaluation.get("eval/distance_mean"),
         "velocity": evaluation.get("eval/total_velocity_mean"),
         "length": evaluation.get("eval/episode_length_mean"),
+        # TD-MPC dog runs evaluate the same episodes under each dog task's reward.
+        "dog_run": evaluation.get("eval/dog-run_return_mean"),
+        "dog_walk": evaluation.get("eval/dog-walk_return_mean"),
+        "dog_stand": evaluation.get("eval/dog-stand_return_mean"),
         "env_steps": total,
         "note": summary.get("note"),
     }
@@ -200,6 +207,18 @@ def table2(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, p
     return "\n".join(lines), stats
 
 
+def table3(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, pd.DataFrame]:
+    stats = aggregate(trials, ["env", "method"])
+    env = sweep.envs[0]
+    rows = [(m.label, {"env": env, "method": m.label}) for m in sweep.methods]
+    lines = _grid(rows, ["dog_run", "dog_walk", "dog_stand", "best"], stats, paper_columns=(
+        ("gt dog-run return (paper)", paper.TABLE3),))
+    lines += ["", "The paper's Table 3 metric is the ground-truth dog-run reward of the policy "
+              "trained on \"a dog walking\"; ours is the final deterministic evaluation's "
+              "mean return under dog-run's reward (dog-walk and dog-stand beside it)."]
+    return "\n".join(lines), stats
+
+
 def prompts_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, pd.DataFrame]:
     stats = aggregate(trials, ["env", "method", "prompt"])
     env, method = sweep.envs[0], sweep.methods[0].label
@@ -222,7 +241,7 @@ def ablation(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str,
     return "\n".join(_grid(rows, ["best", "final", "eval", "length", "distance"], stats)), stats
 
 
-LAYOUTS = {"table1": table1, "table2": table2, "prompts": prompts_table, "ablation": ablation}
+LAYOUTS = {"table1": table1, "table2": table2, "table3": table3, "prompts": prompts_table, "ablation": ablation}
 
 
 def write_table(name: str, profile_name: str = "local", results: Path = DEFAULT_RESULTS) -> Path:

@@ -12,6 +12,7 @@ local:
   service_gpus: 0
   eval_every: 1
   eval_episodes: 3
+  tdmpc_preset: small          # TD-MPC sized for a CPU
   stand_in: true
 paper:
   description: >-
@@ -26,3 +27,4 @@ paper:
   service_gpus: 1
   eval_every: 10
   eval_episodes: 10
+  tdmpc_preset: dog            # the TD-MPC paper's dog settings

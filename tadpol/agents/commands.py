@@ -80,8 +80,12 @@ def register(subparsers) -> None:
     train.add_argument("--steps", type=int, required=True, help="total env steps")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--out", type=Path, required=True, help="run folder")
-    train.add_argument("--agent", default="rpo", help="rpo (alpha from the preset) or ppo (alpha 0)")
-    train.add_argument("--preset", default="cleanrl", help="hyperparameter preset (cleanrl)")
+    train.add_argument("--agent", default="rpo",
+                       help="rpo (alpha from the preset), ppo (alpha 0) or tdmpc (TD-MPC, the "
+                       "paper's agent for the dog)")
+    train.add_argument("--preset", default="cleanrl",
+                       help="hyperparameter preset: cleanrl (rpo/ppo); small, dog or tdmpc "
+                       "(tdmpc; cleanrl means small there)")
     train.add_argument("--hp", action="append", default=[], metavar="NAME=VALUE",
                        help="override one preset hyperparameter, e.g. rpo_alpha=0.01; repeatable")
     train.add_argument("--resume", action="store_true",
@@ -168,6 +172,11 @@ def env_options_from_args(args) -> dict:
 def run_train(args) -> int:
     from tadpol.agents.train import check_run_dir, train
 
+    if args.agent == "tdmpc":
+        # TD-MPC has its own presets and trainer (same flags, same run-folder layout).
+        from tadpol.agents.tdmpc.train import run_train as run_tdmpc
+
+        return run_tdmpc(args)
     settings = settings_from_args(args)
     # Refuse a bad --out before Ray starts (train() checks again, that is cheap).
     check_run_dir(args.out, settings, args.resume)
@@ -190,8 +199,16 @@ def run_video(args) -> int:
         raise TadpolError(f"--steps must be positive, got {args.steps}")
     if args.out.suffix.lower() not in (".mp4", ".gif"):
         raise TadpolError(f"--out {args.out} must end in .mp4 or .gif")
-    info = render_policy_video(args.run_dir, args.out, steps=args.steps, seed=args.seed,
-                               fps=args.fps, size=args.size, with_reward=args.with_reward)
+    from tadpol.agents.train import read_settings
+
+    if read_settings(args.run_dir).agent == "tdmpc":
+        from tadpol.agents.tdmpc.train import render_tdmpc_video
+
+        info = render_tdmpc_video(args.run_dir, args.out, steps=args.steps, seed=args.seed,
+                                  fps=args.fps, size=args.size)
+    else:
+        info = render_policy_video(args.run_dir, args.out, steps=args.steps, seed=args.seed,
+                                   fps=args.fps, size=args.size, with_reward=args.with_reward)
     print(f"wrote {args.out} ({info['frames']} frames, {info['episodes']} episode(s), "
           f"gt return {json.dumps(info['gt_returns'])})" + (f"  [{info['note']}]" if info["note"] else ""))
     return 0

@@ -191,6 +191,9 @@ class TDMPCConfig(AlgorithmConfig):
         self.normalize_actions = True
         self.clip_actions = False
         self.store_buffer_in_checkpoints = False
+        from tadpol.agents.tdmpc.runner import TDMPCEnvRunner
+
+        self.env_runner_cls = TDMPCEnvRunner
 
     def training(self, **kwargs) -> "TDMPCConfig":
         """RLlib's training() plus every TDMPCPreset field by name."""
@@ -213,12 +216,21 @@ class TDMPCConfig(AlgorithmConfig):
             self.train_batch_size_per_learner = own["batch_size"]
         if "rollout_steps" in own:
             self.rollout_fragment_length = own["rollout_steps"]
+        if "num_envs" in own:
+            self.num_envs_per_env_runner = own["num_envs"]
         if store is not NotProvided:
             self.store_buffer_in_checkpoints = bool(store)
         return self
 
     def preset(self) -> TDMPCPreset:
-        return TDMPCPreset.from_dict({name: getattr(self, name) for name in PRESET_FIELDS})
+        """The hyperparameters as a TDMPCPreset (RLlib's own fields win where both exist)."""
+        values = {name: getattr(self, name) for name in PRESET_FIELDS}
+        values.update(lr=self.lr, discount=self.gamma, grad_clip=self.grad_clip,
+                      batch_size=self.train_batch_size_per_learner,
+                      num_envs=self.num_envs_per_env_runner)
+        if isinstance(self.rollout_fragment_length, int):
+            values["rollout_steps"] = self.rollout_fragment_length
+        return TDMPCPreset.from_dict(values)
 
     def get_default_rl_module_spec(self) -> RLModuleSpec:
         from tadpol.agents.tdmpc.module import TDMPCTorchRLModule
@@ -255,8 +267,8 @@ def tdmpc_config(env: str, env_config: dict, hp: TDMPCPreset, seed: int, callbac
                      rollout_fragment_length=hp.rollout_steps, explore=True,
                      num_gpus_per_env_runner=num_gpus_per_env_runner,
                      num_cpus_per_env_runner=1)
-        .learners(num_learners=1 if num_gpus_per_learner else 0,
-                  num_gpus_per_learner=num_gpus_per_learner)
+        # One local learner (in the driver), on the GPU when num_gpus_per_learner > 0.
+        .learners(num_learners=0, num_gpus_per_learner=num_gpus_per_learner)
         .training(**hp.to_dict())
         .debugging(seed=seed)
     )

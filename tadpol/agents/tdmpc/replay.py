@@ -6,10 +6,12 @@ buffer is a ring of agent-step slots:
 
     obs[i], action[i], reward[i], terminated[i]     o_t, a_t, r_t, done_t (step t of a segment)
 
-An episode is kept in a staging area until it ends (or grows past `flush_steps`), then written
-as one contiguous *segment* of n transitions into n + 1 slots (the last slot holds only the final
-observation). A start slot i is valid when slots i .. i+H belong to one segment; writing over
-slots invalidates the starts whose windows touch them. `sample(B, H)` draws valid starts
+Each chunk of an episode is written as one contiguous *segment* of n transitions into n + 1
+slots (the last slot holds only the final observation), prefixed by the episode's previous H - 1
+steps, so that the windows crossing from one chunk into the next are stored (once) too. Chunks
+shorter than `flush_steps` (default H) wait in a staging area for the episode's next chunk.
+A start slot i is valid when slots i .. i+H belong to one segment; writing over slots
+invalidates the starts whose windows touch them. `sample(B, H)` draws valid starts
 uniformly (TD-MPC v1 prioritises by TD error; TD-MPC2 samples uniformly, as here).
 
 Chunks come from RLlib's SingleAgentEpisode objects (possibly cut across `sample()` calls: the
@@ -36,10 +38,10 @@ class SequenceReplay:
     """Ring buffer of episode segments; uniform sampling of H-step windows (module docstring)."""
 
     def __init__(self, capacity: int, obs_dim: int, action_dim: int, horizon: int,
-                 seed: int | None = None, flush_steps: int = 1000):
+                 seed: int | None = None, flush_steps: int | None = None):
         self.capacity = int(capacity)
         self.horizon = int(horizon)
-        self.flush_steps = max(int(flush_steps), self.horizon)
+        self.flush_steps = max(int(flush_steps or 0), self.horizon)
         self.obs = np.zeros((self.capacity, obs_dim), np.float32)
         self.actions = np.zeros((self.capacity, action_dim), np.float32)
         self.rewards = np.zeros(self.capacity, np.float32)
@@ -76,8 +78,8 @@ class SequenceReplay:
             raise ValueError(f"a chunk of {n} steps needs {n + 1} observations, got {obs.shape[0]}")
         staged = self._staged.get(episode_id)
         if staged is None or staged.next_t != t_started:
-            if staged is not None:  # a gap (should not happen): keep what we had
-                self._flush(episode_id, terminated=False)
+            if len(self._staged) >= 4096:  # episodes abandoned by a reset: forget the oldest
+                self._staged.pop(next(iter(self._staged)))
             staged = self._staged[episode_id] = _Staged(next_t=t_started)
         staged.obs.append(obs if not staged.obs else obs[1:])
         staged.actions.append(actions)
@@ -85,23 +87,27 @@ class SequenceReplay:
         staged.steps += n
         staged.next_t = t_started + n
         self.transitions_added += n
+        if done or staged.steps >= self.flush_steps:
+            self._flush(episode_id, terminated=terminated and done)
         if done:
-            self._flush(episode_id, terminated=terminated)
             del self._staged[episode_id]
-        elif staged.steps >= self.flush_steps:
-            self._flush(episode_id, terminated=False)
 
     def _flush(self, episode_id: str, terminated: bool) -> None:
+        """Write the staged steps as a segment if it holds a window; keep its last H - 1 steps
+        staged, so the windows that cross into the next chunk start in the next segment (each
+        window is stored exactly once; the H - 1 steps are stored twice)."""
         staged = self._staged[episode_id]
-        if staged.steps == 0:
+        if staged.steps < self.horizon:
             return
         obs = np.concatenate(staged.obs)
         actions = np.concatenate(staged.actions)
         rewards = np.concatenate(staged.rewards)
         self._write(obs, actions, rewards, terminated)
-        # Continue the episode from its last observation (a new segment).
-        staged.obs, staged.actions, staged.rewards = [obs[-1:]], [], []
-        staged.steps = 0
+        keep = self.horizon - 1
+        staged.obs = [obs[len(obs) - keep - 1:]]
+        staged.actions = [actions[len(actions) - keep:]] if keep else []
+        staged.rewards = [rewards[len(rewards) - keep:]] if keep else []
+        staged.steps = keep
 
     def _write(self, obs, actions, rewards, terminated: bool) -> None:
         n = len(actions)

@@ -121,11 +121,11 @@ def build_tdmpc(settings, callbacks=None, gpu: bool = False):
     tenvs.register_rllib()
     hp = hyperparameters_of(settings)
     relabel = relabel_callback(settings.spec, ShapingSpec(**settings.shaping), settings.use_service)
-    if gpu:  # the learner and one env runner (planning) share the GPU
+    if gpu:  # the (local) learner and one remote env runner (planning) share the GPU
         hp = hp.replace(num_env_runners=max(1, hp.num_env_runners))
     config = tdmpc_config(f"tadpol/{settings.env}", settings.env_options, hp, seed=settings.seed,
                           callbacks=callbacks if callbacks is not None else relabel,
-                          num_gpus_per_learner=0.5 if gpu else 0,
+                          num_gpus_per_learner=1 if gpu else 0,
                           num_gpus_per_env_runner=(0.5 / hp.num_env_runners) if gpu else 0)
     return config.build_algo()
 
@@ -295,3 +295,98 @@ def _progress(total: int, initial: int, enabled: bool):
 
     return tqdm(total=total, initial=initial, unit="step", unit_scale=True, dynamic_ncols=True,
                 disable=not enabled, desc="tdmpc")
+
+
+# --- `tadpol train --agent tdmpc` ---------------------------------------------------------------
+
+CLI_DEFAULT_PRESET = "cleanrl"
+"""The PPO parser's --preset default; for --agent tdmpc it means the `small` preset."""
+
+
+def settings_from_args(args):
+    """tadpol.agents.commands.settings_from_args for `--agent tdmpc` (same flags; `--preset`
+    names a TD-MPC preset, the PPO default `cleanrl` meaning `small`; `--hp` TD-MPC fields)."""
+    from tadpol.agents.commands import shaping_from_args
+    from tadpol.agents.train import GT
+    from tadpol.envs.commands import render_options
+    from tadpol.rewards.commands import reward_spec_from_args
+    from tadpol.rewards.spec import FAMILIES
+    from tadpol.errors import choices_error
+
+    if args.reward != GT and args.reward not in FAMILIES:
+        raise choices_error("reward", args.reward, (GT, *FAMILIES))
+    spec = None
+    if args.reward != GT:
+        if not args.prompt or not args.prompt.strip():
+            raise TadpolError(f"--prompt is required for the {args.reward!r} reward "
+                              "(only --reward gt trains without one)")
+        spec = reward_spec_from_args(args, args.prompt, args.seed)
+    preset = "small" if args.preset == CLI_DEFAULT_PRESET else args.preset
+    return tdmpc_settings(
+        env=args.env, reward=args.reward, prompt=args.prompt, steps=args.steps, seed=args.seed,
+        preset=preset, overrides=parse_overrides(args.hp), reward_spec=spec,
+        shaping=shaping_from_args(args), render=render_options(args),
+        use_service=args.use_service, eval_every=args.eval_every,
+        eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every)
+
+
+def run_train(args) -> int:
+    """The `tadpol train` handler for `--agent tdmpc` (tadpol.agents.commands.run_train's twin)."""
+    from tadpol.agents.train import check_run_dir
+
+    settings = settings_from_args(args)
+    check_run_dir(args.out, settings, args.resume)  # refuse a bad --out before Ray starts
+    if settings.note:
+        print(f"NOTE: {settings.note}")
+    summary = train_tdmpc(settings, args.out, resume=args.resume, progress=args.progress,
+                          video_frames=int(getattr(args, "video_frames", 0) or 0))
+    final = summary.get("final_eval") or {}
+    dog = "".join(f", dog-{t} {final[f'eval/dog-{t}_return_mean']:.4g}" for t in ("run", "walk", "stand")
+                  if final.get(f"eval/dog-{t}_return_mean") is not None)
+    print(f"trained {summary['env_steps']} env steps ({summary['agent_steps']} agent steps, "
+          f"{summary['iterations']} iterations) into {args.out}; eval gt return "
+          f"{final.get('eval/gt_return_mean')}{dog}, best training episode "
+          f"{summary['best_training_gt_return']}" + (f"  [{settings.note}]" if settings.note else ""))
+    return 0
+
+
+def render_tdmpc_video(run_dir: Path, out: Path, steps: int = 1000, seed: int = 0, fps: int = 30,
+                       size=None) -> dict:
+    """`tadpol video` for a TD-MPC run: the newest checkpoint's planner (mean action, ground-
+    truth env) for `steps` frames, episodes restarting when they end."""
+    import dataclasses
+
+    from tadpol.agents.tdmpc.evaluate import rollout, tap_dog_rewards, write_video
+    from tadpol.agents.train import ensure_ray, latest_checkpoint, read_settings
+    from tadpol.envs import make
+
+    run_dir = Path(run_dir)
+    settings = read_settings(run_dir)
+    if settings.agent != AGENT:
+        raise TadpolError(f"{run_dir} is a {settings.agent!r} run, not a TD-MPC one")
+    checkpoint = latest_checkpoint(run_dir)
+    if checkpoint is None:
+        raise TadpolError(f"{run_dir} has no checkpoint to render")
+    options = dict(settings.env_options, render=False)
+    if size is not None:
+        options["size"] = size
+    env = make(settings.env, **options)
+    ensure_ray()
+    algo = build_tdmpc(dataclasses.replace(settings, use_service=False))
+    frames: list = []
+    rows: list = []
+    try:
+        algo.restore_from_path(str(checkpoint.resolve()))
+        module = algo.inference_module()
+        module.seed(seed)
+        tap = tap_dog_rewards(env) if settings.env.startswith("dog-") else None
+        k = 0
+        while len(frames) < steps:
+            rows += rollout(module, env, 1, seed + k, tap=tap, frames=frames, max_frames=steps)
+            k += 1
+    finally:
+        algo.stop()
+        env.close()
+    write_video(Path(out), frames, fps)
+    return {"frames": len(frames), "episodes": len(rows),
+            "gt_returns": [round(r["episode_return_gt"], 3) for r in rows], "note": settings.note}

@@ -1,0 +1,14 @@
+# Paper appendix B.4: TADPol plus an unscaled horizontal speed reward bounded to [0.2, 1.0].
+name: aux-velocity
+title: "Auxiliary velocity reward (appendix B.4): dog, TD-MPC, TADPol with and without it"
+table: ablation
+agent: tdmpc
+envs: [dog-run]
+methods:
+  - {label: TADPol, reward: tadpol}
+  - {label: TADPol + velocity, reward: tadpol, velocity_weight: 1.0}
+prompts:
+  dog-run: ["a dog walking", "a dog rolling on the ground"]
+profiles:
+  local: {steps: 2000, seeds: [0]}
+  paper: {steps: 1000000, seeds: [1, 2, 3]}
