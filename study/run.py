@@ -49,7 +49,12 @@ def reward_spec_for(trial: Trial, profile: Profile):
         return None
     from tadpol.rewards.spec import RewardSpec
 
+    from tadpol.rewards.spec import STATE_FAMILIES
+
     options = dict(trial.reward_options)
+    if trial.reward in STATE_FAMILIES:
+        # A state reward's code is chosen per env (its checked-in function for the prompt).
+        options["options"] = {"env": trial.env, **options.get("options", {})}
     return RewardSpec(family=trial.reward, prompt=trial.prompt, profile=profile.reward_profile,
                       seed=trial.seed, **options)
 

@@ -86,11 +86,7 @@ class RunSettings:
         elif reward_spec is None:
             raise TadpolError(f"the {reward!r} reward needs a reward spec (and a --prompt)")
         shaping = shaping or ShapingSpec()
-        options = dict(render or {})
-        # Frames are rendered only for a pixel reward; a state reward (Text2Reward) gets states.
-        state_reward = reward_spec is not None and reward_spec.input_kind == "state"
-        options["render"] = reward != GT and not state_reward
-        options["state"] = state_reward
+        options = reward_env_options(render, reward_spec)
         for name in ("eval_every", "eval_episodes", "checkpoint_every"):
             if int(kwargs.get(name, 1)) < 0:
                 raise TadpolError(f"--{name.replace('_', '-')} must be 0 or more")
@@ -127,6 +123,16 @@ class RunSettings:
         from tadpol.rewards.profiles import stand_in_note
 
         return stand_in_note(self.spec) if self.spec is not None else None
+
+
+def reward_env_options(options: dict | None, reward_spec) -> dict:
+    """The env options a run's reward needs, on top of `options`: frames rendered only for a
+    pixel reward, states only for a state reward (Text2Reward), neither for the ground truth."""
+    options = dict(options or {})
+    kind = reward_spec.input_kind if reward_spec is not None else None
+    options["render"] = kind == "frames"
+    options["state"] = kind == "state"
+    return options
 
 
 # --- the run folder -------------------------------------------------------------------------------

@@ -51,7 +51,7 @@ def tdmpc_settings(*, env: str, reward: str, prompt: str | None, steps: int, see
     RunSettings.create's keywords (use_service, eval_every, eval_episodes, checkpoint_every)."""
     from tadpol.agents.tdmpc.config import TDMPCPreset
     from tadpol.agents.tdmpc.config import preset as get_preset
-    from tadpol.agents.train import GT, RunSettings
+    from tadpol.agents.train import GT, RunSettings, reward_env_options
     from tadpol.envs import ENV_NAMES
     from tadpol.errors import choices_error
     from tadpol.rewards.shaping import ShapingSpec
@@ -71,9 +71,7 @@ def tdmpc_settings(*, env: str, reward: str, prompt: str | None, steps: int, see
     elif reward_spec is None:
         raise TadpolError(f"the {reward!r} reward needs a reward spec (and a --prompt)")
     shaping = shaping or ShapingSpec()
-    options = dict(render or {})
-    options.update(env_options or {})
-    options["render"] = reward != GT
+    options = reward_env_options({**(render or {}), **(env_options or {})}, reward_spec)
     if env.startswith("dog-"):
         options.setdefault("action_repeat", hp.action_repeat)
     for name in ("eval_every", "eval_episodes", "checkpoint_every"):
