@@ -68,28 +68,13 @@ class RunSettings:
         the caller for text rewards), rendering switched on exactly when a text reward needs it."""
         from tadpol.agents.rpo.config import RPOPreset
         from tadpol.agents.rpo.config import preset as get_preset
-        from tadpol.envs import ENV_NAMES
-        from tadpol.rewards.shaping import ShapingSpec
-        from tadpol.rewards.spec import FAMILIES
 
-        if env not in ENV_NAMES:
-            raise choices_error("env", env, ENV_NAMES)
-        if reward != GT and reward not in FAMILIES:
-            raise choices_error("reward", reward, (GT, *FAMILIES))
-        if isinstance(steps, bool) or not isinstance(steps, int) or steps <= 0:
-            raise TadpolError(f"--steps must be a positive number of env steps, got {steps}")
+        prompt, reward_spec, shaping = check_run_inputs(env, reward, steps, prompt, reward_spec,
+                                                        shaping, kwargs)
         hp = get_preset(preset, agent)
         if overrides:
             hp = RPOPreset.from_dict({**hp.to_dict(), **overrides})
-        if reward == GT:
-            reward_spec, prompt = None, None
-        elif reward_spec is None:
-            raise TadpolError(f"the {reward!r} reward needs a reward spec (and a --prompt)")
-        shaping = shaping or ShapingSpec()
         options = reward_env_options(render, reward_spec)
-        for name in ("eval_every", "eval_episodes", "checkpoint_every"):
-            if int(kwargs.get(name, 1)) < 0:
-                raise TadpolError(f"--{name.replace('_', '-')} must be 0 or more")
         return cls(env=env, reward=reward, prompt=prompt, steps=int(steps), seed=int(seed),
                    agent=agent, preset=preset, hyperparameters=hp.to_dict(),
                    reward_spec=reward_spec.to_dict() if reward_spec is not None else None,
@@ -123,6 +108,30 @@ class RunSettings:
         from tadpol.rewards.profiles import stand_in_note
 
         return stand_in_note(self.spec) if self.spec is not None else None
+
+
+def check_run_inputs(env: str, reward: str, steps, prompt, reward_spec, shaping, kwargs: dict):
+    """What every agent's settings check alike: the env, the reward family, the budget, a spec
+    for a text reward, the logging cadences. Returns (prompt, reward_spec, shaping) resolved
+    (no prompt or spec for the ground truth; shaping off by default)."""
+    from tadpol.envs import ENV_NAMES
+    from tadpol.rewards.shaping import ShapingSpec
+    from tadpol.rewards.spec import FAMILIES
+
+    if env not in ENV_NAMES:
+        raise choices_error("env", env, ENV_NAMES)
+    if reward != GT and reward not in FAMILIES:
+        raise choices_error("reward", reward, (GT, *FAMILIES))
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps <= 0:
+        raise TadpolError(f"--steps must be a positive number of env steps, got {steps}")
+    if reward == GT:
+        reward_spec, prompt = None, None
+    elif reward_spec is None:
+        raise TadpolError(f"the {reward!r} reward needs a reward spec (and a --prompt)")
+    for name in ("eval_every", "eval_episodes", "checkpoint_every"):
+        if int(kwargs.get(name, 1)) < 0:
+            raise TadpolError(f"--{name.replace('_', '-')} must be 0 or more")
+    return prompt, reward_spec, shaping or ShapingSpec()
 
 
 def reward_env_options(options: dict | None, reward_spec) -> dict:
@@ -263,7 +272,7 @@ def train(settings: RunSettings, run_dir: Path, resume: bool = False, progress: 
     """Run (or resume) training to `settings.steps` env steps; returns the summary dict.
 
     `on_iteration(algo, row)` is called after every iteration (tests, sweeps)."""
-    from tadpol.agents.metrics import RunLog, episode_summary, iteration_row, truncate_rows
+    from tadpol.agents.metrics import RunLog, iteration_row, truncate_rows
     from tadpol.agents.relabel import relabeler_of
     from tadpol.io import write_json
 

@@ -51,32 +51,16 @@ def tdmpc_settings(*, env: str, reward: str, prompt: str | None, steps: int, see
     RunSettings.create's keywords (use_service, eval_every, eval_episodes, checkpoint_every)."""
     from tadpol.agents.tdmpc.config import TDMPCPreset
     from tadpol.agents.tdmpc.config import preset as get_preset
-    from tadpol.agents.train import GT, RunSettings, reward_env_options
-    from tadpol.envs import ENV_NAMES
-    from tadpol.errors import choices_error
-    from tadpol.rewards.shaping import ShapingSpec
-    from tadpol.rewards.spec import FAMILIES
+    from tadpol.agents.train import RunSettings, check_run_inputs, reward_env_options
 
-    if env not in ENV_NAMES:
-        raise choices_error("env", env, ENV_NAMES)
-    if reward != GT and reward not in FAMILIES:
-        raise choices_error("reward", reward, (GT, *FAMILIES))
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps <= 0:
-        raise TadpolError(f"--steps must be a positive number of env steps, got {steps}")
+    prompt, reward_spec, shaping = check_run_inputs(env, reward, steps, prompt, reward_spec,
+                                                    shaping, kwargs)
     hp = get_preset(preset)
     if overrides:
         hp = TDMPCPreset.from_dict({**hp.to_dict(), **overrides})
-    if reward == GT:
-        reward_spec, prompt = None, None
-    elif reward_spec is None:
-        raise TadpolError(f"the {reward!r} reward needs a reward spec (and a --prompt)")
-    shaping = shaping or ShapingSpec()
     options = reward_env_options({**(render or {}), **(env_options or {})}, reward_spec)
     if env.startswith("dog-"):
         options.setdefault("action_repeat", hp.action_repeat)
-    for name in ("eval_every", "eval_episodes", "checkpoint_every"):
-        if int(kwargs.get(name, 1)) < 0:
-            raise TadpolError(f"--{name.replace('_', '-')} must be 0 or more")
     return RunSettings(env=env, reward=reward, prompt=prompt, steps=int(steps), seed=int(seed),
                        agent=AGENT, preset=preset, hyperparameters=hp.to_dict(),
                        reward_spec=reward_spec.to_dict() if reward_spec is not None else None,
@@ -134,7 +118,7 @@ def train_tdmpc(settings, run_dir: Path, resume: bool = False, progress: bool = 
     (the same keys as tadpol.agents.train.train's)."""
     import torch
 
-    from tadpol.agents.metrics import RunLog, iteration_row, truncate_rows
+    from tadpol.agents.metrics import RunLog, truncate_rows
     from tadpol.agents.relabel import SampleStats
     from tadpol.agents.train import (check_run_dir, ensure_ray, latest_checkpoint, save_checkpoint,
                                      write_config)
