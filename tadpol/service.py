@@ -70,10 +70,11 @@ class RewardServiceActor:
     while a batch computes on a worker thread, and the next batch takes everything waiting."""
 
     def __init__(self, backbone_spec: dict, max_batch: int | None):
-        from tadpol.rewards import load_backbone
-
-        spec = RewardSpec.from_dict(backbone_spec)
-        self._backbone = load_backbone(spec, max_batch)
+        self._backbone_spec = RewardSpec.from_dict(backbone_spec)
+        self._max_batch = max_batch
+        self._backbone = None
+        self._load_error = None
+        self._load()
         self._models: dict[RewardSpec, object] = {}
         self._pending: deque = deque()
         self._wakeup: asyncio.Event | None = None
@@ -86,6 +87,22 @@ class RewardServiceActor:
         self._requests = 0
         self._forward_calls = 0  # one per coalesced batch (each split in max_batch chunks)
 
+    def _load(self):
+        """Load the weights, or keep the one-line reason they cannot be loaded (a missing model).
+
+        A constructor that raised would make Ray restart the actor forever (max_restarts=-1);
+        instead the actor stays up and every request gets the reason, until a retry succeeds
+        (e.g. after the folder was written).
+        """
+        from tadpol.rewards import load_backbone
+
+        if self._backbone is None:
+            try:
+                self._backbone = load_backbone(self._backbone_spec, self._max_batch)
+            except ValueError as error:  # TadpolError / MissingModelError
+                self._load_error = error
+        return self._backbone
+
     def _model(self, spec: RewardSpec):
         from tadpol.rewards import build
 
@@ -96,6 +113,8 @@ class RewardServiceActor:
 
     async def score(self, spec_dict: dict, frames, episode_ids, steps) -> np.ndarray:
         spec = RewardSpec.from_dict(spec_dict)
+        if self._backbone is None and await asyncio.to_thread(self._load) is None:
+            raise self._load_error
         loop = asyncio.get_running_loop()
         if self._wakeup is None:
             self._wakeup = asyncio.Event()
@@ -307,7 +326,13 @@ class RewardClient:
                     episode_ids[i:i + self.request_rows], steps[i:i + self.request_rows])
                 for i in cuts
             ]
-            rewards = np.concatenate(ray.get(refs)) if len(refs) > 1 else ray.get(refs[0])
+            try:
+                rewards = np.concatenate(ray.get(refs))
+            except ray.exceptions.RayTaskError as error:
+                # The service's own one-line refusal (e.g. a missing model), not a traceback.
+                if isinstance(error.cause, ValueError):
+                    raise error.cause from None
+                raise
         self.seconds += time.perf_counter() - start
         self.frames += len(rewards)
         return rewards

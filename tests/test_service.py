@@ -113,3 +113,19 @@ def test_bad_frames_fail_in_the_caller_with_the_library_message(ray_cluster):
         client.score(np.zeros((2, 8, 8, 3), np.float32), [0, 0], [0, 1])
     with pytest.raises(ValueError, match="grayscale"):
         client.score(np.zeros((2, 8, 8), np.uint8), [0, 0], [0, 1])
+
+
+def test_a_missing_model_is_one_clear_error_not_a_restart_loop(ray_cluster, tmp_path):
+    from tadpol.errors import MissingModelError
+
+    spec = RewardSpec(family="tadpol", prompt="a dog walking", model=str(tmp_path / "absent-sd"))
+    client = RewardClient(spec)
+    with pytest.raises(MissingModelError, match="does not exist"):
+        client.score(_frames(2), [0, 0], [0, 1])
+    # The actor stays up and answers again; once the model exists, it loads and scores.
+    from tadpol.rewards.tiny import write_tiny_model
+
+    write_tiny_model("tiny-sd", tmp_path, seed=0)
+    (tmp_path / "tiny-sd").rename(tmp_path / "absent-sd")
+    rewards = client.score(_frames(2), [0, 0], [0, 1])
+    np.testing.assert_allclose(rewards, build(spec).score(_frames(2), [0, 0], [0, 1]), rtol=1e-5)

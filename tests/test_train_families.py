@@ -35,3 +35,18 @@ def test_short_train_with_each_family(tmp_path, cache_env, family):
     # Stand-in models say so in every row and in the summary.
     summary = json.loads((out / "summary.json").read_text())
     assert "tests the pipeline, not the paper" in summary["note"]
+
+
+@pytest.mark.parametrize("agent", ["rpo", "tdmpc"])
+def test_a_missing_reward_model_is_refused_before_anything_is_written(tmp_path, cache_env, agent):
+    out = tmp_path / "run"
+    env = "hopper" if agent == "rpo" else "dog-run"
+    done = subprocess.run(
+        [sys.executable, "-m", "tadpol.cli", "train", "--env", env, "--agent", agent,
+         "--reward", "tadpol", "--prompt", PROMPT, "--model", str(tmp_path / "no-such-sd"),
+         "--steps", "64", "--out", str(out)],
+        capture_output=True, text=True, timeout=300, env=cache_env)
+    assert done.returncode == 2, done.stderr[-2000:]
+    assert "does not exist" in done.stderr and "tadpol models tiny" in done.stderr
+    assert "Traceback" not in done.stderr
+    assert not out.exists()

@@ -263,6 +263,21 @@ def build_algorithm(settings: RunSettings, keep_last_batch: bool = False, callba
     return config.build_algo()
 
 
+def check_reward_model(settings: RunSettings) -> None:
+    """Score one blank frame before anything is written, so a missing or unloadable reward
+    model is refused in one line with the run folder untouched (instead of after the first
+    rollout)."""
+    spec = settings.spec
+    if spec is None or spec.input_kind != "frames":
+        return
+    import numpy as np
+
+    from tadpol.service import RewardClient
+
+    RewardClient(spec, use_service=settings.use_service).score(
+        np.zeros((1, 16, 16, 3), np.uint8), [0], [0])
+
+
 def env_steps_of(algo) -> int:
     return int(algo.env_runner.num_env_steps_sampled_lifetime)
 
@@ -279,6 +294,7 @@ def train(settings: RunSettings, run_dir: Path, resume: bool = False, progress: 
     run_dir = Path(run_dir)
     checkpoint = check_run_dir(run_dir, settings, resume)
     ensure_ray()
+    check_reward_model(settings)
     algo = build_algorithm(settings, keep_last_batch=keep_last_batch, callbacks=callbacks)
     try:
         run_dir.mkdir(parents=True, exist_ok=True)

@@ -120,8 +120,8 @@ def train_tdmpc(settings, run_dir: Path, resume: bool = False, progress: bool = 
 
     from tadpol.agents.metrics import RunLog, truncate_rows
     from tadpol.agents.relabel import SampleStats
-    from tadpol.agents.train import (check_run_dir, ensure_ray, latest_checkpoint, save_checkpoint,
-                                     write_config)
+    from tadpol.agents.train import (check_reward_model, check_run_dir, ensure_ray,
+                                     latest_checkpoint, save_checkpoint, write_config)
     from tadpol.io import write_json
 
     if settings.agent != AGENT:
@@ -131,6 +131,7 @@ def train_tdmpc(settings, run_dir: Path, resume: bool = False, progress: bool = 
     hp = hyperparameters_of(settings)
     torch.set_num_threads(hp.torch_threads)
     ensure_ray()
+    check_reward_model(settings)
     algo = build_tdmpc(settings, callbacks=callbacks, gpu=gpu)
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
