@@ -127,21 +127,28 @@ def register(subparsers) -> None:
 
 # --- tadpol train -------------------------------------------------------------------------------------
 
-def settings_from_args(args):
-    from tadpol.agents.train import GT, RunSettings
-    from tadpol.envs.commands import render_options
+def reward_spec_of_args(args):
+    """The run's RewardSpec from the train flags (None for --reward gt), whatever the agent."""
+    from tadpol.agents.train import GT
+    from tadpol.errors import choices_error
     from tadpol.rewards.commands import reward_spec_from_args
     from tadpol.rewards.spec import FAMILIES
-    from tadpol.errors import choices_error
 
     if args.reward != GT and args.reward not in FAMILIES:
         raise choices_error("reward", args.reward, (GT, *FAMILIES))
-    spec = None
-    if args.reward != GT:
-        if not args.prompt or not args.prompt.strip():
-            raise TadpolError(f"--prompt is required for the {args.reward!r} reward "
-                              "(only --reward gt trains without one)")
-        spec = reward_spec_from_args(args, args.prompt, args.seed)
+    if args.reward == GT:
+        return None
+    if not args.prompt or not args.prompt.strip():
+        raise TadpolError(f"--prompt is required for the {args.reward!r} reward "
+                          "(only --reward gt trains without one)")
+    return reward_spec_from_args(args, args.prompt, args.seed)
+
+
+def settings_from_args(args):
+    from tadpol.agents.train import RunSettings
+    from tadpol.envs.commands import render_options
+
+    spec = reward_spec_of_args(args)
     render = render_options(args)
     render.update(env_options_from_args(args))
     return RunSettings.create(

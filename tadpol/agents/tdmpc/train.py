@@ -289,21 +289,10 @@ CLI_DEFAULT_PRESET = "cleanrl"
 def settings_from_args(args):
     """tadpol.agents.commands.settings_from_args for `--agent tdmpc` (same flags; `--preset`
     names a TD-MPC preset, the PPO default `cleanrl` meaning `small`; `--hp` TD-MPC fields)."""
-    from tadpol.agents.commands import shaping_from_args
-    from tadpol.agents.train import GT
+    from tadpol.agents.commands import reward_spec_of_args, shaping_from_args
     from tadpol.envs.commands import render_options
-    from tadpol.rewards.commands import reward_spec_from_args
-    from tadpol.rewards.spec import FAMILIES
-    from tadpol.errors import choices_error
 
-    if args.reward != GT and args.reward not in FAMILIES:
-        raise choices_error("reward", args.reward, (GT, *FAMILIES))
-    spec = None
-    if args.reward != GT:
-        if not args.prompt or not args.prompt.strip():
-            raise TadpolError(f"--prompt is required for the {args.reward!r} reward "
-                              "(only --reward gt trains without one)")
-        spec = reward_spec_from_args(args, args.prompt, args.seed)
+    spec = reward_spec_of_args(args)
     preset = "small" if args.preset == CLI_DEFAULT_PRESET else args.preset
     return tdmpc_settings(
         env=args.env, reward=args.reward, prompt=args.prompt, steps=args.steps, seed=args.seed,
