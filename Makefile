@@ -8,7 +8,7 @@ PROFILE ?= local
 PYTEST_ARGS ?=
 export MUJOCO_GL ?= egl
 
-.PHONY: install test bench bench-render bench-reward bench-train contact-sheet clean-venv table1 table2 table3 prompts ablations tables
+.PHONY: install test bench bench-render bench-reward bench-train contact-sheet clean-venv table1 table2 table3 prompts ablations tables pocket pocket-eval pocket-table
 
 install: $(STAMP)
 
@@ -47,7 +47,28 @@ ablations: $(STAMP)
 	  $(PY) -m study table $$sweep --profile $(PROFILE) || exit 1; \
 	done
 
-tables: table1 table2 table3 prompts ablations
+tables: table1 table2 table3 prompts ablations pocket-table
+
+# Pocket models (tadpol/rewards/pocket): `make pocket` remakes every committed model with the
+# command its card records (models/pocket/*/pocket.json; about 20-40 minutes each on 2 cores);
+# `make pocket-eval` scores them on held-out frames; `make pocket-table` trains RPO on them alone
+# (the miniature of Table 1 and of the prompt study).
+POCKET_ENVS ?= hopper
+
+pocket: $(STAMP)
+	for card in models/pocket/*/pocket.json; do \
+	  cmd=$$($(PY) -c "import json, sys; print(json.load(open(sys.argv[1]))['command'])" $$card); \
+	  echo "$$cmd --overwrite"; $(VENV)/bin/$$cmd --overwrite || exit 1; \
+	done
+
+pocket-eval: $(STAMP)
+	for env in $(POCKET_ENVS); do \
+	  $(PY) benchmarks/pocket_eval.py --env $$env --out results/local/pocket_eval_$$env.md || exit 1; \
+	done
+
+pocket-table: $(STAMP)
+	$(PY) -m study run sweeps/pocket.yaml --profile $(PROFILE)
+	$(PY) -m study table pocket --profile $(PROFILE)
 
 # Every env rendered into one labelled sheet.
 contact-sheet: $(STAMP)

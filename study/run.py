@@ -52,6 +52,10 @@ def reward_spec_for(trial: Trial, profile: Profile):
     from tadpol.rewards.spec import STATE_FAMILIES
 
     options = dict(trial.reward_options)
+    from tadpol.rewards.pocket import resolve_model
+
+    if "model" in options:
+        options["model"] = resolve_model(options["model"], trial.env)  # `pocket`: the env's committed one
     if trial.reward in STATE_FAMILIES:
         # A state reward's code is chosen per env (its checked-in function for the prompt).
         options["options"] = {"env": trial.env, **options.get("options", {})}

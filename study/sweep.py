@@ -38,7 +38,7 @@ from tadpol.errors import TadpolError
 SWEEPS_DIR = Path(__file__).resolve().parent.parent / "sweeps"
 PROFILES_FILE = SWEEPS_DIR / "profiles.yaml"
 AGENTS = ("rpo", "ppo", "tdmpc")
-TABLES = ("table1", "table2", "table3", "prompts", "ablation")
+TABLES = ("table1", "table2", "table3", "prompts", "ablation", "pocket")
 GT = "gt"
 
 # Keys a method may carry beside label/reward: RewardSpec fields and shaping weights.
@@ -184,6 +184,8 @@ class Profile:
     tdmpc_preset: str = "small"  # TD-MPC hyperparameter preset for agent: tdmpc sweeps
     family_substitutes: dict = field(default_factory=dict)  # family -> family for this profile
     stand_in: bool = False       # text-reward numbers from stub/tiny models (pipeline check)
+    pocket: bool = False         # TADPol trials with no model use the env's committed pocket model
+                                 # where it knows the prompt (tadpol/rewards/pocket)
 
 
 PROFILE_KEYS = tuple(f.name for f in dataclasses.fields(Profile) if f.name != "name")
@@ -218,6 +220,7 @@ def load_profiles(path: Path = PROFILES_FILE) -> dict[str, Profile]:
             tdmpc_preset=r.get("tdmpc_preset", str, "small", allowed=("small", "dog", "tdmpc")),
             family_substitutes=substitutes,
             stand_in=r.get("stand_in", bool, False),
+            pocket=r.get("pocket", bool, False),
         )
         profiles[name] = profile
     return profiles
@@ -294,10 +297,15 @@ class Sweep:
                 reward = method.reward if method.is_gt else profile.family_substitutes.get(
                     method.reward, method.reward)
                 for prompt in prompts:
+                    options = dict(method.reward_options)
+                    if profile.pocket and reward == "tadpol" and "model" not in options:
+                        from tadpol.rewards.pocket import POCKET, knows
+
+                        if knows(env, prompt):
+                            options["model"] = POCKET
                     for seed in seeds:
                         out.append(Trial(self.name, env, method.label, reward, prompt, seed,
-                                         steps, self.agent, dict(method.reward_options),
-                                         dict(method.shaping)))
+                                         steps, self.agent, dict(options), dict(method.shaping)))
         return out
 
 

@@ -37,6 +37,7 @@ METRICS = {
     "eval": "final deterministic evaluation, mean gt return",
     "distance": "final evaluation, mean distance abs(x_T - x_0)",
     "velocity": "final evaluation, mean sum_t v_x",
+    "displacement": "final evaluation, mean x_T - x_0 (signed)",
     "length": "final evaluation, mean episode length",
     "dog_run": "final evaluation, gt dog-run return",
     "dog_walk": "final evaluation, gt dog-walk return",
@@ -64,6 +65,7 @@ def trial_metrics(run_dir: Path) -> dict:
         "eval": evaluation.get("eval/gt_return_mean"),
         "distance": evaluation.get("eval/distance_mean"),
         "velocity": evaluation.get("eval/total_velocity_mean"),
+        "displacement": evaluation.get("eval/displacement_mean"),
         "length": evaluation.get("eval/episode_length_mean"),
         # TD-MPC dog runs evaluate the same episodes under each dog task's reward.
         "dog_run": evaluation.get("eval/dog-run_return_mean"),
@@ -142,16 +144,39 @@ def provenance(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> dict:
     }
 
 
+def reward_models(sweep: Sweep, profile: Profile) -> dict[str, list[str]]:
+    """What each method's trials score with ({method label: [model descriptions]}), per env."""
+    from study.run import reward_spec_for
+    from tadpol.rewards.profiles import describe_model
+
+    per_env: dict[str, dict[str, str]] = {}
+    for trial in sweep.trials(profile):
+        per_env.setdefault(trial.method, {})[trial.env] = describe_model(reward_spec_for(trial, profile))
+    out = {}
+    for method, by_env in per_env.items():
+        if len(set(by_env.values())) == 1:
+            out[method] = [next(iter(by_env.values()))]  # the same everywhere: say it once
+        else:
+            out[method] = [f"{env}: {what}" for env, what in by_env.items()]
+    return out
+
+
 def _header(sweep: Sweep, profile: Profile, prov: dict, trials: pd.DataFrame) -> list[str]:
+    from tadpol.rewards.profiles import POCKET_NOTE
+
     lines = [f"# {sweep.title}", ""]
-    notes = set(trials["note"].dropna()) if "note" in trials else set()
-    if profile.stand_in or notes:
-        lines += [f"> **{profile.name} profile: the text-reward columns come from stub/tiny "
-                  "reward models, which know nothing about what a prompt means. They test the "
+    models = reward_models(sweep, profile)
+    described = " ".join(" ".join(v) for v in models.values())
+    if any(k in described for k in ("stub", "untrained", "stand-in")):
+        lines += [f"> **{profile.name} profile: text-reward columns marked stub / untrained below come "
+                  "from reward models that know nothing about what a prompt means. They test the "
                   "pipeline, not the paper's claims.**", ""]
+    if "pocket" in described:
+        lines += [f"> **{POCKET_NOTE[0].upper() + POCKET_NOTE[1:]}.**", ""]
     lines += [f"- profile: `{prov['profile']}`; budget: {prov['budget_env_steps']} env steps per "
               f"trial; seeds: {prov['seeds']}",
               f"- made by `{prov['command']}` at commit `{prov['commit']}`, {prov['date']}",
+              "- reward models: " + "; ".join(f"**{m}**: {', '.join(v)}" for m, v in models.items()),
               ""]
     return lines
 
@@ -241,7 +266,79 @@ def ablation(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str,
     return "\n".join(_grid(rows, ["best", "final", "eval", "length", "distance"], stats)), stats
 
 
-LAYOUTS = {"table1": table1, "table2": table2, "table3": table3, "prompts": prompts_table, "ablation": ablation}
+def random_policy(env: str, episodes: int = 20, seed: int = 0) -> dict:
+    """Ground-truth return and signed displacement of uniform random actions (the floor a learnt
+    policy must clear), over `episodes` episodes of the task as trained (termination on)."""
+    from tadpol.envs import make
+
+    e = make(env)
+    returns, displacement = [], []
+    try:
+        e.action_space.seed(seed)
+        for i in range(episodes):
+            e.reset(seed=seed + i)
+            while True:
+                _, _, term, trunc, info = e.step(e.action_space.sample())
+                if term or trunc:
+                    returns.append(info["episode_return_gt"])
+                    displacement.append(info["episode_displacement"])
+                    break
+    finally:
+        e.close()
+    return {"best": float(np.max(returns)), "eval": float(np.mean(returns)),
+            "displacement": float(np.mean(displacement)), "n": episodes}
+
+
+def pocket_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, pd.DataFrame]:
+    """The miniature of Table 1 and of the prompt study: one row per method and prompt, a random
+    policy beside them, and the two checks the pocket models exist for, computed from the cells."""
+    stats = aggregate(trials, ["env", "method", "prompt"])
+    metrics = ["eval", "best", "displacement", "velocity", "length"]
+    lines = []
+    for env in sweep.envs:
+        rows = []
+        for m in sweep.methods:
+            for p in ([None] if m.is_gt else sweep.prompts[env]):
+                rows.append((f"{m.label}" + (f" / \"{p}\"" if p else ""), {"env": env, "method": m.label, "prompt": p}))
+        grid = _grid(rows, metrics, stats)
+        rnd = random_policy(env)
+        grid.append(f"| random policy (uniform actions, {rnd['n']} episodes) | {rnd['eval']:.1f} | "
+                    f"{rnd['best']:.1f} | {rnd['displacement']:.2f} | - | - |")
+        lines += [f"## {env}", "", *grid, ""]
+
+        def mean(metric, method, prompt):
+            sel = stats[(stats.metric == metric) & (stats.env == env) & (stats.method == method)
+                        & (stats.prompt == prompt)]
+            return None if sel.empty or sel.iloc[0]["missing_seeds"] or pd.isna(sel.iloc[0]["mean"]) \
+                else float(sel.iloc[0]["mean"])
+
+        prompts = sweep.prompts.get(env, [])
+        forward = next((p for p in prompts if "forward" in p), None)
+        backward = next((p for p in prompts if "backward" in p), None)
+        for m in sweep.methods:
+            if m.is_gt or forward is None:
+                continue
+            f_disp, b_disp = mean("displacement", m.label, forward), mean("displacement", m.label, backward)
+            f_eval = mean("eval", m.label, forward)
+            checks = []
+            if f_disp is not None and b_disp is not None:
+                opposite = f_disp > 0 > b_disp
+                checks.append(f"displacement \"{forward}\" {f_disp:+.2f} vs \"{backward}\" {b_disp:+.2f}: "
+                              + ("opposite signs, as the prompts say" if opposite else "NOT opposite signs"))
+            if f_eval is not None:
+                checks.append(f"\"{forward}\" eval return {f_eval:.1f} vs random policy {rnd['eval']:.1f} "
+                              f"({f_eval / rnd['eval']:.1f}x)")
+            if checks:
+                lines.append(f"- **{m.label}**: " + "; ".join(checks))
+        lines.append("")
+    lines += ["`eval` is the final deterministic evaluation (mean over its episodes, then over seeds); "
+              "displacement is x_T - x_0, signed (forward positive). The text-reward agents never see the "
+              "ground-truth reward; it is only measured."]
+    return "\n".join(lines), stats
+
+
+LAYOUTS = {"table1": table1, "table2": table2, "table3": table3, "prompts": prompts_table, "ablation": ablation,
+           "pocket": pocket_table}
 
 
 def write_table(name: str, profile_name: str = "local", results: Path = DEFAULT_RESULTS) -> Path:

@@ -1,8 +1,9 @@
 # Profiles: how a sweep runs on one kind of machine. Sweeps may override steps and seeds.
 local:
   description: >-
-    Two-core test mode: text rewards come from stub and tiny untrained reward models, budgets are
-    tiny. It tests the pipeline end to end, not the paper's claims.
+    Two-core test mode, tiny budgets: TADPol uses the pocket models trained here (models/pocket)
+    where one exists for the env and knows the prompt; other text rewards come from stub and tiny
+    untrained reward models, which test the pipeline end to end, not the paper's claims.
   reward_profile: local        # tiny models written on first use under $TADPOL_CACHE
   frame_size: 32               # the tiny models' native size; rendering + scoring fit 2 cores
   steps: 16384                 # eight RPO rollouts of 2048 steps
@@ -14,6 +15,7 @@ local:
   eval_episodes: 3
   tdmpc_preset: small          # TD-MPC sized for a CPU
   stand_in: true
+  pocket: true                 # TADPol uses the env's committed pocket model where it knows the prompt
 paper:
   description: >-
     The paper's budgets and real weights (Stable Diffusion 2.1 base, OpenCLIP ViT-bigG-14, ...),

@@ -90,7 +90,7 @@ def test_v_prediction_compares_velocity(tiny_v):
     np.testing.assert_allclose(model.errors(f, ep, st).mse_cond, mse, rtol=1e-5)
 
 
-@pytest.mark.parametrize("form", ["symlog", "raw", "authors"])
+@pytest.mark.parametrize("form", ["symlog", "raw", "authors", "sigmoid"])
 def test_contrastive_equals_hand_formula(backbone, form):
     spec = RewardSpec("tadpol", "a dog walking", model=backbone.key[1], contrastive=True,
                       options={"contrastive_form": form, "contrastive_scale": 50.0})
@@ -105,6 +105,8 @@ def test_contrastive_equals_hand_formula(backbone, form):
         expected = d
     elif form == "symlog":
         expected = symlog(50.0 * d)
+    elif form == "sigmoid":
+        expected = 1.0 / (1.0 + np.exp(-50.0 * d))
     else:
         # mean((eps_c - eps_u)^2) = the difference of the two predictions, by hand too.
         err = model.errors(f, ep, st)

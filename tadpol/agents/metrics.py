@@ -43,6 +43,8 @@ def episode_summary(episodes: list[dict], prefix: str = "charts/") -> dict:
         f"{prefix}distance_mean": _mean([e["episode_distance"] for e in episodes if "episode_distance" in e]),
         f"{prefix}total_velocity_mean": _mean([e["episode_total_velocity"] for e in episodes
                                                if "episode_total_velocity" in e]),
+        f"{prefix}displacement_mean": _mean([e["episode_displacement"] for e in episodes
+                                             if "episode_displacement" in e]),
     }
     text = [e["episode_return_text"] for e in episodes if "episode_return_text" in e]
     if text:

@@ -15,7 +15,7 @@ identically for all of them:
   (Text2Reward) scores instead of pixels.
 - on the last step of an episode (terminated or truncated): `episode_return_gt`,
   `episode_length`, `episode_distance` = |x_T - x_0| and `episode_total_velocity` = sum_t v_x
-  (the paper's Table 2 metrics).
+  (the paper's Table 2 metrics), and `episode_displacement` = x_T - x_0 (signed: forward or back).
 """
 
 from __future__ import annotations
@@ -137,6 +137,7 @@ class TadpolEnv(gym.Wrapper):
                 episode_return_gt=self._return_gt,
                 episode_length=self._length,
                 episode_distance=abs(x - self._x_start),
+                episode_displacement=x - self._x_start,
                 episode_total_velocity=self._total_velocity,
             )
         return obs, reward, terminated, truncated, info

@@ -58,6 +58,11 @@ def load_backbone(spec: RewardSpec, max_batch: int | None = None) -> Backbone:
     ensure_default_model(spec)
     model = spec.resolved_model
     if group == "sd":
+        from tadpol.rewards.pocket.model import is_pocket
+        if is_pocket(model):
+            # A pocket model (tadpol/rewards/pocket): pixel space, caption labels; same reward code.
+            from tadpol.rewards.pocket.backbone import PocketBackbone
+            return PocketBackbone.load(spec, model, max_batch or 64)
         from tadpol.rewards.tadpol_reward import StableDiffusionBackbone
         return StableDiffusionBackbone.load(spec, model, mb)
     if group == "clip":

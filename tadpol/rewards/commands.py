@@ -87,8 +87,11 @@ def reward_spec_from_args(args, prompt: str, seed: int):
             options["env"] = args.env
         if code is not None:
             options["code_file"] = str(Path(code).expanduser().resolve())
+    from tadpol.rewards.pocket import resolve_model
+
     return RewardSpec(
-        family=args.reward, prompt=prompt, model=args.model, noise_level=args.noise_level,
+        family=args.reward, prompt=prompt, model=resolve_model(args.model, getattr(args, "env", None)),
+        noise_level=args.noise_level,
         schedule=args.schedule, kappa=args.kappa, resolution=args.resolution, dtype=args.dtype,
         device=args.device, seed=seed, contrastive=args.contrastive, profile=args.profile,
         options=options,
@@ -134,6 +137,30 @@ def register(subparsers) -> None:
     tiny.add_argument("--seed", type=int, default=0)
     tiny.add_argument("--overwrite", action="store_true")
     tiny.set_defaults(run=run_models_tiny)
+
+    from tadpol.rewards.pocket.captions import RULES
+    from tadpol.rewards.pocket.model import VARIANTS
+    from tadpol.rewards.pocket.train import PocketRecipe
+
+    d = PocketRecipe()
+    pocket = which.add_parser(
+        "pocket", help="train a pocket diffusion reward model on this env's rendered frames",
+        description="Collect captioned frames of ENV, train a small diffusers UNet on them and save it "
+        "with a model card (default: the committed folder models/pocket/ENV-VARIANT). Score with it "
+        "through TADPol: --reward tadpol --model DIR.")
+    pocket.add_argument("--env", required=True, choices=sorted(RULES))
+    pocket.add_argument("--variant", default=d.variant, choices=list(VARIANTS),
+                        help="frame: one frame; pair: frame t - gap beside frame t (shows velocity)")
+    pocket.add_argument("--out", type=Path, default=None, help="model folder (default: models/pocket/ENV-VARIANT)")
+    pocket.add_argument("--budget-s", type=float, default=d.budget_s, help="training seconds (collection not counted)")
+    pocket.add_argument("--frames", type=int, default=d.n_frames, help="training frames to collect")
+    pocket.add_argument("--max-steps", type=int, default=d.max_steps)
+    pocket.add_argument("--frame-gap", type=int, default=d.frame_gap)
+    pocket.add_argument("--seed", type=int, default=d.seed)
+    pocket.add_argument("--workers", type=int, default=1, help="collection processes")
+    pocket.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    pocket.add_argument("--overwrite", action="store_true")
+    pocket.set_defaults(run=run_models_pocket)
 
 
 def read_input_frames(path: Path) -> np.ndarray:
@@ -286,6 +313,22 @@ def run_score(args) -> int:
     print(summary.to_string(float_format=lambda v: f"{v:.4g}"))
     print(f"wrote {args.out} ({len(table)} rows){' and ' + str(args.plot) if args.plot else ''}"
           + (f"  [{note}]" if note else ""))
+    return 0
+
+
+def run_models_pocket(args) -> int:
+    from tadpol.rewards.pocket import committed_path
+    from tadpol.rewards.pocket.captions import rules_for
+    from tadpol.rewards.pocket.train import PocketRecipe, make_pocket
+
+    recipe = PocketRecipe(env=args.env, variant=args.variant, budget_s=args.budget_s, n_frames=args.frames,
+                          max_steps=args.max_steps, frame_gap=args.frame_gap, seed=args.seed,
+                          workers=args.workers, threads=args.threads)
+    print(f"caption rules for {args.env} (first match wins):")
+    for line in rules_for(args.env).describe():
+        print(f"  {line}")
+    out = make_pocket(recipe, args.out or committed_path(args.env, args.variant), overwrite=args.overwrite)
+    print(f"model card: {out / 'README.md'}")
     return 0
 
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 from tadpol.errors import TadpolError, choices_error
 
-CONTRASTIVE_FORMS = ("symlog", "raw", "authors")
+CONTRASTIVE_FORMS = ("symlog", "raw", "authors", "sigmoid")
 
 
 @dataclass(frozen=True)
@@ -27,6 +27,11 @@ class TadpolOptions:
       'authors': the authors' later code's full sum,
                  symlog(10 * contrastive_scale * mean((eps_c - eps_u)^2)) + symlog(contrastive_scale * d),
                  whose first term also rewards frames where the prompt changes the prediction at all.
+      'sigmoid': 1 / (1 + exp(-contrastive_scale * d)), in (0, 1) like the paper's reward and 0.5
+                 where the prompt neither helps nor hurts. The signed forms above pay less than
+                 nothing on most frames of an untrained policy, so on a task that ends when the
+                 agent falls (Hopper, Walker2d) ending the episode early is their best return; a
+                 positive reward never makes dying pay. Scale ~ 1 / the typical |d| of the model.
     """
 
     contrastive_form: str = "symlog"

@@ -30,6 +30,10 @@ PAPER_MODELS = {
 
 STAND_IN_NOTE = "stub/tiny models: tests the pipeline, not the paper"
 
+# For a pocket model (tadpol/rewards/pocket): trained here, it knows its few captions, nothing else.
+POCKET_NOTE = ("pocket model: a small diffusion model trained here on rendered frames with rule-made "
+               "captions, not Stable Diffusion: the method in miniature, not the paper's numbers")
+
 # For a text2reward function written here by hand (no language model configured).
 TEXT2REWARD_STAND_IN_NOTE = ("text2reward: hand-written stand-in reward function, not written by a "
                              "language model: tests the pipeline, not the paper")
@@ -70,12 +74,15 @@ def ensure_default_model(spec: RewardSpec) -> None:
 
 def model_kind(spec: RewardSpec) -> str:
     """'stub', 'tiny' (a folder written by tadpol.rewards.tiny, or any with its marker), 'random',
-    'pretrained'; for text2reward 'generated' (written by a language model) or 'stand-in' (by hand)."""
+    'pocket' (trained here, tadpol/rewards/pocket), 'pretrained'; for text2reward 'generated' (written by a language model) or 'stand-in' (by hand)."""
     if spec.family == "stub":
         return "stub"
     if spec.family == "text2reward":
         from tadpol.rewards.text2reward import provenance
         return provenance(spec)
+    from tadpol.rewards.pocket.model import is_pocket
+    if spec.family == "tadpol" and is_pocket(spec.resolved_model):
+        return "pocket"
     marker = read_marker(spec.resolved_model)
     if marker is not None:
         return marker.get("kind", "tiny")
@@ -93,4 +100,26 @@ def is_stand_in(spec: RewardSpec) -> bool:
 def stand_in_note(spec: RewardSpec) -> str | None:
     if not is_stand_in(spec):
         return None
-    return TEXT2REWARD_STAND_IN_NOTE if spec.family == "text2reward" else STAND_IN_NOTE
+    if spec.family == "text2reward":
+        return TEXT2REWARD_STAND_IN_NOTE
+    return POCKET_NOTE if model_kind(spec) == "pocket" else STAND_IN_NOTE
+
+
+def describe_model(spec: RewardSpec | None) -> str:
+    """A short name of what a spec scores with, for tables: 'ground truth', 'stub', 'tiny tiny-sd
+    (untrained)', 'pocket hopper-pair (trained here, sha256 1a2b3c4d)', 'stabilityai/...'."""
+    if spec is None:
+        return "ground truth"
+    kind = model_kind(spec)
+    name = Path(spec.resolved_model).name if spec.resolved_model and os.path.isdir(spec.resolved_model) \
+        else spec.resolved_model
+    if kind == "stub":
+        return "stub (no model)"
+    if kind == "pocket":
+        from tadpol.rewards.pocket.model import read_info
+        return f"pocket {name} (trained here, weights sha256 {read_info(spec.resolved_model).weights_sha256[:8]})"
+    if kind in ("tiny", "random"):
+        return f"{kind} {name} (untrained)"
+    if spec.family == "text2reward":
+        return f"text2reward ({kind})"
+    return str(name)

@@ -68,6 +68,8 @@ def contrastive_reward(mse_cond, mse_uncond, mse_cond_uncond, form: str, scale: 
         out = d
     elif form == "symlog":
         out = symlog(scale * d)
+    elif form == "sigmoid":
+        out = 1.0 / (1.0 + np.exp(-scale * d))
     elif form == "authors":
         out = symlog(10.0 * scale * np.asarray(mse_cond_uncond, np.float64)) + symlog(scale * d)
     else:  # TadpolOptions validated it already

@@ -1,0 +1,87 @@
+"""Does the pocket model know its captions? Held-out frames from fresh seeds, per noise level.
+
+For each committed pocket model of the env (one frame, two frames) and the same architecture
+with random weights: the accuracy of picking a frame's true caption by the highest reward, and
+the Spearman rank correlations of each caption's reward with the state quantity it names
+(raw = the paper's exp(-kappa * mse), contrastive = mse_uncond - mse_cond), all through the
+TADPol reward code (tadpol/rewards/pocket/evaluate.py).
+
+    python benchmarks/pocket_eval.py --env hopper --out results/local/pocket_eval.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--env", default="hopper")
+    p.add_argument("--models", nargs="*", default=None, help="pocket folders (default: the committed ones)")
+    p.add_argument("--frames", type=int, default=3000, help="held-out frames to collect")
+    p.add_argument("--per-caption", type=int, default=450, help="frames scored per caption (balanced)")
+    p.add_argument("--noise-levels", type=int, nargs="+", default=[300, 450, 600])
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--out", type=Path, default=None, help="markdown table (a .csv beside it)")
+    args = p.parse_args()
+
+    import torch
+
+    from tadpol.errors import TadpolError
+    from tadpol.io import atomic_path, write_text
+    from tadpol.rewards.pocket import VARIANTS, model_for
+    from tadpol.rewards.pocket.evaluate import evaluate, random_control
+
+    torch.set_num_threads(args.threads)
+    folders = {Path(m).name: m for m in args.models} if args.models else \
+        {f"{args.env}-{v}": model_for(args.env, v) for v in VARIANTS if model_for(args.env, v)}
+    if not folders:
+        print(f"error: no pocket model for {args.env}; make one with: tadpol models pocket --env {args.env}",
+              file=sys.stderr)
+        return 2
+    started = time.time()
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, folder in list(folders.items()):
+            folders[f"{name} (random weights)"] = str(random_control(folder, Path(tmp) / f"{name}-random"))
+        try:
+            table = evaluate(folders, args.env, n_frames=args.frames, per_caption=args.per_caption,
+                             noise_levels=tuple(args.noise_levels), seed=args.seed)
+        except TadpolError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    cols = ["model", "noise_level", "frames", "accuracy", "chance", "forward~vx raw", "forward~vx contrastive",
+            "backward~-vx raw", "backward~-vx contrastive", "falling~-height raw", "falling~-height contrastive",
+            "forward~lean raw", "forward~lean contrastive", "caption effect (median |mse_u - mse_c|)", "median mse"]
+    lines = [f"# Pocket model evaluation: {args.env}, held-out frames",
+             "",
+             f"command: `python benchmarks/pocket_eval.py {' '.join(sys.argv[1:])}` ({time.time() - started:.0f} s)",
+             "",
+             "Held-out frames from fresh seeds, class-balanced; every frame scored under every caption with the "
+             "same per-frame source noise. accuracy: the highest-reward caption is the true one (chance "
+             f"{table['chance'].iloc[0]:.2f}). Columns `a~b`: Spearman rank correlation of caption a's reward with "
+             "state quantity b, for the raw reward exp(-kappa mse) and the contrastive mse_u - mse_c. "
+             "`lean` is the torso pitch, which one frame can show in place of speed.",
+             "",
+             "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for row in table.itertuples(index=False):
+        d = dict(zip(table.columns, row))
+        lines.append("| " + " | ".join(
+            f"{d[c]:.3g}" if isinstance(d[c], float) and c in ("caption effect (median |mse_u - mse_c|)", "median mse")
+            else f"{d[c]:.2f}" if isinstance(d[c], float) else str(d[c]) for c in cols) + " |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.out:
+        write_text(args.out, text)
+        with atomic_path(args.out.with_suffix(".csv")) as tmp:
+            table.to_csv(tmp, index=False)
+        print(f"wrote {args.out} and {args.out.with_suffix('.csv')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

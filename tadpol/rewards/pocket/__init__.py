@@ -1,0 +1,78 @@
+"""Pocket models: small text-conditioned diffusion models trained here, on the project's own frames.
+
+Stub and untrained tiny models prove the pipeline runs; a pocket model lets a two-core run show
+TADPol's claim in miniature (a policy trained only on a text prompt does what it says). The parts:
+
+    captions.py   the caption rules, one set per env (state -> caption)
+    data.py       frames from diverse behaviour sources, captioned by the rules
+    model.py      the folder format (diffusers UNet2DModel + SD's betas + pocket.json + card)
+    train.py      the recipe and training loop (`tadpol models pocket`, `make pocket`)
+    backbone.py   scoring through TADPol's reward code (family 'tadpol', model = the folder)
+    evaluate.py   held-out caption accuracy and rank correlations (benchmarks/pocket_eval.py)
+
+Committed models live in models/pocket/<env>-<variant> at the repository root; `model_for(env)` is
+what the local profile's TADPol columns use.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from tadpol.rewards.pocket.model import VARIANTS, is_pocket
+
+COMMITTED_DIR = Path(__file__).resolve().parents[3] / "models" / "pocket"
+
+# The variant the local profile uses where both exist (see results/local/pocket_eval.md).
+DEFAULT_VARIANT = "pair"
+
+
+def committed_path(env: str, variant: str = DEFAULT_VARIANT) -> Path:
+    return COMMITTED_DIR / f"{env}-{variant}"
+
+
+def model_for(env: str, variant: str = DEFAULT_VARIANT) -> str | None:
+    """The committed pocket model folder for `env`, or None where there is none."""
+    path = committed_path(env, variant)
+    return str(path) if is_pocket(path) else None
+
+
+# A model name that means "the committed pocket model of this run's env" (sweeps, --model).
+POCKET = "pocket"
+
+
+def is_pocket_name(model) -> bool:
+    return isinstance(model, str) and (model == POCKET or model.startswith(POCKET + ":"))
+
+
+def resolve_model(model: str | None, env: str | None) -> str | None:
+    """`pocket` (or `pocket:frame` / `pocket:pair`) -> the committed folder for `env`; else unchanged."""
+    from tadpol.errors import TadpolError, choices_error
+
+    if not is_pocket_name(model):
+        return model
+    variant = model.partition(":")[2] or DEFAULT_VARIANT
+    if variant not in VARIANTS:
+        raise choices_error("pocket variant", variant, list(VARIANTS))
+    path = model_for(env, variant) if env else None
+    if path is None:
+        raise TadpolError(f"no committed pocket model for env {env!r} ({committed_path(env or 'ENV', variant)}); "
+                          f"make one with: tadpol models pocket --env {env or 'ENV'} --variant {variant}")
+    return path
+
+
+def knows(env: str, prompt: str, variant: str = DEFAULT_VARIANT) -> bool:
+    """Whether the committed pocket model of `env` exists and accepts `prompt` (caption or alias)."""
+    from tadpol.errors import TadpolError
+    from tadpol.rewards.pocket.model import read_info
+
+    path = model_for(env, variant)
+    if path is None:
+        return False
+    try:
+        read_info(path).label_of(prompt)
+        return True
+    except TadpolError:
+        return False
+
+
+__all__ = ["POCKET", "is_pocket_name", "resolve_model", "knows","COMMITTED_DIR", "DEFAULT_VARIANT", "VARIANTS", "committed_path", "model_for", "is_pocket"]

@@ -1,0 +1,173 @@
+"""Frames with diverse behaviour, captioned from the simulator state, for training a pocket model.
+
+A policy that only ever hops forward teaches nothing about "moving backward"; random actions
+alone mostly fall. So episodes come from a mix of behaviour sources (`SOURCES`):
+
+  random    uniform random actions (flailing, mostly falling)
+  quiet     small noisy actions around zero (standing, slow collapse)
+  guided    a PD controller holds a random joint pose (plus action noise) while the root is driven
+            kinematically: its forward velocity is set every step to a target drawn in
+            [-2, 2.5] m/s (a quarter of the time in [-0.1, 0.1]) and its pitch is pulled towards a random lean in [-0.35, 0.35] rad,
+            with a vertical hop every 20-40 steps half of the time. Speed and lean are drawn
+            independently, so a caption about speed cannot be learnt from lean alone. (A
+            horizontal force instead tips the body over about the foot; see the pocket notes.)
+  kicked    a PD controller holds a random pose after a random forward/backward velocity kick
+
+Episodes run 40-160 steps with the task's unhealthy-termination off (so fallen frames exist), one
+env per process, reused across episodes (a second EGL env made after the first is closed renders
+black frames: see `check_not_blank`). Each frame keeps its episode and step, so two-frame
+examples (frame t - gap beside frame t) can be cut from the same arrays.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from dataclasses import dataclass
+
+import numpy as np
+
+from tadpol.errors import TadpolError
+from tadpol.rewards.pocket.captions import rules_for, root_state
+
+SOURCES = ("random", "quiet", "guided", "kicked")
+SOURCE_WEIGHTS = (0.15, 0.15, 0.55, 0.15)
+
+
+@dataclass
+class FrameSet:
+    """Frames uint8 [N, H, W, 3] with, per frame, its episode, step, root state and caption label
+    (index into `captions`, or -1 for no caption)."""
+
+    frames: np.ndarray
+    episode: np.ndarray
+    step: np.ndarray
+    height: np.ndarray
+    angle: np.ndarray
+    vx: np.ndarray
+    label: np.ndarray
+    source: np.ndarray
+    captions: tuple[str, ...]
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def counts(self) -> dict[str, int]:
+        out = {c: int((self.label == i).sum()) for i, c in enumerate(self.captions)}
+        out["(no caption)"] = int((self.label < 0).sum())
+        return out
+
+    def previous_index(self, gap: int) -> np.ndarray:
+        """For each frame, the index of the frame `gap` steps earlier in its episode (clamped to
+        the episode's first frame): the left half of a two-frame example."""
+        idx = np.arange(len(self))
+        prev = idx - gap
+        start = idx - self.step  # frames of an episode are stored consecutively from step 0
+        return np.maximum(prev, start)
+
+    @staticmethod
+    def concat(parts: list["FrameSet"]) -> "FrameSet":
+        offset, episodes = 0, []
+        for p in parts:
+            episodes.append(p.episode + offset)
+            offset += int(p.episode.max()) + 1 if len(p) else 0
+        cat = lambda name: np.concatenate([getattr(p, name) for p in parts])
+        return FrameSet(cat("frames"), np.concatenate(episodes), cat("step"), cat("height"), cat("angle"),
+                        cat("vx"), cat("label"), cat("source"), parts[0].captions)
+
+
+def check_not_blank(frames: np.ndarray) -> None:
+    """Refuse all-black (or constant) renders: the symptom of a dead GL context."""
+    if frames.size and int(frames.max()) - int(frames.min()) < 8:
+        raise TadpolError("the renderer returned blank frames (a dead GL context?); collect in a fresh process")
+
+
+def _pd_action(env, target: np.ndarray, kp: float, kd: float) -> np.ndarray:
+    data = env.unwrapped.data
+    q, qd = data.qpos[3:], data.qvel[3:]
+    return np.clip(kp * (target - q) - kd * qd, -1.0, 1.0)
+
+
+def collect(env_name: str, n_frames: int, seed: int, size: int = 32) -> FrameSet:
+    """Roll out the behaviour sources until n_frames frames are collected (one process)."""
+    from tadpol.envs import make
+
+    rules = rules_for(env_name)
+    label_of = {c: i for i, c in enumerate(rules.captions)}
+    rng = np.random.default_rng(seed)
+    env = make(env_name, size=size, render=True,
+               gym_kwargs={"terminate_when_unhealthy": False}, max_episode_steps=100_000)
+    n_act = env.action_space.shape[0]
+    cols = {k: [] for k in ("frames", "episode", "step", "height", "angle", "vx", "label", "source")}
+    total, episode = 0, 0
+    try:
+        while total < n_frames:
+            source = int(rng.choice(len(SOURCES), p=SOURCE_WEIGHTS))
+            length = int(rng.integers(40, 161))
+            _, info = env.reset(seed=int(rng.integers(2**31)))
+            data = env.unwrapped.data
+            target = rng.uniform(-0.6, 0.6, size=n_act)
+            kp, kd = rng.uniform(1.0, 4.0), rng.uniform(0.05, 0.3)
+            guided = SOURCES[source] == "guided"
+            # A quarter of guided episodes stand (nearly) still: few other sources do.
+            speed = rng.uniform(-0.1, 0.1) if rng.random() < 0.25 else rng.uniform(-2.0, 2.5)
+            lean = rng.uniform(-0.35, 0.35)
+            hop_every = int(rng.integers(20, 41)) if rng.random() < 0.5 else 0
+            hop_speed = rng.uniform(0.8, 2.0)
+            if SOURCES[source] == "kicked":
+                data.qvel[0] = rng.uniform(0.6, 2.5) * (1.0 if rng.random() < 0.5 else -1.0)
+            frames = [info["frame"]]
+            states = [root_state(env, info)]
+            for t in range(length - 1):
+                if guided:
+                    data.qvel[0] = speed
+                    data.qvel[2] = -5.0 * (data.qpos[2] - lean)
+                    if hop_every and t % hop_every == 0:
+                        data.qvel[1] = hop_speed
+                if SOURCES[source] == "random":
+                    action = rng.uniform(-1, 1, size=n_act)
+                elif SOURCES[source] == "quiet":
+                    action = rng.normal(0, 0.1, size=n_act)
+                else:
+                    action = _pd_action(env, target, kp, kd) + rng.normal(0, 0.15, size=n_act)
+                _, _, _, _, info = env.step(np.clip(action, -1, 1).astype(np.float32))
+                frames.append(info["frame"])
+                states.append(root_state(env, info))
+            frames = np.stack(frames)
+            check_not_blank(frames)
+            # The reset frame has no velocity of its own (x_velocity 0): give it the next step's.
+            states[0] = type(states[0])(states[0].height, states[0].angle, states[1].vx)
+            caps = [rules.caption(s) for s in states]
+            cols["frames"].append(frames)
+            cols["episode"].append(np.full(len(frames), episode))
+            cols["step"].append(np.arange(len(frames)))
+            cols["height"].append(np.array([s.height for s in states]))
+            cols["angle"].append(np.array([s.angle for s in states]))
+            cols["vx"].append(np.array([s.vx for s in states]))
+            cols["label"].append(np.array([label_of.get(c, -1) for c in caps]))
+            cols["source"].append(np.full(len(frames), source))
+            total += len(frames)
+            episode += 1
+    finally:
+        env.close()
+    cat = {k: np.concatenate(v) for k, v in cols.items()}
+    return FrameSet(cat["frames"].astype(np.uint8), cat["episode"].astype(np.int64), cat["step"].astype(np.int64),
+                    cat["height"].astype(np.float32), cat["angle"].astype(np.float32), cat["vx"].astype(np.float32),
+                    cat["label"].astype(np.int64), cat["source"].astype(np.int64), rules.captions)
+
+
+def _collect_job(args):
+    import os
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    return collect(*args)
+
+
+def collect_parallel(env_name: str, n_frames: int, seed: int, size: int = 32, workers: int = 1) -> FrameSet:
+    """`collect` split over worker processes (each its own env and GL context), seeds seed*1000+i."""
+    if workers <= 1:
+        return collect(env_name, n_frames, seed * 1000, size)
+    share = -(-n_frames // workers)
+    jobs = [(env_name, share, seed * 1000 + i, size) for i in range(workers)]
+    with mp.get_context("spawn").Pool(workers) as pool:
+        parts = pool.map(_collect_job, jobs)
+    return FrameSet.concat(parts)

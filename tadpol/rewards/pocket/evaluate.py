@@ -1,0 +1,124 @@
+"""Does a pocket model know its captions? Held-out frames, scored through the TADPol reward code.
+
+For each model folder and noise level, every held-out frame is scored under every caption (raw
+`exp(-kappa mse_c)` and contrastive `mse_u - mse_c`, through `build(RewardSpec(...))`, the path
+training uses), with per-frame source noise shared by all captions of a frame. Reported:
+
+- accuracy: the caption with the highest reward is the frame's true caption (the same under both
+  forms: mse_u is a constant of the frame), on a class-balanced sample of captioned frames;
+- Spearman rank correlations, over the same frames, of a caption's reward with the state quantity
+  it names: forward caption with vx, "moving backward" with -vx, "falling down" with -height;
+  and of the forward caption with the torso lean (what one frame can show instead of speed).
+
+`random_control(folder, out)` writes the same architecture with freshly initialised weights, the
+control that should sit at chance.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from tadpol.rewards.pocket.captions import BACKWARD, FALLING
+from tadpol.rewards.pocket.data import FrameSet, collect_parallel
+from tadpol.rewards.pocket.model import POCKET_FILE, build_unet, read_info, save
+
+NOISE_LEVELS = (300, 450, 600)
+
+
+def spearman(a, b) -> float:
+    ra, rb = pd.Series(a).rank().to_numpy(), pd.Series(b).rank().to_numpy()
+    if ra.std() == 0 or rb.std() == 0:
+        return float("nan")
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def held_out(env: str, n_frames: int, seed: int, workers: int = 1) -> FrameSet:
+    """Fresh-seed frames (seeds far from any recipe's: 10_000 + seed)."""
+    return collect_parallel(env, n_frames, 10_000 + seed, workers=workers)
+
+
+def balanced_rows(frames: FrameSet, per_caption: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    rows = []
+    for label in range(len(frames.captions)):
+        idx = np.flatnonzero(frames.label == label)
+        rows.append(rng.choice(idx, size=min(per_caption, len(idx)), replace=False))
+    return np.sort(np.concatenate(rows))
+
+
+def random_control(folder: str | Path, out: str | Path, seed: int = 12345) -> Path:
+    """The same architecture and card with untrained weights (the chance-level control)."""
+    info = read_info(folder)
+    out = Path(out)
+    if out.exists():
+        shutil.rmtree(out)
+    info.command = f"tadpol.rewards.pocket.evaluate.random_control({Path(folder).name!r}, seed={seed})"
+    info.kind = "pocket"
+    info.extra = {"control": "random init", "seed": seed}
+    save(out, build_unet(info.variant, info.resolution, len(info.captions), seed), info,
+         "# Random-weights control (not trained)\n")
+    return out
+
+
+def score_captions(folder: str | Path, frames: FrameSet, noise_level: int, seed: int = 0) -> dict:
+    """Per-frame errors under every caption: {'mse_c': [N, K], 'mse_u': [N]} (all frames, in order,
+    so the pair variant sees each frame's predecessor)."""
+    from tadpol.rewards import RewardSpec, build, load_backbone
+
+    info = read_info(folder)
+    # Only the first caption's spec is contrastive: the empty-caption error is the same for all.
+    specs = [RewardSpec(family="tadpol", prompt=c, model=str(folder), noise_level=noise_level,
+                        schedule="per-frame", contrastive=(i == 0), seed=seed, device="cpu")
+             for i, c in enumerate(info.captions)]
+    backbone = load_backbone(specs[0])
+    mse_c, mse_u = [], None
+    for spec in specs:
+        errors = build(spec, backbone).errors(frames.frames, frames.episode, frames.step)
+        mse_c.append(errors.mse_cond)
+        mse_u = errors.mse_uncond if mse_u is None else mse_u
+    return {"mse_c": np.stack(mse_c, 1).astype(np.float64), "mse_u": np.asarray(mse_u, np.float64),
+            "kappa": backbone.default_kappa}
+
+
+def metrics(frames: FrameSet, scores: dict, rows: np.ndarray, captions: list[str]) -> dict:
+    mse_c, mse_u, kappa = scores["mse_c"][rows], scores["mse_u"][rows], scores["kappa"]
+    raw = np.exp(-kappa * mse_c)
+    contrastive = mse_u[:, None] - mse_c
+    label = frames.label[rows]
+    vx, height, angle = frames.vx[rows], frames.height[rows], frames.angle[rows]
+    k_fwd, k_back, k_fall = 1, captions.index(BACKWARD), captions.index(FALLING)
+    out = {"frames": int(len(rows)), "accuracy": float((raw.argmax(1) == label).mean()),
+           "chance": 1.0 / len(captions)}
+    for form, r in (("raw", raw), ("contrastive", contrastive)):
+        out[f"forward~vx {form}"] = spearman(r[:, k_fwd], vx)
+        out[f"backward~-vx {form}"] = spearman(r[:, k_back], -vx)
+        out[f"falling~-height {form}"] = spearman(r[:, k_fall], -height)
+        out[f"forward~lean {form}"] = spearman(r[:, k_fwd], angle)
+    out["caption effect (median |mse_u - mse_c|)"] = float(np.median(np.abs(contrastive)))
+    out["median mse"] = float(np.median(mse_c))
+    return out
+
+
+def evaluate(folders: dict[str, str | Path], env: str, n_frames: int = 3000, per_caption: int = 450,
+             noise_levels=NOISE_LEVELS, seed: int = 0, progress=print) -> pd.DataFrame:
+    """One row per (model, noise level); `folders` maps a label to a pocket folder."""
+    progress(f"collecting {n_frames} held-out {env} frames (fresh seeds) ...")
+    frames = held_out(env, n_frames, seed)
+    rows = balanced_rows(frames, per_caption, seed)
+    progress(f"  {len(frames)} frames; scoring {len(rows)} class-balanced: {frames.counts()}")
+    out = []
+    for label, folder in folders.items():
+        info = read_info(folder)
+        for t in noise_levels:
+            scores = score_captions(folder, frames, t, seed)
+            m = metrics(frames, scores, rows, info.captions)
+            out.append({"model": label, "variant": info.variant, "noise_level": t, **m})
+            progress(f"  {label} t={t}: accuracy {m['accuracy']:.2f}, forward~vx contrastive "
+                     f"{m['forward~vx contrastive']:.2f}")
+    return pd.DataFrame(out)

@@ -1,0 +1,255 @@
+"""Train a pocket model: collect captioned frames, fit an epsilon-prediction UNet, save with a card.
+
+    make_pocket(PocketRecipe(env="hopper", variant="frame"), out)   # what `tadpol models pocket` runs
+
+The recipe (every number in one dataclass): frames from the behaviour sources of data.py, captions
+from captions.py, Stable Diffusion's scaled-linear betas, epsilon prediction, t drawn in
+[t_min, t_max) only (a reward model is queried at t = 300..600, never asked to sample),
+class-balanced batches, the caption dropped to the null label with probability `cfg_dropout` so
+the same network gives the unconditional prediction, AdamW with a cosine decay over the steps (or the time budget, whichever ends first).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from tadpol.errors import TadpolError
+from tadpol.rewards.pocket.captions import rules_for
+from tadpol.rewards.pocket.data import SOURCES, FrameSet, collect_parallel
+from tadpol.rewards.pocket.model import VARIANTS, PocketInfo, build_scheduler, build_unet, save
+
+
+@dataclass
+class PocketRecipe:
+    env: str = "hopper"
+    variant: str = "frame"         # 'frame' (one frame) or 'pair' (frame t - frame_gap beside frame t)
+    frame_gap: int = 4             # steps between the two frames of a pair (hopper: 4 x 8 ms)
+    resolution: int = 32
+    n_frames: int = 28_000         # training frames collected
+    budget_s: float = 1000.0       # training time (collection not counted)
+    max_steps: int = 100_000       # stops earlier when the budget runs out
+    batch_size: int = 64
+    lr: float = 2e-3
+    lr_final_fraction: float = 0.1
+    weight_decay: float = 1e-4
+    t_min: int = 150
+    t_max: int = 750
+    cfg_dropout: float = 0.15
+    uncaptioned_fraction: float = 0.1  # share of each batch from frames with no caption (as null)
+    seed: int = 0
+    workers: int = 1               # collection processes
+    threads: int = 0               # torch threads (0: leave torch's default)
+
+    def __post_init__(self):
+        rules_for(self.env)
+        if self.variant not in VARIANTS:
+            from tadpol.errors import choices_error
+            raise choices_error("pocket variant", self.variant, list(VARIANTS))
+        for name in ("frame_gap", "n_frames", "max_steps", "batch_size", "resolution"):
+            if int(getattr(self, name)) < 1:
+                raise TadpolError(f"pocket recipe: {name} must be at least 1")
+        if not 0 <= self.t_min < self.t_max <= 1000:
+            raise TadpolError(f"pocket recipe: need 0 <= t_min < t_max <= 1000, got {self.t_min}, {self.t_max}")
+        if not self.budget_s > 0:
+            raise TadpolError("pocket recipe: budget_s must be positive")
+
+    def command(self) -> str:
+        defaults = PocketRecipe(env=self.env)
+        flags = [f"--env {self.env}"]
+        for name, flag in (("variant", "--variant"), ("budget_s", "--budget-s"), ("n_frames", "--frames"),
+                           ("max_steps", "--max-steps"), ("seed", "--seed"), ("frame_gap", "--frame-gap")):
+            if getattr(self, name) != getattr(defaults, name):
+                flags.append(f"{flag} {getattr(self, name)}")
+        return "tadpol models pocket " + " ".join(flags)
+
+
+def examples(frames: FrameSet, variant: str, gap: int):
+    """Model inputs float32 [N, 3 * frames, R, R] in [-1, 1] for every frame of the set."""
+    import torch
+
+    x = torch.from_numpy(frames.frames).permute(0, 3, 1, 2).float().div_(127.5).sub_(1.0)
+    if VARIANTS[variant] == 2:
+        x = torch.cat([x[torch.from_numpy(frames.previous_index(gap))], x], dim=1)
+    return x
+
+
+def _resize(x, resolution: int):
+    import torch.nn.functional as F
+
+    if x.shape[-1] == resolution:
+        return x
+    return F.interpolate(x, size=(resolution, resolution), mode="bilinear", antialias=True, align_corners=False)
+
+
+def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = False, progress=print) -> Path:
+    """Collect, train and save a pocket model to `out` (atomically: built beside it, then renamed)."""
+    import torch
+
+    out = Path(out).expanduser().resolve()
+    if out.exists() and not overwrite:
+        raise TadpolError(f"{out} exists; pass --overwrite to replace it")
+    if recipe.threads:
+        torch.set_num_threads(recipe.threads)
+    rules = rules_for(recipe.env)
+    captions = rules.captions
+    started = time.time()
+    progress(f"collecting {recipe.n_frames} {recipe.env} frames ({', '.join(SOURCES)}) ...")
+    data = collect_parallel(recipe.env, recipe.n_frames, recipe.seed, size=recipe.resolution, workers=recipe.workers)
+    collect_s = time.time() - started
+    counts = data.counts()
+    progress(f"  {len(data)} frames in {collect_s:.0f} s: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    present = [i for i in range(len(captions)) if counts[captions[i]] > 0]
+    if len(present) < 2:
+        raise TadpolError(f"the collected frames hold fewer than two captions ({counts}); collect more frames")
+
+    x_all = _resize(examples(data, recipe.variant, recipe.frame_gap), recipe.resolution)
+    by_label = {i: np.flatnonzero(data.label == i) for i in present}
+    uncaptioned = np.flatnonzero(data.label < 0)
+    null = len(captions)
+
+    unet = build_unet(recipe.variant, recipe.resolution, len(captions), recipe.seed)
+    scheduler = build_scheduler()
+    alphas = scheduler.alphas_cumprod.float()
+    opt = torch.optim.AdamW(unet.parameters(), lr=recipe.lr, weight_decay=recipe.weight_decay)
+    rng = np.random.default_rng(recipe.seed + 1)
+    gen = torch.Generator().manual_seed(recipe.seed + 2)
+    n_params = sum(p.numel() for p in unet.parameters())
+    progress(f"training a {n_params:,}-parameter UNet ({recipe.variant}) for up to {recipe.budget_s:.0f} s ...")
+
+    def batch():
+        n_unc = int(round(recipe.batch_size * recipe.uncaptioned_fraction)) if len(uncaptioned) else 0
+        n_cap = recipe.batch_size - n_unc
+        cls = rng.choice(present, size=n_cap)
+        idx = [int(rng.choice(by_label[c])) for c in cls]
+        labels = list(cls)
+        if n_unc:
+            idx += list(rng.choice(uncaptioned, size=n_unc))
+            labels += [null] * n_unc
+        labels = np.asarray(labels)
+        labels[rng.random(len(labels)) < recipe.cfg_dropout] = null
+        return x_all[np.asarray(idx)], torch.from_numpy(labels).long()
+
+    losses, log, t0, step, ema = [], [], time.time(), 0, None
+    unet.train()
+    while step < recipe.max_steps:
+        elapsed = time.time() - t0
+        if elapsed >= recipe.budget_s:
+            break
+        # Progress through whichever limit binds first: the cosine ends where training ends.
+        frac = max(elapsed / recipe.budget_s, step / recipe.max_steps)
+        lr = recipe.lr * (recipe.lr_final_fraction + (1 - recipe.lr_final_fraction) * 0.5 * (1 + math.cos(math.pi * frac)))
+        for g in opt.param_groups:
+            g["lr"] = lr
+        x0, labels = batch()
+        t = torch.randint(recipe.t_min, recipe.t_max, (len(x0),), generator=gen)
+        eps = torch.randn(x0.shape, generator=gen)
+        a = alphas[t].view(-1, 1, 1, 1)
+        noisy = a.sqrt() * x0 + (1 - a).sqrt() * eps
+        loss = (unet(noisy, t, class_labels=labels).sample - eps).pow(2).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        step += 1
+        value = float(loss.detach())
+        losses.append(value)
+        ema = value if ema is None else 0.98 * ema + 0.02 * value
+        if step % 100 == 0:
+            log.append((step, round(time.time() - t0, 1), ema))
+            progress(f"  step {step:5d}  {time.time() - t0:6.0f} s  loss {ema:.5f}  lr {lr:.2e}")
+    train_s = time.time() - t0
+    if step == 0:
+        raise TadpolError("the time budget ended before the first training step")
+    unet.eval().requires_grad_(False)
+
+    # kappa = 1 / the typical error on the training frames with their own captions at t = 450 (see
+    # tadpol_reward.kappa_for_typical_mse): where exp(-kappa * mse) is most sensitive.
+    typical = typical_mse(unet, alphas, x_all, data.label, null, recipe.seed)
+    info = PocketInfo(env=recipe.env, variant=recipe.variant, captions=list(captions),
+                      aliases=dict(rules.aliases), resolution=recipe.resolution, frame_gap=recipe.frame_gap,
+                      default_kappa=round(1.0 / typical, 3), command=recipe.command(), seed=recipe.seed,
+                      extra={"steps": step, "train_s": round(train_s, 1), "collect_s": round(collect_s, 1),
+                             "final_loss": round(float(np.mean(losses[-100:])), 6), "typical_mse_t450": typical,
+                             "parameters": n_params, "frames": counts, "recipe": asdict(recipe)})
+    card = model_card(recipe, info, rules.describe(), log, data)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        save(tmp, unet, info, card)
+        if out.exists():
+            shutil.rmtree(out)
+        os.replace(tmp, out)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    progress(f"saved {out} ({step} steps, {train_s:.0f} s, loss {info.extra['final_loss']:.5f}, "
+             f"kappa {info.default_kappa})")
+    return out
+
+
+def typical_mse(unet, alphas, x_all, labels, null: int, seed: int, n: int = 512, t: int = 450) -> float:
+    import torch
+
+    gen = torch.Generator().manual_seed(seed + 3)
+    idx = torch.randperm(len(x_all), generator=gen)[:n]
+    x0 = x_all[idx]
+    lab = torch.from_numpy(np.where(labels[idx.numpy()] >= 0, labels[idx.numpy()], null)).long()
+    eps = torch.randn(x0.shape, generator=gen)
+    a = alphas[t]
+    with torch.no_grad():
+        pred = unet(a.sqrt() * x0 + (1 - a).sqrt() * eps, torch.full((len(x0),), t), class_labels=lab).sample
+    return float((pred - eps).pow(2).flatten(1).mean(1).median())
+
+
+def model_card(recipe: PocketRecipe, info: PocketInfo, rules: list[str], log, data: FrameSet) -> str:
+    counts = data.counts()
+    lines = [
+        f"# Pocket TADPol reward model: {recipe.env}, {recipe.variant}",
+        "",
+        "A small text-conditioned diffusion model trained on this project's own rendered frames, so that a",
+        "laptop run of TADPol learns from text. It is NOT Stable Diffusion and its numbers are not the paper's.",
+        "",
+        f"- made by: `{info.command}` (seed {recipe.seed}); remake all with `make pocket`",
+        f"- weights: `unet/diffusion_pytorch_model.safetensors`, sha256 `{{weights_sha256}}`",
+        f"- architecture: diffusers `UNet2DModel`, pixel space {recipe.resolution}x{recipe.resolution}, "
+        f"{VARIANTS[recipe.variant] * 3} input channels ({'frame t - %d beside frame t' % recipe.frame_gap if recipe.variant == 'pair' else 'one frame'}), "
+        f"channels (16, 32, 64), no attention, one class embedding per caption plus the empty caption; "
+        f"{info.extra['parameters']:,} parameters",
+        f"- noise: Stable Diffusion's scaled-linear betas (0.00085..0.012, 1000 steps), epsilon prediction, "
+        f"t drawn in [{recipe.t_min}, {recipe.t_max})",
+        f"- training: {info.extra['steps']} steps of batch {recipe.batch_size} in {info.extra['train_s']:.0f} s "
+        f"(AdamW, lr {recipe.lr} cosine to {recipe.lr * recipe.lr_final_fraction:g}), class-balanced, caption "
+        f"dropped to empty with p = {recipe.cfg_dropout}; final loss {info.extra['final_loss']:.5f}",
+        f"- default kappa: {info.default_kappa} (1 / median error {info.extra['typical_mse_t450']:.5f} at t = 450)",
+        "",
+        "## Data",
+        "",
+        f"{len(data)} frames of {recipe.env} (Gymnasium v5, unhealthy termination off, {recipe.resolution}x{recipe.resolution}, "
+        f"fast rendering) from the behaviour sources {', '.join(SOURCES)} (tadpol/rewards/pocket/data.py), "
+        f"collected in {info.extra['collect_s']:.0f} s.",
+        "",
+        "| caption | frames |",
+        "|---|---|",
+        *[f"| {k} | {v} |" for k, v in counts.items()],
+        "",
+        "## Caption rules (first match wins; tadpol/rewards/pocket/captions.py)",
+        "",
+        *[f"- {r}" for r in rules],
+        "",
+        "Prompts accepted: the captions above, and the aliases "
+        + (", ".join(f"'{a}' -> '{c}'" for a, c in info.aliases.items()) or "(none)") + "; any other prompt is refused.",
+        "",
+        "## Loss (moving average)",
+        "",
+        "| step | seconds | loss |",
+        "|---|---|---|",
+        *[f"| {s} | {sec:.0f} | {l:.5f} |" for s, sec, l in log[:: max(1, len(log) // 20)]],
+        "",
+    ]
+    return "\n".join(lines)

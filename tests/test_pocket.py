@@ -1,0 +1,197 @@
+"""Pocket models: caption rules, the folder round trip, scoring through TADPol's code and the service."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tadpol.errors import TadpolError
+from tadpol.rewards import RewardSpec, build
+from tadpol.rewards.pocket import COMMITTED_DIR, VARIANTS, knows, resolve_model
+from tadpol.rewards.pocket.backbone import previous_rows
+from tadpol.rewards.pocket.captions import RULES, RootState, resolve_prompt, rules_for
+from tadpol.rewards.pocket.model import POCKET_FILE, WEIGHTS_FILE, file_sha256, read_info
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+# --- caption rules ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("state, caption", [
+    (RootState(height=1.25, angle=0.0, vx=1.0), "hopping forward"),
+    (RootState(height=1.25, angle=0.1, vx=-0.8), "moving backward"),
+    (RootState(height=1.25, angle=-0.2, vx=0.05), "standing still"),
+    (RootState(height=0.60, angle=0.0, vx=1.5), "falling down"),      # too low, whatever the speed
+    (RootState(height=1.20, angle=0.7, vx=0.0), "falling down"),      # tipped over
+    (RootState(height=1.20, angle=0.0, vx=0.3), None),                # between still and moving
+])
+def test_hopper_caption_rules(state, caption):
+    assert rules_for("hopper").caption(state) == caption
+
+
+def test_walker_rules_have_their_own_forward_caption_and_thresholds():
+    rules = rules_for("walker2d")
+    assert rules.caption(RootState(1.2, 0.0, 1.0)) == "walking forward"
+    # Walker2d is healthy up to |angle| < 1: a lean of 0.7 is still upright for it, not for hopper.
+    assert rules.caption(RootState(1.2, 0.7, 0.0)) == "standing still"
+    assert rules_for("hopper").caption(RootState(1.2, 0.7, 0.0)) == "falling down"
+    assert all(len(r.describe()) == 5 for r in RULES.values())
+
+
+def test_prompt_outside_the_captions_is_refused_with_the_list():
+    captions = rules_for("hopper").captions
+    aliases = dict(rules_for("hopper").aliases)
+    assert resolve_prompt("jumping forward", captions, aliases) == "hopping forward"
+    with pytest.raises(TadpolError) as e:
+        resolve_prompt("a dog doing a backflip", captions, aliases)
+    message = str(e.value)
+    assert "\n" not in message
+    assert all(repr(c) in message for c in captions)
+
+
+def test_previous_rows_pair_each_frame_with_the_one_gap_steps_earlier():
+    episodes = np.array([0, 0, 1, 0, 1, 0, 0])
+    steps = np.array([10, 11, 0, 12, 1, 13, 15])
+    prev = previous_rows(episodes, steps, gap=2)
+    # episode 0 steps 10, 11 have no frame 2 earlier in the request: its first row; 12 -> 10,
+    # 13 -> 11, 15 -> 13; episode 1 steps 0, 1 -> its first row.
+    assert prev.tolist() == [0, 0, 2, 0, 2, 1, 5]
+
+
+# --- a pocket model trained here, for a few seconds ------------------------------------------------
+
+@pytest.fixture(scope="module")
+def pocket_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("pocket") / "hopper-pair"
+    # A fresh process: it renders (one GL context per process, see pocket/data.py).
+    done = subprocess.run(
+        [sys.executable, "-m", "tadpol.cli", "models", "pocket", "--env", "hopper", "--variant", "pair",
+         "--frames", "400", "--budget-s", "60", "--max-steps", "12", "--threads", "1", "--out", str(out)],
+        capture_output=True, text=True, timeout=600, env=dict(os.environ, MUJOCO_GL="egl"))
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "hopping forward" in done.stdout  # the caption rules are printed with the model
+    return out
+
+
+def test_trained_folder_reloads_by_path_and_matches_its_card(pocket_dir):
+    info = read_info(pocket_dir)
+    assert info.kind == "pocket" and info.variant == "pair" and info.env == "hopper"
+    assert info.weights_sha256 == file_sha256(pocket_dir / WEIGHTS_FILE)
+    assert info.command.startswith("tadpol models pocket --env hopper --variant pair")
+    assert info.extra["steps"] == 12
+    card = (pocket_dir / "README.md").read_text()
+    assert info.weights_sha256 in card and info.command in card
+    assert "falling down" in card and "torso height" in card  # data and caption rules
+
+
+def _frames(n, seed=0, size=48):
+    return np.random.default_rng(seed).integers(0, 256, (n, size, size, 3), dtype=np.uint8)
+
+
+def test_reward_equals_the_formula_computed_by_hand(pocket_dir):
+    from diffusers import DDPMScheduler, UNet2DModel
+
+    info = read_info(pocket_dir)
+    spec = RewardSpec(family="tadpol", prompt="hopping forward", model=str(pocket_dir), noise_level=450,
+                      schedule="per-frame", seed=3)
+    model = build(spec)
+    frames, episodes, steps = _frames(6), np.array([0, 0, 0, 1, 1, 1]), np.array([0, 1, 5, 0, 4, 8])
+    rewards = model.score(frames, episodes, steps)
+
+    # By hand: the diffusers pieces loaded on their own, the pair built from frame indices.
+    unet = UNet2DModel.from_pretrained(pocket_dir / "unet").eval()
+    abar = DDPMScheduler.from_pretrained(pocket_dir / "scheduler").alphas_cumprod[450]
+    x = torch.nn.functional.interpolate(torch.from_numpy(frames).permute(0, 3, 1, 2).float() / 127.5 - 1,
+                                        size=(32, 32), mode="bilinear", antialias=True, align_corners=False)
+    gap = info.frame_gap  # 4: row 2 (step 5) pairs with step 1 (row 1), row 5 (step 8) with step 4 (row 4)
+    before = x[[0, 0, 1, 3, 3, 4]]
+    x = torch.cat([before, x], 1)
+    eps = model.noise_for(episodes, steps)
+    with torch.no_grad():
+        pred = unet(abar.sqrt() * x + (1 - abar).sqrt() * eps, torch.full((6,), 450),
+                    class_labels=torch.full((6,), 1)).sample
+    mse = (pred - eps).pow(2).flatten(1).mean(1).numpy()
+    assert gap == 4
+    np.testing.assert_allclose(rewards, np.exp(-info.default_kappa * mse), rtol=1e-4)
+
+
+def test_contrastive_uses_the_empty_caption(pocket_dir):
+    base = dict(family="tadpol", model=str(pocket_dir), schedule="per-frame", seed=1)
+    frames, keys = _frames(4), (np.zeros(4, int), np.arange(4))
+    contrastive = build(RewardSpec(prompt="moving backward", contrastive=True,
+                                   options={"contrastive_form": "raw"}, **base))
+    errors = contrastive.errors(frames, *keys)
+    np.testing.assert_allclose(contrastive.score(frames, *keys), errors.mse_uncond - errors.mse_cond, rtol=1e-5)
+    assert not np.allclose(errors.mse_uncond, errors.mse_cond)
+
+
+def test_unknown_prompt_is_one_line_listing_the_captions(pocket_dir):
+    with pytest.raises(TadpolError) as e:
+        build(RewardSpec(family="tadpol", prompt="a dog walking", model=str(pocket_dir)))
+    assert "'hopping forward'" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_service_scores_exactly_like_the_in_process_model(pocket_dir, tmp_path):
+    import ray
+
+    from tadpol.service import RewardClient, shutdown_services
+
+    spec = RewardSpec(family="tadpol", prompt="standing still", model=str(pocket_dir), contrastive=True)
+    frames, episodes, steps = _frames(9, seed=4), np.repeat([0, 1, 2], 3), np.tile([0, 1, 2], 3)
+    alone = build(spec).score(frames, episodes, steps)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        served = RewardClient(spec).score(frames, episodes, steps)
+    finally:
+        shutdown_services()
+        ray.shutdown()
+    np.testing.assert_allclose(served, alone, rtol=1e-5, atol=1e-7)
+
+
+# --- the committed models ------------------------------------------------------------------------
+
+COMMITTED = sorted(p for p in COMMITTED_DIR.glob("*") if (p / POCKET_FILE).is_file())
+
+
+def test_the_committed_hopper_models_exist():
+    assert {p.name for p in COMMITTED} >= {f"hopper-{v}" for v in VARIANTS}
+
+
+@pytest.mark.parametrize("folder", COMMITTED, ids=lambda p: p.name)
+def test_committed_weights_match_their_card_and_name_the_command(folder):
+    info = read_info(folder)
+    assert file_sha256(folder / WEIGHTS_FILE) == info.weights_sha256
+    assert info.command.startswith(f"tadpol models pocket --env {info.env}")
+    card = (folder / "README.md").read_text()
+    assert info.command in card and info.weights_sha256 in card
+    # Bad weights would be refused at load time, with the command that remakes them.
+    assert json.loads((folder / POCKET_FILE).read_text())["kind"] == "pocket"
+
+
+def test_pocket_model_name_resolves_per_env_and_sweeps_use_it_where_it_knows_the_prompt():
+    from study.sweep import SWEEPS_DIR, load_sweep, profile_named
+
+    assert resolve_model("pocket", "hopper") == str(COMMITTED_DIR / "hopper-pair")
+    assert resolve_model("some/hub-id", "hopper") == "some/hub-id"
+    with pytest.raises(TadpolError, match="tadpol models pocket --env inverted-double-pendulum"):
+        resolve_model("pocket", "inverted-double-pendulum")
+    assert knows("hopper", "a one-legged stick figure jumping forward over a grid floor")
+    assert not knows("hopper", "try your best")
+
+    local = profile_named("local")
+    table1 = {(t.env, t.method): t for t in load_sweep(SWEEPS_DIR / "table1.yaml").trials(local)}
+    assert table1[("hopper", "TADPol")].reward_options.get("model") == "pocket"
+    assert "model" not in table1[("inverted-double-pendulum", "TADPol")].reward_options
+    prompts = {t.prompt: t for t in load_sweep(SWEEPS_DIR / "prompts.yaml").trials(local)}
+    assert prompts["hopping forward"].reward_options.get("model") == "pocket"
+    assert "model" not in prompts["try your best"].reward_options
+    # The paper profile never substitutes.
+    paper = {(t.env, t.method): t for t in load_sweep(SWEEPS_DIR / "table1.yaml").trials(profile_named("paper"))}
+    assert "model" not in paper[("hopper", "TADPol")].reward_options
