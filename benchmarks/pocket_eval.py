@@ -73,6 +73,12 @@ def main() -> int:
         lines.append("| " + " | ".join(
             f"{d[c]:.3g}" if isinstance(d[c], float) and c in ("caption effect (median |mse_u - mse_c|)", "median mse")
             else f"{d[c]:.2f}" if isinstance(d[c], float) else str(d[c]) for c in cols) + " |")
+    recall = [c for c in table.columns if c.startswith("recall: ")]
+    lines += ["", "Per-caption recall (the share of a caption's frames whose highest reward is that caption):", "",
+              "| model | noise_level | " + " | ".join(c[len("recall: "):] for c in recall) + " |",
+              "|" + "---|" * (2 + len(recall))]
+    for _, d in table.iterrows():
+        lines.append(f"| {d['model']} | {d['noise_level']} | " + " | ".join(f"{d[c]:.2f}" for c in recall) + " |")
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:

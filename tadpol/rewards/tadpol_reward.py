@@ -86,6 +86,31 @@ class DenoisingErrors:
     mse_cond_uncond: np.ndarray   # mean((pred_cond - pred_uncond)^2)
 
 
+class ErrorRows:
+    """The per-row errors of n rows scored in chunks, split back into one DenoisingErrors per request."""
+
+    def __init__(self, n: int):
+        self.mse_c = torch.empty(n, dtype=torch.float32)
+        self.mse_u = torch.full((n,), float("nan"), dtype=torch.float32)
+        self.mse_cu = torch.full((n,), float("nan"), dtype=torch.float32)
+
+    def record(self, a: int, b: int, target, pred_c, pred_u, c_rows) -> None:
+        """Rows [a, b): target and conditional predictions for all, unconditional ones for c_rows."""
+        self.mse_c[a:b] = _mean_sq(target - pred_c).cpu()
+        if len(c_rows):
+            rows = c_rows.cpu() + a
+            self.mse_u[rows] = _mean_sq(target[c_rows] - pred_u).cpu()
+            self.mse_cu[rows] = _mean_sq(pred_c[c_rows] - pred_u).cpu()
+
+    def split(self, requests: Sequence[Request]) -> list[DenoisingErrors]:
+        out, start = [], 0
+        for r in requests:
+            sl = slice(start, start + r.size)
+            out.append(DenoisingErrors(self.mse_c[sl].numpy(), self.mse_u[sl].numpy(), self.mse_cu[sl].numpy()))
+            start += r.size
+        return out
+
+
 class TadpolReward(RewardModel):
     def __init__(self, spec: RewardSpec, backbone: "StableDiffusionBackbone"):
         super().__init__(spec, backbone)
@@ -226,9 +251,7 @@ class StableDiffusionBackbone(Backbone):
 
     def _forward_rows(self, requests: Sequence[Request], resolution: int) -> list[DenoisingErrors]:
         n = sum(r.size for r in requests)
-        mse_c = torch.empty(n, dtype=torch.float32)
-        mse_u = torch.full((n,), float("nan"), dtype=torch.float32)
-        mse_cu = torch.full((n,), float("nan"), dtype=torch.float32)
+        errors = ErrorRows(n)
         empty = self.embed_prompt("")
         for a, b in self.chunks(n):
             # Per-row inputs of the requests overlapping rows [a, b), concatenated; built per chunk
@@ -251,19 +274,8 @@ class StableDiffusionBackbone(Backbone):
             unet_t = torch.cat([t, t[c_rows]])
             unet_emb = torch.cat([cond, empty.unsqueeze(0).expand(k, -1, -1)])
             pred = self.unet(unet_in, unet_t, encoder_hidden_states=unet_emb).sample.float()
-            pred_c, pred_u = pred[: b - a], pred[b - a:]
-            mse_c[a:b] = _mean_sq(target - pred_c).cpu()
-            if k:
-                rows = c_rows.cpu() + a
-                mse_u[rows] = _mean_sq(target[c_rows] - pred_u).cpu()
-                mse_cu[rows] = _mean_sq(pred_c[c_rows] - pred_u).cpu()
-
-        out, start = [], 0
-        for r in requests:
-            sl = slice(start, start + r.size)
-            out.append(DenoisingErrors(mse_c[sl].numpy(), mse_u[sl].numpy(), mse_cu[sl].numpy()))
-            start += r.size
-        return out
+            errors.record(a, b, target, pred[: b - a], pred[b - a:], c_rows)
+        return errors.split(requests)
 
 
 def _mean_sq(d: torch.Tensor) -> torch.Tensor:

@@ -24,7 +24,7 @@ from tadpol.rewards import hub
 from tadpol.rewards.base import Backbone, Request, slices
 from tadpol.rewards.frames import resize, to_unit_tensor
 from tadpol.rewards.spec import RewardSpec
-from tadpol.rewards.tadpol_reward import DenoisingErrors, TadpolReward, _mean_sq
+from tadpol.rewards.tadpol_reward import DenoisingErrors, ErrorRows, TadpolReward
 
 
 def previous_rows(episode_ids: np.ndarray, steps: np.ndarray, gap: int) -> np.ndarray:
@@ -106,9 +106,7 @@ class PocketBackbone(Backbone):
         prevs = {id(r): previous_rows(r.episode_ids, r.steps, self.info.frame_gap) if pair else None
                  for r in requests}
         n = sum(r.size for r in requests)
-        mse_c = torch.empty(n, dtype=torch.float32)
-        mse_u = torch.full((n,), float("nan"), dtype=torch.float32)
-        mse_cu = torch.full((n,), float("nan"), dtype=torch.float32)
+        errors = ErrorRows(n)
         null = self.info.null_label
         for a, b in self.chunks(n):
             parts = list(slices(requests, a, b))
@@ -126,16 +124,5 @@ class PocketBackbone(Backbone):
             # One UNet call: the conditional rows, then the empty-caption copies of contrastive rows.
             pred = self.unet(torch.cat([noisy, noisy[c_rows]]), torch.cat([t, t[c_rows]]),
                              class_labels=torch.cat([labels, torch.full((k,), null, device=self.device)])).sample.float()
-            pred_c, pred_u = pred[: b - a], pred[b - a:]
-            target = eps.float()
-            mse_c[a:b] = _mean_sq(target - pred_c).cpu()
-            if k:
-                rows = c_rows.cpu() + a
-                mse_u[rows] = _mean_sq(target[c_rows] - pred_u).cpu()
-                mse_cu[rows] = _mean_sq(pred_c[c_rows] - pred_u).cpu()
-        out, start = [], 0
-        for r in requests:
-            sl = slice(start, start + r.size)
-            out.append(DenoisingErrors(mse_c[sl].numpy(), mse_u[sl].numpy(), mse_cu[sl].numpy()))
-            start += r.size
-        return out
+            errors.record(a, b, eps.float(), pred[: b - a], pred[b - a:], c_rows)
+        return errors.split(requests)

@@ -93,8 +93,11 @@ def metrics(frames: FrameSet, scores: dict, rows: np.ndarray, captions: list[str
     label = frames.label[rows]
     vx, height, angle = frames.vx[rows], frames.height[rows], frames.angle[rows]
     k_fwd, k_back, k_fall = 1, captions.index(BACKWARD), captions.index(FALLING)
-    out = {"frames": int(len(rows)), "accuracy": float((raw.argmax(1) == label).mean()),
+    picked = raw.argmax(1)
+    out = {"frames": int(len(rows)), "accuracy": float((picked == label).mean()),
            "chance": 1.0 / len(captions)}
+    for k, caption in enumerate(captions):  # per-caption recall: which captions the model confuses
+        out[f"recall: {caption}"] = float((picked[label == k] == k).mean()) if (label == k).any() else float("nan")
     for form, r in (("raw", raw), ("contrastive", contrastive)):
         out[f"forward~vx {form}"] = spearman(r[:, k_fwd], vx)
         out[f"backward~-vx {form}"] = spearman(r[:, k_back], -vx)
