@@ -14,9 +14,13 @@ def _steps_label(value, _position) -> str:
     return f"{value / 1e6:g}M" if value >= 1e6 else f"{value / 1e3:g}k" if value >= 1e3 else f"{value:g}"
 
 
+CURVES = {"gt return": "charts/gt_return_mean", "displacement x_T - x_0": "charts/displacement_mean"}
+
+
 def learning_curves(sweep: Sweep, profile: Profile, results: Path, out: Path,
-                    note: str | None = None) -> Path | None:
-    """One panel per env: training gt return (mean over seeds, band = spread) vs env steps."""
+                    note: str | None = None, curves: tuple[str, ...] = ("gt return",)) -> Path | None:
+    """One panel per env and curve (CURVES): training episodes' mean (over seeds; band = spread)
+    vs env steps, one line per method, or per method and prompt where an env has several prompts."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -27,31 +31,37 @@ def learning_curves(sweep: Sweep, profile: Profile, results: Path, out: Path,
     from tadpol.agents.metrics import read_rows
     from tadpol.io import atomic_path
 
+    import textwrap
+
     rows = []
     for trial in sweep.trials(profile):
         run_dir = trial_run_dir(results, profile, trial)
+        several = len(sweep.prompts.get(trial.env, [])) > 1 and trial.prompt is not None
+        line = f"{trial.method} / \"{trial.prompt}\"" if several else trial.method
         for r in read_rows(run_dir):
             if r.get("charts/gt_return_mean") is not None:
-                rows.append({"env": trial.env, "method": trial.method, "seed": trial.seed,
-                             "prompt": trial.prompt, "env_steps": r["env_steps"],
-                             "gt return": r["charts/gt_return_mean"]})
+                rows.append({"env": trial.env, "method": line, "seed": trial.seed, "env_steps": r["env_steps"],
+                             **{name: r.get(CURVES[name]) for name in curves}})
     if not rows:
         return None
     data = pd.DataFrame(rows)
     sns.set_theme(style="whitegrid", context="notebook")
     envs = list(dict.fromkeys(data["env"]))
-    fig, axes = plt.subplots(1, len(envs), figsize=(4.6 * len(envs), 3.8), squeeze=False)
-    for ax, env in zip(axes[0], envs):
-        sns.lineplot(data=data[data["env"] == env], x="env_steps", y="gt return", hue="method",
-                     errorbar=("pi", 100), ax=ax, linewidth=1.6)
-        ax.set_title(env)
-        ax.set_xlabel("env steps")
-        ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(_steps_label))
-        ax.legend(fontsize=8)
-    title = f"{sweep.title} ({profile.name} profile)"
+    fig, axes = plt.subplots(len(curves), len(envs), figsize=(5.6 * len(envs), 3.8 * len(curves)),
+                             squeeze=False)
+    for i, curve in enumerate(curves):
+        for ax, env in zip(axes[i], envs):
+            sns.lineplot(data=data[data["env"] == env].dropna(subset=[curve]), x="env_steps", y=curve,
+                         hue="method", errorbar=("pi", 100), ax=ax, linewidth=1.6)
+            ax.set_title(env)
+            ax.set_xlabel("env steps")
+            ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(_steps_label))
+            ax.legend(fontsize=7)
+    width = int(11 * fig.get_figwidth())  # characters that fit across the figure at this font size
+    title = textwrap.fill(f"{sweep.title} ({profile.name} profile)", width)
     if note:
-        title += "\n" + note.upper()
-    fig.suptitle(title, fontsize=11)
+        title += "\n" + textwrap.fill(note.upper(), width)
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     with atomic_path(out) as tmp:
         fig.savefig(tmp, dpi=120)

@@ -161,17 +161,23 @@ def reward_models(sweep: Sweep, profile: Profile) -> dict[str, list[str]]:
     return out
 
 
+def stand_in_kinds(models: dict[str, list[str]]) -> tuple[bool, bool]:
+    """(some text reward is a stub / untrained / hand-written stand-in, some is a pocket model)."""
+    described = " ".join(" ".join(v) for v in models.values())
+    return any(k in described for k in ("stub", "untrained", "stand-in")), "pocket" in described
+
+
 def _header(sweep: Sweep, profile: Profile, prov: dict, trials: pd.DataFrame) -> list[str]:
     from tadpol.rewards.profiles import POCKET_NOTE
 
     lines = [f"# {sweep.title}", ""]
     models = reward_models(sweep, profile)
-    described = " ".join(" ".join(v) for v in models.values())
-    if any(k in described for k in ("stub", "untrained", "stand-in")):
+    stand_in, pocket = stand_in_kinds(models)
+    if stand_in:
         lines += [f"> **{profile.name} profile: text-reward columns marked stub / untrained below come "
                   "from reward models that know nothing about what a prompt means. They test the "
                   "pipeline, not the paper's claims.**", ""]
-    if "pocket" in described:
+    if pocket:
         lines += [f"> **{POCKET_NOTE[0].upper() + POCKET_NOTE[1:]}.**", ""]
     lines += [f"- profile: `{prov['profile']}`; budget: {prov['budget_env_steps']} env steps per "
               f"trial; seeds: {prov['seeds']}",
@@ -323,8 +329,14 @@ def pocket_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[
             checks = []
             if f_disp is not None and b_disp is not None:
                 opposite = f_disp > 0 > b_disp
-                checks.append(f"displacement \"{forward}\" {f_disp:+.2f} vs \"{backward}\" {b_disp:+.2f}: "
-                              + ("opposite signs, as the prompts say" if opposite else "NOT opposite signs"))
+
+                def seeds(prompt):
+                    sel = trials[(trials.env == env) & (trials.method == m.label) & (trials.prompt == prompt)]
+                    return ", ".join(f"{v:+.2f}" for v in sel.sort_values("seed")["displacement"])
+
+                checks.append(f"displacement \"{forward}\" {f_disp:+.2f} (seeds: {seeds(forward)}) vs "
+                              f"\"{backward}\" {b_disp:+.2f} (seeds: {seeds(backward)}): "
+                              + ("opposite signs on average" if opposite else "NOT opposite signs"))
             if f_eval is not None:
                 checks.append(f"\"{forward}\" eval return {f_eval:.1f} vs random policy {rnd['eval']:.1f} "
                               f"({f_eval / rnd['eval']:.1f}x)")
@@ -375,7 +387,11 @@ def write_table(name: str, profile_name: str = "local", results: Path = DEFAULT_
         trials.to_csv(tmp, index=False)
     from study.plots import learning_curves
 
-    note = ("stub/tiny reward models: tests the pipeline, not the paper" if profile.stand_in
-            else None)
-    learning_curves(sweep, profile, Path(results), out_dir / f"{name}_curves.png", note=note)
+    from tadpol.rewards.profiles import POCKET_NOTE, STAND_IN_NOTE
+
+    stand_in, pocket = stand_in_kinds(reward_models(sweep, profile))
+    notes = ([STAND_IN_NOTE] if stand_in else []) + ([POCKET_NOTE] if pocket else [])
+    curves = ("gt return", "displacement x_T - x_0") if sweep.table in ("pocket", "table2") else ("gt return",)
+    learning_curves(sweep, profile, Path(results), out_dir / f"{name}_curves.png",
+                    note="; ".join(notes) or None, curves=curves)
     return md

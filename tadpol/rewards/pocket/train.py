@@ -181,6 +181,7 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
     card = model_card(recipe, info, rules.describe(), log, data)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    os.chmod(tmp, 0o755)  # mkdtemp makes it private; the model folder is for everyone to read
     try:
         save(tmp, unet, info, card)
         if out.exists():
