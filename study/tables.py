@@ -145,19 +145,21 @@ def provenance(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> dict:
 
 
 def reward_models(sweep: Sweep, profile: Profile) -> dict[str, list[str]]:
-    """What each method's trials score with ({method label: [model descriptions]}), per env."""
+    """What each method's trials score with ({method label: [model descriptions]}), per env (and
+    prompt, where an env has several and they differ)."""
     from study.run import reward_spec_for
     from tadpol.rewards.profiles import describe_model
 
-    per_env: dict[str, dict[str, str]] = {}
+    per_cell: dict[str, dict[str, str]] = {}
     for trial in sweep.trials(profile):
-        per_env.setdefault(trial.method, {})[trial.env] = describe_model(reward_spec_for(trial, profile))
+        where = trial.env + (f" / \"{trial.prompt}\"" if trial.prompt and len(sweep.prompts.get(trial.env, [])) > 1 else "")
+        per_cell.setdefault(trial.method, {})[where] = describe_model(reward_spec_for(trial, profile))
     out = {}
-    for method, by_env in per_env.items():
-        if len(set(by_env.values())) == 1:
-            out[method] = [next(iter(by_env.values()))]  # the same everywhere: say it once
+    for method, by_cell in per_cell.items():
+        if len(set(by_cell.values())) == 1:
+            out[method] = [next(iter(by_cell.values()))]  # the same everywhere: say it once
         else:
-            out[method] = [f"{env}: {what}" for env, what in by_env.items()]
+            out[method] = [f"{where}: {what}" for where, what in by_cell.items()]
     return out
 
 
