@@ -185,7 +185,7 @@ class Profile:
     family_substitutes: dict = field(default_factory=dict)  # family -> family for this profile
     stand_in: bool = False       # text-reward numbers from stub/tiny models (pipeline check)
     pocket: bool = False         # TADPol trials with no model use the env's committed pocket model
-                                 # where it knows the prompt (tadpol/rewards/pocket)
+                                 # where it knows all the method's prompts (tadpol/rewards/pocket)
 
 
 PROFILE_KEYS = tuple(f.name for f in dataclasses.fields(Profile) if f.name != "name")
@@ -296,13 +296,15 @@ class Sweep:
                 prompts = [None] if method.is_gt else self.prompts[env]
                 reward = method.reward if method.is_gt else profile.family_substitutes.get(
                     method.reward, method.reward)
-                for prompt in prompts:
-                    options = dict(method.reward_options)
-                    if profile.pocket and reward == "tadpol" and "model" not in options:
-                        from tadpol.rewards.pocket import POCKET, knows
+                options = dict(method.reward_options)
+                if profile.pocket and reward == "tadpol" and "model" not in options:
+                    from tadpol.rewards.pocket import POCKET, knows
 
-                        if knows(env, prompt):
-                            options["model"] = POCKET
+                    # All of a method's prompts on one model, or the prompts' comparison (section
+                    # 4.4, the variance penalty's aligned vs unaligned) would compare models too.
+                    if all(knows(env, p) for p in prompts):
+                        options["model"] = POCKET
+                for prompt in prompts:
                     for seed in seeds:
                         out.append(Trial(self.name, env, method.label, reward, prompt, seed,
                                          steps, self.agent, dict(options), dict(method.shaping)))

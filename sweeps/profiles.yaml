@@ -2,7 +2,7 @@
 local:
   description: >-
     Two-core test mode, tiny budgets: TADPol uses the pocket models trained here (models/pocket)
-    where one exists for the env and knows the prompt; other text rewards come from stub and tiny
+    where one exists for the env and knows all the prompts of the method; other text rewards come from stub and tiny
     untrained reward models, which test the pipeline end to end, not the paper's claims.
   reward_profile: local        # tiny models written on first use under $TADPOL_CACHE
   frame_size: 32               # the tiny models' native size; rendering + scoring fit 2 cores
@@ -15,7 +15,7 @@ local:
   eval_episodes: 3
   tdmpc_preset: small          # TD-MPC sized for a CPU
   stand_in: true
-  pocket: true                 # TADPol uses the env's committed pocket model where it knows the prompt
+  pocket: true                 # TADPol uses the env's committed pocket model where it knows all the prompts
 paper:
   description: >-
     The paper's budgets and real weights (Stable Diffusion 2.1 base, OpenCLIP ViT-bigG-14, ...),

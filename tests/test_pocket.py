@@ -189,9 +189,12 @@ def test_pocket_model_name_resolves_per_env_and_sweeps_use_it_where_it_knows_the
     table1 = {(t.env, t.method): t for t in load_sweep(SWEEPS_DIR / "table1.yaml").trials(local)}
     assert table1[("hopper", "TADPol")].reward_options.get("model") == "pocket"
     assert "model" not in table1[("inverted-double-pendulum", "TADPol")].reward_options
+    # A method whose prompts the pocket model does not all know keeps one model for all of them.
     prompts = {t.prompt: t for t in load_sweep(SWEEPS_DIR / "prompts.yaml").trials(local)}
-    assert prompts["hopping forward"].reward_options.get("model") == "pocket"
+    assert "model" not in prompts["hopping forward"].reward_options
     assert "model" not in prompts["try your best"].reward_options
+    pocket = {(t.method, t.prompt): t for t in load_sweep(SWEEPS_DIR / "pocket.yaml").trials(local)}
+    assert all(t.reward_options.get("model") == "pocket" for (m, _), t in pocket.items() if m != "Environment Reward")
     # The paper profile never substitutes.
     paper = {(t.env, t.method): t for t in load_sweep(SWEEPS_DIR / "table1.yaml").trials(profile_named("paper"))}
     assert "model" not in paper[("hopper", "TADPol")].reward_options
