@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import pandas as pd
@@ -30,8 +31,6 @@ def learning_curves(sweep: Sweep, profile: Profile, results: Path, out: Path,
 
     from tadpol.agents.metrics import read_rows
     from tadpol.io import atomic_path
-
-    import textwrap
 
     rows = []
     for trial in sweep.trials(profile):

@@ -47,13 +47,10 @@ def reward_spec_for(trial: Trial, profile: Profile):
     """The RewardSpec a text-reward trial trains on (None for the ground truth)."""
     if trial.reward == "gt":
         return None
-    from tadpol.rewards.spec import RewardSpec
-
-    from tadpol.rewards.spec import STATE_FAMILIES
+    from tadpol.rewards.pocket import resolve_model
+    from tadpol.rewards.spec import STATE_FAMILIES, RewardSpec
 
     options = dict(trial.reward_options)
-    from tadpol.rewards.pocket import resolve_model
-
     if "model" in options:
         options["model"] = resolve_model(options["model"], trial.env)  # `pocket`: the env's committed one
     if trial.reward in STATE_FAMILIES:

@@ -22,6 +22,7 @@ import datetime
 import json
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -144,47 +145,59 @@ def provenance(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> dict:
     }
 
 
-def reward_models(sweep: Sweep, profile: Profile) -> dict[str, list[str]]:
-    """What each method's trials score with ({method label: [model descriptions]}), per env (and
-    prompt, where an env has several and they differ)."""
+@dataclass(frozen=True)
+class RewardModels:
+    """What a sweep's text-reward trials score with: per method, the models' descriptions (per
+    env, and prompt where they differ); and whether any is a stand-in (stub, untrained, hand-written)
+    or a pocket model, from the specs themselves (tadpol.rewards.profiles), not from the wording."""
+
+    by_method: dict
+    stand_in: bool
+    pocket: bool
+
+    def notes(self) -> list[str]:
+        from tadpol.rewards.profiles import POCKET_NOTE, STAND_IN_NOTE
+
+        return ([STAND_IN_NOTE] if self.stand_in else []) + ([POCKET_NOTE] if self.pocket else [])
+
+
+def reward_models(sweep: Sweep, profile: Profile) -> RewardModels:
     from study.run import reward_spec_for
-    from tadpol.rewards.profiles import describe_model
+    from tadpol.rewards.profiles import describe_model, is_stand_in, model_kind
 
     per_cell: dict[str, dict[str, str]] = {}
+    stand_in = pocket = False
     for trial in sweep.trials(profile):
+        spec = reward_spec_for(trial, profile)
         where = trial.env + (f" / \"{trial.prompt}\"" if trial.prompt and len(sweep.prompts.get(trial.env, [])) > 1 else "")
-        per_cell.setdefault(trial.method, {})[where] = describe_model(reward_spec_for(trial, profile))
-    out = {}
+        per_cell.setdefault(trial.method, {})[where] = describe_model(spec)
+        if spec is not None:
+            is_pocket = model_kind(spec) == "pocket"
+            pocket |= is_pocket
+            stand_in |= is_stand_in(spec) and not is_pocket
+    by_method = {}
     for method, by_cell in per_cell.items():
         if len(set(by_cell.values())) == 1:
-            out[method] = [next(iter(by_cell.values()))]  # the same everywhere: say it once
+            by_method[method] = [next(iter(by_cell.values()))]  # the same everywhere: say it once
         else:
-            out[method] = [f"{where}: {what}" for where, what in by_cell.items()]
-    return out
+            by_method[method] = [f"{where}: {what}" for where, what in by_cell.items()]
+    return RewardModels(by_method, stand_in, pocket)
 
 
-def stand_in_kinds(models: dict[str, list[str]]) -> tuple[bool, bool]:
-    """(some text reward is a stub / untrained / hand-written stand-in, some is a pocket model)."""
-    described = " ".join(" ".join(v) for v in models.values())
-    return any(k in described for k in ("stub", "untrained", "stand-in")), "pocket" in described
-
-
-def _header(sweep: Sweep, profile: Profile, prov: dict, trials: pd.DataFrame) -> list[str]:
+def _header(sweep: Sweep, profile: Profile, prov: dict, models: RewardModels) -> list[str]:
     from tadpol.rewards.profiles import POCKET_NOTE
 
     lines = [f"# {sweep.title}", ""]
-    models = reward_models(sweep, profile)
-    stand_in, pocket = stand_in_kinds(models)
-    if stand_in:
+    if models.stand_in:
         lines += [f"> **{profile.name} profile: text-reward columns marked stub / untrained below come "
                   "from reward models that know nothing about what a prompt means. They test the "
                   "pipeline, not the paper's claims.**", ""]
-    if pocket:
+    if models.pocket:
         lines += [f"> **{POCKET_NOTE[0].upper() + POCKET_NOTE[1:]}.**", ""]
     lines += [f"- profile: `{prov['profile']}`; budget: {prov['budget_env_steps']} env steps per "
               f"trial; seeds: {prov['seeds']}",
               f"- made by `{prov['command']}` at commit `{prov['commit']}`, {prov['date']}",
-              "- reward models: " + "; ".join(f"**{m}**: {', '.join(v)}" for m, v in models.items()),
+              "- reward models: " + "; ".join(f"**{m}**: {', '.join(v)}" for m, v in models.by_method.items()),
               ""]
     return lines
 
@@ -375,7 +388,8 @@ def write_table(name: str, profile_name: str = "local", results: Path = DEFAULT_
     body, stats = layout(sweep, profile, trials)
     prov = provenance(sweep, profile, trials)
     missing = trials[~trials["finished"]]
-    lines = _header(sweep, profile, prov, trials) + [body]
+    models = reward_models(sweep, profile)
+    lines = _header(sweep, profile, prov, models) + [body]
     if len(missing):
         lines += ["", f"**{len(missing)} of {len(trials)} trials are missing** (not finished): "
                   + ", ".join(f"{r.env}/{r.method}/seed {r.seed}" for r in missing.itertuples())]
@@ -389,11 +403,7 @@ def write_table(name: str, profile_name: str = "local", results: Path = DEFAULT_
         trials.to_csv(tmp, index=False)
     from study.plots import learning_curves
 
-    from tadpol.rewards.profiles import POCKET_NOTE, STAND_IN_NOTE
-
-    stand_in, pocket = stand_in_kinds(reward_models(sweep, profile))
-    notes = ([STAND_IN_NOTE] if stand_in else []) + ([POCKET_NOTE] if pocket else [])
     curves = ("gt return", "displacement x_T - x_0") if sweep.table in ("pocket", "table2") else ("gt return",)
     learning_curves(sweep, profile, Path(results), out_dir / f"{name}_curves.png",
-                    note="; ".join(notes) or None, curves=curves)
+                    note="; ".join(models.notes()) or None, curves=curves)
     return md

@@ -22,7 +22,7 @@ import torch
 from tadpol.errors import TadpolError
 from tadpol.rewards import hub
 from tadpol.rewards.base import Backbone, Request, slices
-from tadpol.rewards.frames import resize, to_unit_tensor
+from tadpol.rewards.pocket.model import model_pixels
 from tadpol.rewards.spec import RewardSpec
 from tadpol.rewards.tadpol_reward import DenoisingErrors, ErrorRows, TadpolReward
 
@@ -52,7 +52,6 @@ class PocketBackbone(Backbone):
         self.alphas = alphas_cumprod.to(self.device)
         self.default_kappa = float(info.default_kappa)
         self.native_resolution = int(info.resolution)
-        self.marker = {"kind": "pocket", "env": info.env, "variant": info.variant}
         self._labels: dict[str, int] = {}
 
     @classmethod
@@ -92,12 +91,9 @@ class PocketBackbone(Backbone):
     # --- the batched forward --------------------------------------------------------------------
 
     def _inputs(self, r: Request, s: slice, prev: np.ndarray | None) -> torch.Tensor:
-        res = self.native_resolution
-        x = resize(to_unit_tensor(r.frames[s], self.device).mul_(2.0).sub_(1.0), res, res, mode="bilinear")
+        x = model_pixels(r.frames[s], self.native_resolution, self.device)
         if prev is not None:
-            before = resize(to_unit_tensor(r.frames[prev[s]], self.device).mul_(2.0).sub_(1.0), res, res,
-                            mode="bilinear")
-            x = torch.cat([before, x], dim=1)
+            x = torch.cat([model_pixels(r.frames[prev[s]], self.native_resolution, self.device), x], dim=1)
         return x.to(self.dtype)
 
     @torch.no_grad()

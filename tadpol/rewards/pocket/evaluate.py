@@ -16,9 +16,7 @@ control that should sit at chance.
 
 from __future__ import annotations
 
-import json
 import shutil
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +24,7 @@ import pandas as pd
 
 from tadpol.rewards.pocket.captions import BACKWARD, FALLING
 from tadpol.rewards.pocket.data import FrameSet, collect_parallel
-from tadpol.rewards.pocket.model import POCKET_FILE, build_unet, read_info, save
+from tadpol.rewards.pocket.model import build_unet, read_info, save
 
 NOISE_LEVELS = (300, 450, 600)
 

@@ -62,6 +62,14 @@ class PocketInfo:
         return self.captions.index(resolve_prompt(prompt, tuple(self.captions), self.aliases))
 
 
+def model_pixels(frames, resolution: int, device="cpu"):
+    """uint8 frames [B, H, W, 3] -> float32 [B, 3, R, R] in [-1, 1]: what a pocket UNet sees of a
+    frame, in training and in scoring alike (resized, antialiased, to the model's resolution)."""
+    from tadpol.rewards.frames import resize, to_unit_tensor
+
+    return resize(to_unit_tensor(frames, device).mul_(2.0).sub_(1.0), resolution, resolution)
+
+
 def build_unet(variant: str, resolution: int, n_captions: int, seed: int):
     """The pocket UNet (637k parameters for one frame at 32x32), initialised from `seed`."""
     import torch

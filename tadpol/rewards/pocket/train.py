@@ -24,7 +24,7 @@ import numpy as np
 from tadpol.errors import TadpolError
 from tadpol.rewards.pocket.captions import rules_for
 from tadpol.rewards.pocket.data import SOURCES, FrameSet, collect_parallel
-from tadpol.rewards.pocket.model import VARIANTS, PocketInfo, build_scheduler, build_unet, save
+from tadpol.rewards.pocket.model import VARIANTS, PocketInfo, build_scheduler, build_unet, model_pixels, save
 
 
 @dataclass
@@ -71,22 +71,14 @@ class PocketRecipe:
         return "tadpol models pocket " + " ".join(flags)
 
 
-def examples(frames: FrameSet, variant: str, gap: int):
+def examples(frames: FrameSet, variant: str, gap: int, resolution: int):
     """Model inputs float32 [N, 3 * frames, R, R] in [-1, 1] for every frame of the set."""
     import torch
 
-    x = torch.from_numpy(frames.frames).permute(0, 3, 1, 2).float().div_(127.5).sub_(1.0)
+    x = model_pixels(frames.frames, resolution)
     if VARIANTS[variant] == 2:
         x = torch.cat([x[torch.from_numpy(frames.previous_index(gap))], x], dim=1)
     return x
-
-
-def _resize(x, resolution: int):
-    import torch.nn.functional as F
-
-    if x.shape[-1] == resolution:
-        return x
-    return F.interpolate(x, size=(resolution, resolution), mode="bilinear", antialias=True, align_corners=False)
 
 
 def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = False, progress=print) -> Path:
@@ -110,7 +102,7 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
     if len(present) < 2:
         raise TadpolError(f"the collected frames hold fewer than two captions ({counts}); collect more frames")
 
-    x_all = _resize(examples(data, recipe.variant, recipe.frame_gap), recipe.resolution)
+    x_all = examples(data, recipe.variant, recipe.frame_gap, recipe.resolution)
     by_label = {i: np.flatnonzero(data.label == i) for i in present}
     uncaptioned = np.flatnonzero(data.label < 0)
     null = len(captions)
@@ -217,7 +209,7 @@ def model_card(recipe: PocketRecipe, info: PocketInfo, rules: list[str], log, da
         "laptop run of TADPol learns from text. It is NOT Stable Diffusion and its numbers are not the paper's.",
         "",
         f"- made by: `{info.command}` (seed {recipe.seed}); remake all with `make pocket`",
-        f"- weights: `unet/diffusion_pytorch_model.safetensors`, sha256 `{{weights_sha256}}`",
+        "- weights: `unet/diffusion_pytorch_model.safetensors`, sha256 `{weights_sha256}`",  # filled by save()
         f"- architecture: diffusers `UNet2DModel`, pixel space {recipe.resolution}x{recipe.resolution}, "
         f"{VARIANTS[recipe.variant] * 3} input channels ({'frame t - %d beside frame t' % recipe.frame_gap if recipe.variant == 'pair' else 'one frame'}), "
         f"channels (16, 32, 64), no attention, one class embedding per caption plus the empty caption; "
