@@ -45,7 +45,7 @@ def is_finished(run_dir: Path) -> bool:
 
 def reward_spec_for(trial: Trial, profile: Profile):
     """The RewardSpec a text-reward trial trains on (None for the ground truth)."""
-    if trial.reward == "gt":
+    if trial.reward in ("gt", "none"):  # no text reward (tadpol.agents.train.NON_TEXT_REWARDS)
         return None
     from tadpol.rewards.pocket import resolve_model
     from tadpol.rewards.spec import STATE_FAMILIES, RewardSpec
@@ -84,6 +84,7 @@ def run_trial(config: dict) -> None:
     """The Tune function trainable: train one trial into its stable run folder."""
     from ray import tune
 
+    from tadpol.agents.tdmpc.train import train_tdmpc
     from tadpol.agents.train import train
 
     trial = Trial(**config["trial"])
@@ -109,10 +110,8 @@ def run_trial(config: dict) -> None:
         tune.report({PROGRESS_KEYS[k]: v for k, v in row.items()
                      if k in PROGRESS_KEYS and isinstance(v, (int, float))})
 
-    if trial.agent == "tdmpc":
-        from tadpol.agents.tdmpc.train import train_tdmpc as train
-    train(settings_for(trial, profile), run_dir, resume=resume, progress=False,
-          on_iteration=report)
+    trainer = train_tdmpc if trial.agent == "tdmpc" else train
+    trainer(settings_for(trial, profile), run_dir, resume=resume, progress=False, on_iteration=report)
 
 
 def create_services(trials: list[Trial], profile: Profile) -> int:

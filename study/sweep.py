@@ -16,7 +16,9 @@ A sweep file (sweeps/<name>.yaml) names one table or ablation of the paper:
       local: {steps: 20000, seeds: [0]}
       paper: {steps: 1000000, seeds: [1, 2, 3]}
 
-The grid is envs x methods x prompts(env) x seeds; a ground-truth method ignores prompts.
+The grid is envs x methods x prompts(env) x seeds. Two rewards are no text reward and ignore
+prompts: `gt` (the env's own) and `none` (the shaping terms alone, e.g. `velocity_weight: 1.0`:
+appendix B.4's speed-only baseline).
 Profiles (sweeps/profiles.yaml) are data too: reward-model defaults, frame size, resources.
 
 Every error names the file, the line and the key, in one line, before anything runs.
@@ -40,6 +42,7 @@ PROFILES_FILE = SWEEPS_DIR / "profiles.yaml"
 AGENTS = ("rpo", "ppo", "tdmpc")
 TABLES = ("table1", "table2", "table3", "prompts", "ablation", "pocket")
 GT = "gt"
+SHAPING_ONLY = "none"   # the shaping terms alone (tadpol.agents.train.SHAPING_ONLY)
 
 # Keys a method may carry beside label/reward: RewardSpec fields and shaping weights.
 METHOD_REWARD_KEYS = ("model", "noise_level", "schedule", "kappa", "resolution", "dtype",
@@ -248,6 +251,10 @@ class Method:
     def is_gt(self) -> bool:
         return self.reward == GT
 
+    @property
+    def takes_prompt(self) -> bool:
+        return self.reward not in (GT, SHAPING_ONLY)
+
 
 @dataclass(frozen=True)
 class Trial:
@@ -256,7 +263,7 @@ class Trial:
     sweep: str
     env: str
     method: str        # the method's label
-    reward: str        # family after the profile's substitutes, or 'gt'
+    reward: str        # family after the profile's substitutes, or 'gt' / 'none'
     prompt: str | None
     seed: int
     steps: int
@@ -293,8 +300,8 @@ class Sweep:
         out = []
         for env in self.envs:
             for method in self.methods:
-                prompts = [None] if method.is_gt else self.prompts[env]
-                reward = method.reward if method.is_gt else profile.family_substitutes.get(
+                prompts = self.prompts[env] if method.takes_prompt else [None]
+                reward = method.reward if not method.takes_prompt else profile.family_substitutes.get(
                     method.reward, method.reward)
                 options = dict(method.reward_options)
                 if profile.pocket and reward == "tadpol" and "model" not in options:
@@ -338,15 +345,22 @@ def load_sweep(path: str | Path) -> Sweep:
         if label in labels:
             r.fail("label", f"label {label!r} is used twice")
         labels.add(label)
-        reward = r.get("reward", str, allowed=(GT, *FAMILIES))
+        reward = r.get("reward", str, allowed=(GT, SHAPING_ONLY, *FAMILIES))
         options = {k: _plain(r.items[k]) for k in METHOD_REWARD_KEYS if k in r.items}
         shaping = {k: _plain(r.items[k]) for k in METHOD_SHAPING_KEYS if k in r.items}
         if reward == GT and (options or shaping):
             r.fail(next(iter(options or shaping)), "a ground-truth method takes no reward options")
+        if reward == SHAPING_ONLY:
+            if options:
+                r.fail(next(iter(options)), "a 'none' (shaping-only) method has no reward model to take options")
+            if not (isinstance(shaping.get("velocity_weight"), (int, float)) and shaping["velocity_weight"] > 0) \
+                    or shaping.get("c1"):
+                r.fail("reward", "a 'none' method trains on the velocity bonus alone: give velocity_weight > 0 "
+                       "and no c1")
         methods.append(Method(label, reward, options, shaping))
 
     prompts: dict[str, list[str]] = {}
-    needs_prompts = any(not m.is_gt for m in methods)
+    needs_prompts = any(m.takes_prompt for m in methods)
     if "prompts" in root.items:
         pr = _Reader(path, root.items["prompts"], "prompts")
         for env in pr.items:

@@ -30,7 +30,7 @@ import pandas as pd
 
 from study import paper
 from study.run import DEFAULT_RESULTS, is_finished, trial_run_dir
-from study.sweep import Profile, Sweep, Trial, load_sweep, profile_named
+from study.sweep import Profile, Sweep, load_sweep, profile_named
 
 METRICS = {
     "best": "best gt return during training",
@@ -170,7 +170,8 @@ def reward_models(sweep: Sweep, profile: Profile) -> RewardModels:
     for trial in sweep.trials(profile):
         spec = reward_spec_for(trial, profile)
         where = trial.env + (f" / \"{trial.prompt}\"" if trial.prompt and len(sweep.prompts.get(trial.env, [])) > 1 else "")
-        per_cell.setdefault(trial.method, {})[where] = describe_model(spec)
+        per_cell.setdefault(trial.method, {})[where] = (
+            "no text reward: the velocity bonus alone" if trial.reward == "none" else describe_model(spec))
         if spec is not None:
             is_pocket = model_kind(spec) == "pocket"
             pocket |= is_pocket
@@ -281,7 +282,7 @@ def ablation(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str,
     rows = []
     for env in sweep.envs:
         for m in sweep.methods:
-            for p in ([None] if m.is_gt else sweep.prompts[env]):
+            for p in (sweep.prompts[env] if m.takes_prompt else [None]):
                 label = f"{env} / {m.label}" + (f" / \"{p}\"" if p else "")
                 rows.append((label, {"env": env, "method": m.label, "prompt": p}))
     return "\n".join(_grid(rows, ["best", "final", "eval", "length", "distance"], stats)), stats
@@ -319,7 +320,7 @@ def pocket_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[
     for env in sweep.envs:
         rows = []
         for m in sweep.methods:
-            for p in ([None] if m.is_gt else sweep.prompts[env]):
+            for p in (sweep.prompts[env] if m.takes_prompt else [None]):
                 rows.append((f"{m.label}" + (f" / \"{p}\"" if p else ""), {"env": env, "method": m.label, "prompt": p}))
         grid = _grid(rows, metrics, stats)
         rnd = random_policy(env)
@@ -337,7 +338,7 @@ def pocket_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[
         forward = next((p for p in prompts if "forward" in p), None)
         backward = next((p for p in prompts if "backward" in p), None)
         for m in sweep.methods:
-            if m.is_gt or forward is None:
+            if not m.takes_prompt or forward is None:
                 continue
             f_disp, b_disp = mean("displacement", m.label, forward), mean("displacement", m.label, backward)
             f_eval = mean("eval", m.label, forward)

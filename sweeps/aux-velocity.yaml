@@ -7,6 +7,8 @@ envs: [dog-run]
 methods:
   - {label: TADPol, reward: tadpol}
   - {label: TADPol + velocity, reward: tadpol, velocity_weight: 1.0}
+  # The paper's baseline: the speed bonus alone (no text), which does not look like running.
+  - {label: velocity only, reward: none, velocity_weight: 1.0}
 prompts:
   dog-run: ["a dog walking", "a dog rolling on the ground"]
 profiles:

@@ -73,7 +73,8 @@ def pocket_dir(tmp_path_factory):
     # A fresh process: it renders (one GL context per process, see pocket/data.py).
     done = subprocess.run(
         [sys.executable, "-m", "tadpol.cli", "models", "pocket", "--env", "hopper", "--variant", "pair",
-         "--frames", "400", "--budget-s", "60", "--max-steps", "12", "--threads", "1", "--out", str(out)],
+         "--frames", "400", "--budget-s", "60", "--max-steps", "12", "--threads", "1", "--camera", "raised",
+         "--out", str(out)],
         capture_output=True, text=True, timeout=600, env=dict(os.environ, MUJOCO_GL="egl"))
     assert done.returncode == 0, done.stderr[-2000:]
     assert "hopping forward" in done.stdout  # the caption rules are printed with the model
@@ -86,9 +87,24 @@ def test_trained_folder_reloads_by_path_and_matches_its_card(pocket_dir):
     assert info.weights_sha256 == file_sha256(pocket_dir / WEIGHTS_FILE)
     assert info.command.startswith("tadpol models pocket --env hopper --variant pair")
     assert info.extra["steps"] == 12
+    assert info.camera == "raised" and "--camera raised" in info.command
     card = (pocket_dir / "README.md").read_text()
     assert info.weights_sha256 in card and info.command in card
     assert "falling down" in card and "torso height" in card  # data and caption rules
+
+
+def test_runs_scored_by_a_pocket_model_render_from_its_camera(pocket_dir):
+    from tadpol.agents.train import reward_env_options
+
+    spec = RewardSpec(family="tadpol", prompt="hopping forward", model=str(pocket_dir))
+    assert reward_env_options({"size": 32}, spec) == {"size": 32, "camera": "raised", "render": True,
+                                                      "state": False}
+    assert reward_env_options({"camera": "raised"}, spec)["camera"] == "raised"
+    with pytest.raises(TadpolError, match="trained on frames from camera 'raised'; this run renders from 'track'"):
+        reward_env_options({"camera": "track"}, spec)
+    # Other rewards keep the view asked for (or the env's default).
+    assert "camera" not in reward_env_options({}, None)
+    assert reward_env_options({"camera": "side"}, RewardSpec(family="stub", prompt="x"))["camera"] == "side"
 
 
 def _frames(n, seed=0, size=48):

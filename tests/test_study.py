@@ -14,7 +14,7 @@ import pandas as pd
 import pytest
 
 from study.sweep import SweepError, load_profiles, load_sweep
-from study.tables import collect, trial_metrics, write_table
+from study.tables import collect, trial_metrics
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -54,6 +54,13 @@ def test_every_checked_in_sweep_and_profile_loads():
         sweep = load_sweep(path)
         for profile in profiles.values():
             assert sweep.trials(profile), path
+    # B.4's speed-only baseline: one trial per seed, no prompt, no reward spec.
+    from study.run import reward_spec_for
+
+    aux = [t for t in load_sweep(ROOT / "sweeps" / "aux-velocity.yaml").trials(profiles["local"])
+           if t.method == "velocity only"]
+    assert len(aux) == 1 and aux[0].prompt is None and aux[0].reward == "none"
+    assert reward_spec_for(aux[0], profiles["local"]) is None and aux[0].shaping == {"velocity_weight": 1.0}
 
 
 @pytest.mark.parametrize("text, message", [
@@ -71,6 +78,10 @@ def test_every_checked_in_sweep_and_profile_loads():
     ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: stub}\n",
      "need prompts for hopper"),
     ("name: [x\n", "not valid YAML"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: none}\n",
+     ":5: methods[0].reward: a 'none' method trains on the velocity bonus alone"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: none, velocity_weight: 1, kappa: 2}\n",
+     "methods[0].kappa: a 'none' (shaping-only) method has no reward model"),
 ])
 def test_malformed_sweeps_are_refused_with_file_line_and_key(tmp_path, text, message):
     path = tmp_path / "bad.yaml"

@@ -15,6 +15,7 @@ from ray.rllib.core.columns import Columns
 
 from tadpol.agents.relabel import episode_key, relabel_callback
 from tadpol.agents.train import RunSettings, build_algorithm, latest_checkpoint, train
+from tadpol.errors import TadpolError
 from tadpol.rewards import RewardSpec, ShapingSpec, build
 from tadpol.rewards.shaping import EpisodeHistory
 from tadpol.service import shutdown_services
@@ -133,6 +134,42 @@ def test_learner_batch_rewards_are_the_service_scores_plus_shaping(tmp_path):
         assert stats.score_calls == 3 and stats.frames_scored == 600  # one call per sample()
     finally:
         algo.stop()
+
+
+class VelocityRecorder(RLlibCallback):
+    """Runs before the relabeller: keeps every step's x velocity, and whether any frame was rendered."""
+
+    velocities: list = []
+    saw_frame: bool = False
+
+    def on_sample_end(self, *, samples, **kwargs):
+        for episode in samples:
+            infos = episode.get_infos()
+            VelocityRecorder.velocities.append(np.array([infos[i]["x_velocity"] for i in range(1, len(episode) + 1)]))
+            VelocityRecorder.saw_frame |= any("frame" in info for info in infos)
+
+
+def test_reward_none_trains_on_the_velocity_bonus_alone():
+    # Paper B.4's baseline: the learner sees clip(|v_x|, 0.2, 1.0) per step and nothing else.
+    shaping = ShapingSpec(velocity_weight=1.0)
+    settings = RunSettings.create(
+        env=IDP, reward="none", prompt="ignored", steps=10_000, seed=3, shaping=shaping,
+        render={"size": 32}, overrides={"rollout_steps": 200, "update_epochs": 1, "normalize_rewards": False})
+    assert settings.spec is None and settings.prompt is None and settings.env_options["render"] is False
+    VelocityRecorder.velocities, VelocityRecorder.saw_frame = [], False
+    algo = build_algorithm(settings, keep_last_batch=True,
+                           callbacks=[VelocityRecorder, relabel_callback(None, shaping, shaping_only=True)])
+    try:
+        algo.train()
+        v = np.concatenate(VelocityRecorder.velocities)
+        by_hand = np.minimum(np.maximum(np.abs(v), 0.2), 1.0)
+        np.testing.assert_allclose(algo.learner_group._learner.last_batch[Columns.REWARDS], by_hand,
+                                   rtol=1e-6, atol=1e-7)
+        assert not VelocityRecorder.saw_frame and by_hand.std() > 0
+    finally:
+        algo.stop()
+    with pytest.raises(TadpolError, match="velocity bonus alone"):
+        RunSettings.create(env=IDP, reward="none", prompt=None, steps=100)
 
 
 def _small(steps, **kw):

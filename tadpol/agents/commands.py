@@ -73,10 +73,11 @@ def register(subparsers) -> None:
         "train", help="train a policy from a text prompt (or the env reward) with RLlib PPO/RPO",
         description="Train RPO/PPO (CleanRL's hyperparameters on RLlib) on ENV, rewarded by a "
         "text prompt scored on rendered frames (--reward tadpol|clip|stub) or by the env's own "
-        "reward (--reward gt). Writes config.json, metrics.jsonl, TensorBoard events and "
+        "reward (--reward gt), or by the shaping terms alone (--reward none --velocity-weight 1: "
+        "the paper's speed-only baseline). Writes config.json, metrics.jsonl, TensorBoard events and "
         "checkpoints to --out.")
     train.add_argument("--env", required=True, help="env name (see `tadpol envs`)")
-    train.add_argument("--prompt", default=None, help="text prompt (required unless --reward gt)")
+    train.add_argument("--prompt", default=None, help="text prompt (required unless --reward gt or none)")
     train.add_argument("--steps", type=int, required=True, help="total env steps")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--out", type=Path, required=True, help="run folder")
@@ -105,7 +106,7 @@ def register(subparsers) -> None:
                        "max_episode_steps=500 (VALUE is JSON when it parses); repeatable")
     train.add_argument("--no-progress", dest="progress", action="store_false",
                        help="no progress bar")
-    add_reward_flags(train, families=("gt", *FAMILIES))
+    add_reward_flags(train, families=("gt", "none", *FAMILIES))
     add_render_flags(train)
     add_shaping_flags(train)
     train.set_defaults(run=run_train, size="64")
@@ -128,19 +129,19 @@ def register(subparsers) -> None:
 # --- tadpol train -------------------------------------------------------------------------------------
 
 def reward_spec_of_args(args):
-    """The run's RewardSpec from the train flags (None for --reward gt), whatever the agent."""
-    from tadpol.agents.train import GT
+    """The run's RewardSpec from the train flags (None for --reward gt / none), whatever the agent."""
+    from tadpol.agents.train import NON_TEXT_REWARDS
     from tadpol.errors import choices_error
     from tadpol.rewards.commands import reward_spec_from_args
     from tadpol.rewards.spec import FAMILIES
 
-    if args.reward != GT and args.reward not in FAMILIES:
-        raise choices_error("reward", args.reward, (GT, *FAMILIES))
-    if args.reward == GT:
+    if args.reward not in NON_TEXT_REWARDS and args.reward not in FAMILIES:
+        raise choices_error("reward", args.reward, (*NON_TEXT_REWARDS, *FAMILIES))
+    if args.reward in NON_TEXT_REWARDS:
         return None
     if not args.prompt or not args.prompt.strip():
         raise TadpolError(f"--prompt is required for the {args.reward!r} reward "
-                          "(only --reward gt trains without one)")
+                          "(only --reward gt and --reward none train without one)")
     return reward_spec_from_args(args, args.prompt, args.seed)
 
 

@@ -12,7 +12,8 @@ At the end of every `EnvRunner.sample()` (the `on_sample_end` callback) the rela
 5. records the ground-truth reward and the episode metrics beside the text return (`stats`).
 
 With no reward spec (`--reward gt`) steps 1-4 are skipped and only 5 runs: the same code path,
-no rendering, the env's rewards untouched. Evaluation runners (`config.in_evaluation`) never
+no rendering, the env's rewards untouched. `shaping_only` (`--reward none`) relabels with the
+shaping terms alone: nothing is scored (a text reward of 0 per step), nothing rendered. Evaluation runners (`config.in_evaluation`) never
 relabel: they report the ground truth.
 """
 
@@ -80,10 +81,13 @@ class RewardRelabeler(RLlibCallback):
     partial pickles into checkpoints)."""
 
     def __init__(self, spec: dict | None = None, shaping: dict | None = None,
-                 use_service: bool = True):
+                 use_service: bool = True, shaping_only: bool = False):
         super().__init__()
         self.spec = RewardSpec.from_dict(spec) if spec else None
         self.shaping = ShapingSpec(**(shaping or {}))
+        if shaping_only and (self.spec is not None or not self.shaping.enabled):
+            raise ValueError("shaping_only relabels with the shaping terms instead of a reward spec")
+        self.shaping_only = shaping_only
         self.use_service = use_service
         self.client = None
         self.stats = SampleStats()
@@ -92,7 +96,7 @@ class RewardRelabeler(RLlibCallback):
 
     @property
     def relabels(self) -> bool:
-        return self.spec is not None
+        return self.spec is not None or self.shaping_only
 
     def _client(self):
         if self.client is None:
@@ -118,21 +122,25 @@ class RewardRelabeler(RLlibCallback):
             for info in episode.get_infos():
                 info.pop("frame", None)
                 info.pop("state", None)
-        if metrics_logger is not None and self.relabels and not evaluation:
+        if metrics_logger is not None and self.spec is not None and not evaluation:
             metrics_logger.log_value(("tadpol", "frames_scored"), sum(len(e) for e in episodes),
                                      reduce="sum")
 
     def relabel(self, episodes) -> None:
         """Replace the rewards of `episodes` (one sample() call) by shaped text rewards."""
         frames, keys, steps, velocities = [], [], [], []
-        # What the reward scores: the rendered frame o_{t+1}, or the state (state rewards).
-        field = "state" if self.spec.input_kind == "state" else "frame"
+        # What the reward scores: the rendered frame o_{t+1}, the state (state rewards), or
+        # nothing (shaping only).
+        field = None if self.spec is None else "state" if self.spec.input_kind == "state" else "frame"
         for episode in episodes:
             infos = episode.get_infos()
             n = len(episode)
             if len(infos) != n + 1:
                 raise RuntimeError(f"episode chunk has {len(infos)} infos for {n} steps; "
                                    "expected one per observation")
+            velocities.append([infos[i].get("x_velocity", 0.0) for i in range(1, n + 1)])
+            if field is None:
+                continue
             missing = [i for i in range(1, n + 1) if field not in infos[i]]
             if missing:
                 raise RuntimeError(f"the {self.spec.family} reward needs a {field} in every "
@@ -141,7 +149,9 @@ class RewardRelabeler(RLlibCallback):
             frames.extend(infos[i][field] for i in range(1, n + 1))
             keys.append(np.full(n, episode_key(episode.id_), np.int64))
             steps.append(episode.t_started + np.arange(n))
-            velocities.append([infos[i].get("x_velocity", 0.0) for i in range(1, n + 1)])
+        if field is None:
+            self._write_shaped(episodes, velocities, np.zeros(sum(len(v) for v in velocities)))
+            return
         if not frames:
             return
         start = time.perf_counter()
@@ -150,6 +160,10 @@ class RewardRelabeler(RLlibCallback):
         self.stats.score_seconds += time.perf_counter() - start
         self.stats.frames_scored += len(frames)
         self.stats.score_calls += 1
+        self._write_shaped(episodes, velocities, scores)
+
+    def _write_shaped(self, episodes, velocities, scores) -> None:
+        """Each episode's rewards <- shaping(its scores), the running history kept per episode."""
         offset = 0
         seen = set()
         for episode, v in zip(episodes, velocities):
@@ -201,7 +215,7 @@ class _StateScorer:
 
 
 def relabel_callback(spec: RewardSpec | None, shaping: ShapingSpec | None = None,
-                     use_service: bool = True):
+                     use_service: bool = True, shaping_only: bool = False):
     """The callbacks_class to give `config.callbacks(...)`: a partial of RewardRelabeler."""
     import functools
 
@@ -209,7 +223,7 @@ def relabel_callback(spec: RewardSpec | None, shaping: ShapingSpec | None = None
     if shaping is not None:
         shaping_dict = {"c1": shaping.c1, "c2": shaping.c2, "velocity_weight": shaping.velocity_weight}
     return functools.partial(RewardRelabeler, spec.to_dict() if spec is not None else None,
-                             shaping_dict, use_service)
+                             shaping_dict, use_service, shaping_only)
 
 
 def relabeler_of(env_runner) -> RewardRelabeler | None:

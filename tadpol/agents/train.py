@@ -32,6 +32,11 @@ from pathlib import Path
 from tadpol.errors import TadpolError, choices_error
 
 GT = "gt"
+# No text reward: the learner sees the shaping terms alone. The paper's B.4 baseline trains on the
+# bounded speed bonus only (`--reward none --velocity-weight 1`), to show what text adds to it.
+SHAPING_ONLY = "none"
+# Rewards that are no text reward (no prompt, no reward spec, no rendering).
+NON_TEXT_REWARDS = (GT, SHAPING_ONLY)
 CHECKPOINTS = "checkpoints"
 KEEP_CHECKPOINTS = 2
 # What a resumed run must share with the run in the folder (everything but the budget and
@@ -88,6 +93,11 @@ class RunSettings:
         names = {f.name for f in dataclasses.fields(cls)}
         return cls(**{k: v for k, v in data.items() if k in names})
 
+    @property
+    def relabels(self) -> bool:
+        """Whether the learner's rewards are replaced (a text reward, or the shaping terms alone)."""
+        return self.reward != GT
+
     def identity(self) -> dict:
         return json.loads(json.dumps({k: getattr(self, k) for k in IDENTITY_FIELDS}, default=str))
 
@@ -120,25 +130,34 @@ def check_run_inputs(env: str, reward: str, steps, prompt, reward_spec, shaping,
 
     if env not in ENV_NAMES:
         raise choices_error("env", env, ENV_NAMES)
-    if reward != GT and reward not in FAMILIES:
-        raise choices_error("reward", reward, (GT, *FAMILIES))
+    if reward not in NON_TEXT_REWARDS and reward not in FAMILIES:
+        raise choices_error("reward", reward, (*NON_TEXT_REWARDS, *FAMILIES))
     if isinstance(steps, bool) or not isinstance(steps, int) or steps <= 0:
         raise TadpolError(f"--steps must be a positive number of env steps, got {steps}")
-    if reward == GT:
+    shaping = shaping or ShapingSpec()
+    if reward in NON_TEXT_REWARDS:
         reward_spec, prompt = None, None
+        if reward == SHAPING_ONLY and not (shaping.velocity_weight > 0 and shaping.c1 == 0):
+            raise TadpolError("the 'none' reward trains on the velocity bonus alone: give --velocity-weight W > 0 "
+                              "(and no variance penalty, which needs a text reward)")
     elif reward_spec is None:
         raise TadpolError(f"the {reward!r} reward needs a reward spec (and a --prompt)")
     for name in ("eval_every", "eval_episodes", "checkpoint_every"):
         if int(kwargs.get(name, 1)) < 0:
             raise TadpolError(f"--{name.replace('_', '-')} must be 0 or more")
-    return prompt, reward_spec, shaping or ShapingSpec()
+    return prompt, reward_spec, shaping
 
 
 def reward_env_options(options: dict | None, reward_spec) -> dict:
     """The env options a run's reward needs, on top of `options`: frames rendered only for a
-    pixel reward, states only for a state reward (Text2Reward), neither for the ground truth."""
+    pixel reward (from the view its model was trained on, where it says), states only for a state
+    reward (Text2Reward), neither for the ground truth."""
+    from tadpol.rewards.pocket import with_model_camera
+
     options = dict(options or {})
     kind = reward_spec.input_kind if reward_spec is not None else None
+    if kind == "frames":
+        options = with_model_camera(options, [reward_spec])
     options["render"] = kind == "frames"
     options["state"] = kind == "state"
     return options
@@ -255,7 +274,8 @@ def build_algorithm(settings: RunSettings, keep_last_batch: bool = False, callba
     from tadpol.rewards.shaping import ShapingSpec
 
     tenvs.register_rllib()
-    relabel = relabel_callback(settings.spec, ShapingSpec(**settings.shaping), settings.use_service)
+    relabel = relabel_callback(settings.spec, ShapingSpec(**settings.shaping), settings.use_service,
+                               shaping_only=settings.reward == SHAPING_ONLY)
     config = rpo_config(f"tadpol/{settings.env}", settings.env_options, settings.hp,
                         total_steps=settings.steps, seed=settings.seed,
                         callbacks=callbacks if callbacks is not None else relabel,
@@ -319,7 +339,7 @@ def train(settings: RunSettings, run_dir: Path, resume: bool = False, progress: 
                 stats = relabeler.stats.drain() if relabeler is not None else None
                 learner = result.get("learners", {}).get("default_policy", {})
                 row = iteration_row(algo.iteration, steps_done, seconds, stats, learner,
-                                    relabelled=settings.spec is not None)
+                                    relabelled=settings.relabels)
                 if row.get("charts/gt_return_max") is not None:
                     best = max(best or -float("inf"), row["charts/gt_return_max"])
                 iteration = algo.iteration

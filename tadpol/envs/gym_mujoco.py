@@ -74,6 +74,12 @@ class GymPhysics:
         views["side"] = OrbitView(
             distance=self._task.side_distance, elevation=-10.0, azimuth=90.0, track_body=1
         )
+        # `raised`: the same, looking down at 25 degrees, so the floor's grid fills the lower part
+        # of the frame and its shift between two frames shows the speed (in the stock view the floor
+        # is a few rows at a small frame size; see tadpol/rewards/pocket).
+        views["raised"] = OrbitView(
+            distance=self._task.side_distance, elevation=-25.0, azimuth=90.0, track_body=1
+        )
         model_cams = [self.mj_model.camera(i).name for i in range(self.mj_model.ncam)]
         views.update({name: name for name in model_cams if name and name not in views})
         return views

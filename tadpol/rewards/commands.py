@@ -156,6 +156,8 @@ def register(subparsers) -> None:
     pocket.add_argument("--frames", type=int, default=d.n_frames, help="training frames to collect")
     pocket.add_argument("--max-steps", type=int, default=d.max_steps)
     pocket.add_argument("--frame-gap", type=int, default=d.frame_gap)
+    pocket.add_argument("--camera", default=d.camera,
+                        help="env view to render from (runs scored by the model render from it too)")
     pocket.add_argument("--seed", type=int, default=d.seed)
     pocket.add_argument("--workers", type=int, default=1, help="collection processes")
     pocket.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
@@ -186,10 +188,11 @@ def read_input_frames(path: Path) -> np.ndarray:
     return np.stack(frames).astype(np.uint8)
 
 
-def rollout_frames(args, with_states: bool = False):
+def rollout_frames(args, with_states: bool = False, specs=()):
     """A rollout of --env: random actions, or with --policy RUN_DIR that run's trained policy
-    (deterministic). Returns frames o_{t+1}, episode ids, steps and per-step metrics; with
-    with_states also the per-step state dicts text2reward scores (a fifth list)."""
+    (deterministic), rendered from the view the reward `specs` need (see with_model_camera).
+    Returns frames o_{t+1}, episode ids, steps and per-step metrics; with with_states also the
+    per-step state dicts text2reward scores (a fifth list)."""
     import contextlib
 
     from tadpol.envs import make
@@ -197,7 +200,9 @@ def rollout_frames(args, with_states: bool = False):
 
     if args.steps <= 0:
         raise TadpolError(f"--steps must be positive with --env, got {args.steps}")
-    env = make(args.env, **render_options(args), render=True)
+    from tadpol.rewards.pocket import with_model_camera
+
+    env = make(args.env, **with_model_camera(render_options(args), specs), render=True)
     rng = np.random.default_rng(args.seed)
     frames, episode_ids, steps, extra, states = [], [], [], [], []
     if args.policy is not None:
@@ -269,7 +274,7 @@ def run_score(args) -> int:
         if state_based:
             frames, episode_ids, steps, extra, states = rollout_frames(args, with_states=True)
         else:
-            frames, episode_ids, steps, extra = rollout_frames(args)
+            frames, episode_ids, steps, extra = rollout_frames(args, specs=[s for _, _, s in specs])
         actor = f"the policy of {args.policy}" if args.policy else "random actions"
         source = f"env {args.env}, {actor}, seed {args.seed}"
     else:
@@ -323,7 +328,7 @@ def run_models_pocket(args) -> int:
 
     recipe = PocketRecipe(env=args.env, variant=args.variant, budget_s=args.budget_s, n_frames=args.frames,
                           max_steps=args.max_steps, frame_gap=args.frame_gap, seed=args.seed,
-                          workers=args.workers, threads=args.threads)
+                          camera=args.camera, workers=args.workers, threads=args.threads)
     print(f"caption rules for {args.env} (first match wins):")
     for line in rules_for(args.env).describe():
         print(f"  {line}")

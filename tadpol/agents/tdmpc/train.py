@@ -98,11 +98,13 @@ def build_tdmpc(settings, callbacks=None, gpu: bool = False):
     import tadpol.envs as tenvs
     from tadpol.agents.relabel import relabel_callback
     from tadpol.agents.tdmpc.config import tdmpc_config
+    from tadpol.agents.train import SHAPING_ONLY
     from tadpol.rewards.shaping import ShapingSpec
 
     tenvs.register_rllib()
     hp = hyperparameters_of(settings)
-    relabel = relabel_callback(settings.spec, ShapingSpec(**settings.shaping), settings.use_service)
+    relabel = relabel_callback(settings.spec, ShapingSpec(**settings.shaping), settings.use_service,
+                               shaping_only=settings.reward == SHAPING_ONLY)
     if gpu:  # the (local) learner and one remote env runner (planning) share the GPU
         hp = hp.replace(num_env_runners=max(1, hp.num_env_runners))
     config = tdmpc_config(f"tadpol/{settings.env}", settings.env_options, hp, seed=settings.seed,
@@ -148,7 +150,7 @@ def train_tdmpc(settings, run_dir: Path, resume: bool = False, progress: bool = 
                 result = algo.train()
                 seconds = time.perf_counter() - start
                 stats = algo.drain_sample_stats() or SampleStats()
-                row = tdmpc_row(algo, result, stats, seconds, relabelled=settings.spec is not None)
+                row = tdmpc_row(algo, result, stats, seconds, relabelled=settings.relabels)
                 if row.get("charts/gt_return_max") is not None:
                     best = max(best if best is not None else -math.inf, row["charts/gt_return_max"])
                 if settings.eval_every and algo.iteration % settings.eval_every == 0:

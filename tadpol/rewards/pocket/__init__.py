@@ -75,4 +75,33 @@ def knows(env: str, prompt: str, variant: str = DEFAULT_VARIANT) -> bool:
         return False
 
 
-__all__ = ["POCKET", "is_pocket_name", "resolve_model", "knows","COMMITTED_DIR", "DEFAULT_VARIANT", "VARIANTS", "committed_path", "model_for", "is_pocket"]
+def required_camera(spec) -> str | None:
+    """The env view a reward spec's model was trained on, where its model says (a pocket model's
+    card); None for any other reward. Frames from another view are out of its distribution."""
+    from tadpol.rewards.pocket.model import read_info
+
+    path = spec.resolved_model if spec is not None else None
+    if path is None or not is_pocket(path):
+        return None
+    return read_info(path).camera
+
+
+def with_model_camera(options: dict, specs) -> dict:
+    """Render options with the camera the reward models need (see required_camera); a camera asked
+    for explicitly that differs is refused in one line rather than scored off-distribution."""
+    from tadpol.errors import TadpolError
+
+    options = dict(options)
+    for spec in specs:
+        camera = required_camera(spec)
+        if camera is None:
+            continue
+        asked = options.get("camera")
+        if asked is not None and asked != camera:
+            raise TadpolError(f"the reward model {spec.resolved_model} was trained on frames from camera "
+                              f"{camera!r}; this run renders from {asked!r} (leave --camera out)")
+        options["camera"] = camera
+    return options
+
+
+__all__ = ["required_camera", "with_model_camera", "POCKET", "is_pocket_name", "resolve_model", "knows","COMMITTED_DIR", "DEFAULT_VARIANT", "VARIANTS", "committed_path", "model_for", "is_pocket"]

@@ -87,14 +87,15 @@ def _pd_action(env, target: np.ndarray, kp: float, kd: float) -> np.ndarray:
     return np.clip(kp * (target - q) - kd * qd, -1.0, 1.0)
 
 
-def collect(env_name: str, n_frames: int, seed: int, size: int = 32) -> FrameSet:
-    """Roll out the behaviour sources until n_frames frames are collected (one process)."""
+def collect(env_name: str, n_frames: int, seed: int, size: int = 32, camera: str | None = None) -> FrameSet:
+    """Roll out the behaviour sources until n_frames frames are collected (one process), rendered
+    from `camera` (None: the env's default view)."""
     from tadpol.envs import make
 
     rules = rules_for(env_name)
     label_of = {c: i for i, c in enumerate(rules.captions)}
     rng = np.random.default_rng(seed)
-    env = make(env_name, size=size, render=True,
+    env = make(env_name, size=size, render=True, camera=camera,
                gym_kwargs={"terminate_when_unhealthy": False}, max_episode_steps=100_000)
     n_act = env.action_space.shape[0]
     cols = {k: [] for k in ("frames", "episode", "step", "height", "angle", "vx", "label", "source")}
@@ -162,12 +163,13 @@ def _collect_job(args):
     return collect(*args)
 
 
-def collect_parallel(env_name: str, n_frames: int, seed: int, size: int = 32, workers: int = 1) -> FrameSet:
+def collect_parallel(env_name: str, n_frames: int, seed: int, size: int = 32, workers: int = 1,
+                     camera: str | None = None) -> FrameSet:
     """`collect` split over worker processes (each its own env and GL context), seeds seed*1000+i."""
     if workers <= 1:
-        return collect(env_name, n_frames, seed * 1000, size)
+        return collect(env_name, n_frames, seed * 1000, size, camera)
     share = -(-n_frames // workers)
-    jobs = [(env_name, share, seed * 1000 + i, size) for i in range(workers)]
+    jobs = [(env_name, share, seed * 1000 + i, size, camera) for i in range(workers)]
     with mp.get_context("spawn").Pool(workers) as pool:
         parts = pool.map(_collect_job, jobs)
     return FrameSet.concat(parts)

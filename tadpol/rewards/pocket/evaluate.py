@@ -36,9 +36,10 @@ def spearman(a, b) -> float:
     return float(np.corrcoef(ra, rb)[0, 1])
 
 
-def held_out(env: str, n_frames: int, seed: int, workers: int = 1) -> FrameSet:
-    """Fresh-seed frames (seeds far from any recipe's: 10_000 + seed)."""
-    return collect_parallel(env, n_frames, 10_000 + seed, workers=workers)
+def held_out(env: str, n_frames: int, seed: int, workers: int = 1, camera: str | None = None) -> FrameSet:
+    """Fresh-seed frames (seeds far from any recipe's: 10_000 + seed), rendered from `camera`. The
+    same seed gives the same episodes from every camera (the behaviour never reads the frames)."""
+    return collect_parallel(env, n_frames, 10_000 + seed, workers=workers, camera=camera)
 
 
 def balanced_rows(frames: FrameSet, per_caption: int, seed: int) -> np.ndarray:
@@ -108,18 +109,23 @@ def metrics(frames: FrameSet, scores: dict, rows: np.ndarray, captions: list[str
 
 def evaluate(folders: dict[str, str | Path], env: str, n_frames: int = 3000, per_caption: int = 450,
              noise_levels=NOISE_LEVELS, seed: int = 0, progress=print) -> pd.DataFrame:
-    """One row per (model, noise level); `folders` maps a label to a pocket folder."""
-    progress(f"collecting {n_frames} held-out {env} frames (fresh seeds) ...")
-    frames = held_out(env, n_frames, seed)
-    rows = balanced_rows(frames, per_caption, seed)
-    progress(f"  {len(frames)} frames; scoring {len(rows)} class-balanced: {frames.counts()}")
+    """One row per (model, noise level); `folders` maps a label to a pocket folder. Each model is
+    shown the held-out episodes rendered from its own camera."""
+    by_camera: dict[str, tuple[FrameSet, np.ndarray]] = {}
     out = []
     for label, folder in folders.items():
         info = read_info(folder)
+        if info.camera not in by_camera:
+            progress(f"collecting {n_frames} held-out {env} frames (fresh seeds, camera {info.camera}) ...")
+            frames = held_out(env, n_frames, seed, camera=info.camera)
+            rows = balanced_rows(frames, per_caption, seed)
+            progress(f"  {len(frames)} frames; scoring {len(rows)} class-balanced: {frames.counts()}")
+            by_camera[info.camera] = frames, rows
+        frames, rows = by_camera[info.camera]
         for t in noise_levels:
             scores = score_captions(folder, frames, t, seed)
             m = metrics(frames, scores, rows, info.captions)
-            out.append({"model": label, "variant": info.variant, "noise_level": t, **m})
+            out.append({"model": label, "variant": info.variant, "camera": info.camera, "noise_level": t, **m})
             progress(f"  {label} t={t}: accuracy {m['accuracy']:.2f}, forward~vx contrastive "
                      f"{m['forward~vx contrastive']:.2f}")
     return pd.DataFrame(out)

@@ -39,6 +39,7 @@ class PocketInfo:
     resolution: int
     frame_gap: int
     default_kappa: float
+    camera: str = "track"      # the env view of its frames: a run scored by this model renders from it
     weights_sha256: str = ""
     command: str = ""
     seed: int = 0

@@ -33,6 +33,7 @@ class PocketRecipe:
     variant: str = "frame"         # 'frame' (one frame) or 'pair' (frame t - frame_gap beside frame t)
     frame_gap: int = 4             # steps between the two frames of a pair (hopper: 4 x 8 ms)
     resolution: int = 32
+    camera: str = "track"          # the env view frames are rendered from (RL runs must use it too)
     n_frames: int = 28_000         # training frames collected
     budget_s: float = 1000.0       # training time (collection not counted)
     max_steps: int = 100_000       # stops earlier when the budget runs out
@@ -65,7 +66,8 @@ class PocketRecipe:
         defaults = PocketRecipe(env=self.env)
         flags = [f"--env {self.env}"]
         for name, flag in (("variant", "--variant"), ("budget_s", "--budget-s"), ("n_frames", "--frames"),
-                           ("max_steps", "--max-steps"), ("seed", "--seed"), ("frame_gap", "--frame-gap")):
+                           ("max_steps", "--max-steps"), ("seed", "--seed"), ("frame_gap", "--frame-gap"),
+                           ("camera", "--camera")):
             if getattr(self, name) != getattr(defaults, name):
                 flags.append(f"{flag} {getattr(self, name)}")
         return "tadpol models pocket " + " ".join(flags)
@@ -94,7 +96,8 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
     captions = rules.captions
     started = time.time()
     progress(f"collecting {recipe.n_frames} {recipe.env} frames ({', '.join(SOURCES)}) ...")
-    data = collect_parallel(recipe.env, recipe.n_frames, recipe.seed, size=recipe.resolution, workers=recipe.workers)
+    data = collect_parallel(recipe.env, recipe.n_frames, recipe.seed, size=recipe.resolution, workers=recipe.workers,
+                            camera=recipe.camera)
     collect_s = time.time() - started
     counts = data.counts()
     progress(f"  {len(data)} frames in {collect_s:.0f} s: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
@@ -166,6 +169,7 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
     typical = typical_mse(unet, alphas, x_all, data.label, null, recipe.seed)
     info = PocketInfo(env=recipe.env, variant=recipe.variant, captions=list(captions),
                       aliases=dict(rules.aliases), resolution=recipe.resolution, frame_gap=recipe.frame_gap,
+                      camera=recipe.camera,
                       default_kappa=round(1.0 / typical, 3), command=recipe.command(), seed=recipe.seed,
                       extra={"steps": step, "train_s": round(train_s, 1), "collect_s": round(collect_s, 1),
                              "final_loss": round(float(np.mean(losses[-100:])), 6), "typical_mse_t450": typical,
@@ -224,6 +228,7 @@ def model_card(recipe: PocketRecipe, info: PocketInfo, rules: list[str], log, da
         "## Data",
         "",
         f"{len(data)} frames of {recipe.env} (Gymnasium v5, unhealthy termination off, {recipe.resolution}x{recipe.resolution}, "
+        f"camera `{recipe.camera}`, "
         f"fast rendering) from the behaviour sources {', '.join(SOURCES)} (tadpol/rewards/pocket/data.py), "
         f"collected in {info.extra['collect_s']:.0f} s.",
         "",
