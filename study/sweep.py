@@ -273,8 +273,20 @@ class Trial:
 
     @property
     def trial_id(self) -> str:
-        """Stable across runs: a resumed sweep recognises its finished trials by it."""
-        blob = json.dumps(dataclasses.asdict(self), sort_keys=True)
+        """Stable across runs: a resumed sweep recognises its finished trials by it. A trial on
+        the env's committed pocket model (`model: pocket`) is keyed by that model's weights too:
+        the folder is remade in place (`make pocket`), and new weights are a new trial, never a
+        finished one (nor a checkpoint to resume)."""
+        data = dataclasses.asdict(self)
+        model = self.reward_options.get("model")
+        from tadpol.rewards.pocket import is_pocket_name
+
+        if is_pocket_name(model):
+            from tadpol.rewards.pocket import resolve_model
+            from tadpol.rewards.pocket.model import read_info
+
+            data["pocket_weights_sha256"] = read_info(resolve_model(model, self.env)).weights_sha256
+        blob = json.dumps(data, sort_keys=True)
         return hashlib.sha1(blob.encode()).hexdigest()[:10]
 
     def to_dict(self) -> dict:

@@ -17,5 +17,5 @@ methods:
 prompts:
   hopper: ["hopping forward", "moving backward"]
 profiles:
-  local: {steps: 40960, seeds: [0, 1]}
+  local: {steps: 40960, seeds: [0, 1, 2]}
   paper: {steps: 1000000, seeds: [1, 2, 3]}

@@ -214,3 +214,24 @@ def test_pocket_model_name_resolves_per_env_and_sweeps_use_it_where_it_knows_the
     # The paper profile never substitutes.
     paper = {(t.env, t.method): t for t in load_sweep(SWEEPS_DIR / "table1.yaml").trials(profile_named("paper"))}
     assert "model" not in paper[("hopper", "TADPol")].reward_options
+
+
+def test_a_remade_pocket_model_makes_its_trials_new(tmp_path, monkeypatch):
+    # `make pocket` rewrites models/pocket/ENV-VARIANT in place: a finished trial on the old
+    # weights must not count as finished (or be resumed) on the new ones.
+    import shutil
+
+    import tadpol.rewards.pocket as pocket
+    from study.sweep import Trial
+
+    shutil.copytree(COMMITTED_DIR / "hopper-pair", tmp_path / "hopper-pair")
+    monkeypatch.setattr(pocket, "COMMITTED_DIR", tmp_path)
+    trial = Trial("s", "hopper", "TADPol", "tadpol", "hopping forward", 0, 100, "rpo", {"model": "pocket"}, {})
+    explicit = Trial("s", "hopper", "TADPol", "tadpol", "hopping forward", 0, 100, "rpo", {"model": "/some/dir"}, {})
+    before, before_explicit = trial.trial_id, explicit.trial_id
+    card = tmp_path / "hopper-pair" / POCKET_FILE
+    data = json.loads(card.read_text())
+    data["weights_sha256"] = "0" * 64
+    card.write_text(json.dumps(data))
+    assert trial.trial_id != before
+    assert explicit.trial_id == before_explicit  # other models are keyed by their name alone

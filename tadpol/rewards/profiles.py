@@ -117,7 +117,8 @@ def describe_model(spec: RewardSpec | None) -> str:
         return "stub (no model)"
     if kind == "pocket":
         from tadpol.rewards.pocket.model import read_info
-        return f"pocket {name} (trained here, weights sha256 {read_info(spec.resolved_model).weights_sha256[:8]})"
+        info = read_info(spec.resolved_model)
+        return f"pocket {name} (trained here, weights sha256 {info.weights_sha256[:8]}, camera {info.camera})"
     if kind in ("tiny", "random"):
         return f"{kind} {name} (untrained)"
     if spec.family == "text2reward":
