@@ -311,6 +311,18 @@ def random_policy(env: str, episodes: int = 20, seed: int = 0) -> dict:
             "displacement": float(np.mean(displacement)), "n": episodes}
 
 
+def direction_verdict(forward_seeds, backward_seeds) -> str:
+    """Whether the agents went the way their prompts say: per-seed signed displacements of the
+    "forward" and the "backward" prompt. Means of opposite sign can come from agents that all
+    stand still (+-0.01 m), so the claim needs every seed's direction to agree with its prompt."""
+    f, b = np.asarray(forward_seeds, float), np.asarray(backward_seeds, float)
+    if (f > 0).all() and (b < 0).all():
+        return "opposite signs on every seed"
+    if f.mean() > 0 > b.mean():
+        return "opposite signs on average only (seeds disagree)"
+    return "NOT opposite signs"
+
+
 def pocket_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, pd.DataFrame]:
     """The miniature of Table 1 and of the prompt study: one row per method and prompt, a random
     policy beside them, and the two checks the pocket models exist for, computed from the cells."""
@@ -344,15 +356,15 @@ def pocket_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[
             f_eval = mean("eval", m.label, forward)
             checks = []
             if f_disp is not None and b_disp is not None:
-                opposite = f_disp > 0 > b_disp
-
                 def seeds(prompt):
                     sel = trials[(trials.env == env) & (trials.method == m.label) & (trials.prompt == prompt)]
-                    return ", ".join(f"{v:+.2f}" for v in sel.sort_values("seed")["displacement"])
+                    return sel.sort_values("seed")["displacement"].to_numpy()
 
-                checks.append(f"displacement \"{forward}\" {f_disp:+.2f} (seeds: {seeds(forward)}) vs "
-                              f"\"{backward}\" {b_disp:+.2f} (seeds: {seeds(backward)}): "
-                              + ("opposite signs on average" if opposite else "NOT opposite signs"))
+                f_seeds, b_seeds = seeds(forward), seeds(backward)
+                verdict = direction_verdict(f_seeds, b_seeds)
+                listed = lambda v: ", ".join(f"{x:+.2f}" for x in v)
+                checks.append(f"displacement \"{forward}\" {f_disp:+.2f} (seeds: {listed(f_seeds)}) vs "
+                              f"\"{backward}\" {b_disp:+.2f} (seeds: {listed(b_seeds)}): {verdict}")
             if f_eval is not None:
                 checks.append(f"\"{forward}\" eval return {f_eval:.1f} vs random policy {rnd['eval']:.1f} "
                               f"({f_eval / rnd['eval']:.1f}x)")

@@ -162,3 +162,12 @@ def test_killed_driver_resumes_without_redoing_finished_trials(tmp_path, env):
     assert len(after) == 4
     for trial_id, mtime in before.items():
         assert after[trial_id] == mtime, f"finished trial {trial_id} was run again"
+
+
+def test_direction_verdict_needs_every_seed_not_just_the_means():
+    from study.tables import direction_verdict
+
+    assert direction_verdict([0.28, 0.79, 1.33], [-0.11, -0.08, -0.10]) == "opposite signs on every seed"
+    # Standing agents: means +0.01 / -0.01 from seeds of both signs.
+    assert direction_verdict([-0.00, -0.02, 0.04], [0.001, -0.03, -0.01]).startswith("opposite signs on average only")
+    assert direction_verdict([0.5, 0.4], [0.1, 0.2]) == "NOT opposite signs"
