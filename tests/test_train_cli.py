@@ -57,6 +57,9 @@ def _fails(capsys, argv, *needles):
     (["train", "--env", "hopper", "--reward", "stub", "--prompt", "x", "--steps", "10", "--noise-level", "0"], ["noise level 0"]),
     (["train", "--env", "hopper", "--reward", "gt", "--steps", "10", "--velocity-weight", "-1"], ["velocity_weight"]),
     (["train", "--env", "hopper", "--reward", "gt", "--steps", "10", "--env-option", "gravity=2"], ["unknown option 'gravity'"]),
+    (["train", "--env", "hopper", "--reward", "none", "--steps", "10"], ["velocity bonus alone", "--velocity-weight"]),
+    (["train", "--env", "hopper", "--reward", "tadpol", "--model", "pocket", "--prompt", "hopping forward",
+      "--camera", "track", "--steps", "10"], ["trained on frames from camera 'raised'"]),
 ])
 def test_bad_arguments_are_one_line_and_create_nothing(tmp_path, capsys, argv, needles):
     out = tmp_path / "new-run"
