@@ -45,7 +45,9 @@ def is_finished(run_dir: Path) -> bool:
 
 def reward_spec_for(trial: Trial, profile: Profile):
     """The RewardSpec a text-reward trial trains on (None for the ground truth)."""
-    if trial.reward in ("gt", "none"):  # no text reward (tadpol.agents.train.NON_TEXT_REWARDS)
+    from tadpol.agents.train import NON_TEXT_REWARDS
+
+    if trial.reward in NON_TEXT_REWARDS:
         return None
     from tadpol.rewards.pocket import resolve_model
     from tadpol.rewards.spec import STATE_FAMILIES, RewardSpec

@@ -35,14 +35,13 @@ from typing import Any
 
 import yaml
 
+from tadpol.agents.train import GT, SHAPING_ONLY
 from tadpol.errors import TadpolError
 
 SWEEPS_DIR = Path(__file__).resolve().parent.parent / "sweeps"
 PROFILES_FILE = SWEEPS_DIR / "profiles.yaml"
 AGENTS = ("rpo", "ppo", "tdmpc")
 TABLES = ("table1", "table2", "table3", "prompts", "ablation", "pocket")
-GT = "gt"
-SHAPING_ONLY = "none"   # the shaping terms alone (tadpol.agents.train.SHAPING_ONLY)
 
 # Keys a method may carry beside label/reward: RewardSpec fields and shaping weights.
 METHOD_REWARD_KEYS = ("model", "noise_level", "schedule", "kappa", "resolution", "dtype",
