@@ -86,9 +86,6 @@ def run_trial(config: dict) -> None:
     """The Tune function trainable: train one trial into its stable run folder."""
     from ray import tune
 
-    from tadpol.agents.tdmpc.train import train_tdmpc
-    from tadpol.agents.train import train
-
     trial = Trial(**config["trial"])
     profile = profile_named(config["profile"])
     run_dir = Path(config["run_dir"])
@@ -112,7 +109,10 @@ def run_trial(config: dict) -> None:
         tune.report({PROGRESS_KEYS[k]: v for k, v in row.items()
                      if k in PROGRESS_KEYS and isinstance(v, (int, float))})
 
-    trainer = train_tdmpc if trial.agent == "tdmpc" else train
+    if trial.agent == "tdmpc":
+        from tadpol.agents.tdmpc.train import train_tdmpc as trainer
+    else:
+        from tadpol.agents.train import train as trainer
     trainer(settings_for(trial, profile), run_dir, resume=resume, progress=False, on_iteration=report)
 
 

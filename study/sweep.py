@@ -35,7 +35,7 @@ from typing import Any
 
 import yaml
 
-from tadpol.agents.train import GT, SHAPING_ONLY
+from tadpol.agents.train import GT, SHAPING_ONLY, shaping_only_is_valid
 from tadpol.errors import TadpolError
 
 SWEEPS_DIR = Path(__file__).resolve().parent.parent / "sweeps"
@@ -247,10 +247,6 @@ class Method:
     shaping: dict
 
     @property
-    def is_gt(self) -> bool:
-        return self.reward == GT
-
-    @property
     def takes_prompt(self) -> bool:
         return self.reward not in (GT, SHAPING_ONLY)
 
@@ -364,8 +360,7 @@ def load_sweep(path: str | Path) -> Sweep:
         if reward == SHAPING_ONLY:
             if options:
                 r.fail(next(iter(options)), "a 'none' (shaping-only) method has no reward model to take options")
-            if not (isinstance(shaping.get("velocity_weight"), (int, float)) and shaping["velocity_weight"] > 0) \
-                    or shaping.get("c1"):
+            if not shaping_only_is_valid(shaping.get("velocity_weight"), shaping.get("c1")):
                 r.fail("reward", "a 'none' method trains on the velocity bonus alone: give velocity_weight > 0 "
                        "and no c1")
         methods.append(Method(label, reward, options, shaping))

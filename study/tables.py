@@ -31,6 +31,7 @@ import pandas as pd
 from study import paper
 from study.run import DEFAULT_RESULTS, is_finished, trial_run_dir
 from study.sweep import Profile, Sweep, load_sweep, profile_named
+from tadpol.agents.train import SHAPING_ONLY
 
 METRICS = {
     "best": "best gt return during training",
@@ -171,7 +172,7 @@ def reward_models(sweep: Sweep, profile: Profile) -> RewardModels:
         spec = reward_spec_for(trial, profile)
         where = trial.env + (f" / \"{trial.prompt}\"" if trial.prompt and len(sweep.prompts.get(trial.env, [])) > 1 else "")
         per_cell.setdefault(trial.method, {})[where] = (
-            "no text reward: the velocity bonus alone" if trial.reward == "none" else describe_model(spec))
+            "no text reward: the velocity bonus alone" if trial.reward == SHAPING_ONLY else describe_model(spec))
         if spec is not None:
             is_pocket = model_kind(spec) == "pocket"
             pocket |= is_pocket

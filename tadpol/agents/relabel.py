@@ -13,8 +13,8 @@ At the end of every `EnvRunner.sample()` (the `on_sample_end` callback) the rela
 
 With no reward spec (`--reward gt`) steps 1-4 are skipped and only 5 runs: the same code path,
 no rendering, the env's rewards untouched. `shaping_only` (`--reward none`) relabels with the
-shaping terms alone: nothing is scored (a text reward of 0 per step), nothing rendered. Evaluation runners (`config.in_evaluation`) never
-relabel: they report the ground truth.
+shaping terms alone: nothing is scored (a text reward of 0 per step), nothing rendered.
+Evaluation runners (`config.in_evaluation`) never relabel: they report the ground truth.
 """
 
 from __future__ import annotations
@@ -224,6 +224,15 @@ def relabel_callback(spec: RewardSpec | None, shaping: ShapingSpec | None = None
         shaping_dict = {"c1": shaping.c1, "c2": shaping.c2, "velocity_weight": shaping.velocity_weight}
     return functools.partial(RewardRelabeler, spec.to_dict() if spec is not None else None,
                              shaping_dict, use_service, shaping_only)
+
+
+def relabel_callback_for(settings):
+    """The relabeller a run's settings ask for (tadpol.agents.train.RunSettings, any agent): its
+    reward spec and shaping terms, or the shaping terms alone for `--reward none`."""
+    from tadpol.agents.train import SHAPING_ONLY
+
+    return relabel_callback(settings.spec, ShapingSpec(**settings.shaping), settings.use_service,
+                            shaping_only=settings.reward == SHAPING_ONLY)
 
 
 def relabeler_of(env_runner) -> RewardRelabeler | None:

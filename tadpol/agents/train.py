@@ -37,6 +37,12 @@ GT = "gt"
 SHAPING_ONLY = "none"
 # Rewards that are no text reward (no prompt, no reward spec, no rendering).
 NON_TEXT_REWARDS = (GT, SHAPING_ONLY)
+
+
+def shaping_only_is_valid(velocity_weight, c1) -> bool:
+    """What `none` needs of the shaping terms: a velocity bonus, and no variance penalty (the
+    variance of a text reward that is not there is 0, so the penalty would be a constant)."""
+    return isinstance(velocity_weight, (int, float)) and velocity_weight > 0 and not c1
 CHECKPOINTS = "checkpoints"
 KEEP_CHECKPOINTS = 2
 # What a resumed run must share with the run in the folder (everything but the budget and
@@ -137,7 +143,7 @@ def check_run_inputs(env: str, reward: str, steps, prompt, reward_spec, shaping,
     shaping = shaping or ShapingSpec()
     if reward in NON_TEXT_REWARDS:
         reward_spec, prompt = None, None
-        if reward == SHAPING_ONLY and not (shaping.velocity_weight > 0 and shaping.c1 == 0):
+        if reward == SHAPING_ONLY and not shaping_only_is_valid(shaping.velocity_weight, shaping.c1):
             raise TadpolError("the 'none' reward trains on the velocity bonus alone: give --velocity-weight W > 0 "
                               "(and no variance penalty, which needs a text reward)")
     elif reward_spec is None:
@@ -269,13 +275,11 @@ def build_algorithm(settings: RunSettings, keep_last_batch: bool = False, callba
     """The RLlib Algorithm for `settings` (Ray must be up). `callbacks` replaces the relabeller
     (a list whose last item should be the relabel_callback; tests put recorders before it)."""
     import tadpol.envs as tenvs
-    from tadpol.agents.relabel import relabel_callback
+    from tadpol.agents.relabel import relabel_callback_for
     from tadpol.agents.rpo.config import rpo_config
-    from tadpol.rewards.shaping import ShapingSpec
 
     tenvs.register_rllib()
-    relabel = relabel_callback(settings.spec, ShapingSpec(**settings.shaping), settings.use_service,
-                               shaping_only=settings.reward == SHAPING_ONLY)
+    relabel = relabel_callback_for(settings)
     config = rpo_config(f"tadpol/{settings.env}", settings.env_options, settings.hp,
                         total_steps=settings.steps, seed=settings.seed,
                         callbacks=callbacks if callbacks is not None else relabel,

@@ -96,15 +96,12 @@ def build_tdmpc(settings, callbacks=None, gpu: bool = False):
     """The TDMPC Algorithm for `settings` (Ray must be up); `callbacks` replaces the relabeller
     (a list whose last item should be the relabel_callback)."""
     import tadpol.envs as tenvs
-    from tadpol.agents.relabel import relabel_callback
+    from tadpol.agents.relabel import relabel_callback_for
     from tadpol.agents.tdmpc.config import tdmpc_config
-    from tadpol.agents.train import SHAPING_ONLY
-    from tadpol.rewards.shaping import ShapingSpec
 
     tenvs.register_rllib()
     hp = hyperparameters_of(settings)
-    relabel = relabel_callback(settings.spec, ShapingSpec(**settings.shaping), settings.use_service,
-                               shaping_only=settings.reward == SHAPING_ONLY)
+    relabel = relabel_callback_for(settings)
     if gpu:  # the (local) learner and one remote env runner (planning) share the GPU
         hp = hp.replace(num_env_runners=max(1, hp.num_env_runners))
     config = tdmpc_config(f"tadpol/{settings.env}", settings.env_options, hp, seed=settings.seed,
