@@ -50,7 +50,7 @@ ablations: $(STAMP)
 tables: table1 table2 table3 prompts ablations pocket-table
 
 # Pocket models (tadpol/rewards/pocket): `make pocket` remakes every committed model with the
-# command its card records (models/pocket/*/pocket.json; about 20-40 minutes each on 2 cores);
+# command its card records (models/pocket/*/pocket.json; about 10-25 minutes each on 2 cores);
 # `make pocket-eval` scores them on held-out frames; `make pocket-table` trains RPO on them alone
 # (the miniature of Table 1 and of the prompt study).
 POCKET_ENVS ?= hopper walker2d

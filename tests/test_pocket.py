@@ -65,6 +65,29 @@ def test_previous_rows_pair_each_frame_with_the_one_gap_steps_earlier():
     assert prev.tolist() == [0, 0, 2, 0, 2, 1, 5]
 
 
+def test_caption_accuracy_picks_the_lowest_error_caption_as_computed_by_hand():
+    from types import SimpleNamespace
+
+    from tadpol.rewards.pocket.model import build_scheduler
+    from tadpol.rewards.pocket.train import caption_accuracy
+
+    class ConstantPerCaption(torch.nn.Module):
+        """Predicts the constant c_k everywhere for caption k, whatever the input."""
+        def forward(self, x, t, class_labels):
+            return SimpleNamespace(sample=torch.tensor([-0.5, 0.0, 0.5])[class_labels].view(-1, 1, 1, 1).expand_as(x))
+
+    gen = torch.Generator().manual_seed(0)
+    x0 = torch.rand(40, 6, 4, 4, generator=gen) * 2 - 1
+    eps = torch.randn(x0.shape, generator=gen) + torch.linspace(-1, 1, 40).view(-1, 1, 1, 1)
+    labels = np.arange(40) % 3
+    # By hand: mean((eps - c_k)^2) is smallest for the c_k nearest to the mean of eps.
+    nearest = np.abs(eps.flatten(1).mean(1).numpy()[:, None] - np.array([-0.5, 0.0, 0.5])).argmin(1)
+    expected = float((nearest == labels).mean())
+    alphas = build_scheduler().alphas_cumprod.float()
+    assert caption_accuracy(ConstantPerCaption(), alphas, x0, labels, 3, 450, eps) == pytest.approx(expected)
+    assert 0 < expected < 1
+
+
 # --- a pocket model trained here, for a few seconds ------------------------------------------------
 
 @pytest.fixture(scope="module")
@@ -74,6 +97,7 @@ def pocket_dir(tmp_path_factory):
     done = subprocess.run(
         [sys.executable, "-m", "tadpol.cli", "models", "pocket", "--env", "hopper", "--variant", "pair",
          "--frames", "400", "--budget-s", "60", "--max-steps", "12", "--threads", "1", "--camera", "raised",
+         "--validation-frames", "300", "--validate-every", "5",
          "--out", str(out)],
         capture_output=True, text=True, timeout=600, env=dict(os.environ, MUJOCO_GL="egl"))
     assert done.returncode == 0, done.stderr[-2000:]
@@ -87,10 +111,16 @@ def test_trained_folder_reloads_by_path_and_matches_its_card(pocket_dir):
     assert info.weights_sha256 == file_sha256(pocket_dir / WEIGHTS_FILE)
     assert info.command.startswith("tadpol models pocket --env hopper --variant pair")
     assert info.extra["steps"] == 12
+    # Validated at steps 5, 10 and the last; the weights kept are the best validation's (first on ties).
+    curve = info.extra["validation_curve"]
+    assert [s for s, _ in curve] == [5, 10, 12]
+    best_step, best_acc = max(curve, key=lambda sa: (sa[1], -sa[0]))
+    assert info.extra["selected_step"] == best_step and info.extra["validation_accuracy"] == best_acc
     assert info.camera == "raised" and "--camera raised" in info.command
     card = (pocket_dir / "README.md").read_text()
     assert info.weights_sha256 in card and info.command in card
     assert "falling down" in card and "torso height" in card  # data and caption rules
+    assert f"weights kept: step {best_step} of 12" in card and "## Validation caption accuracy" in card
 
 
 def test_runs_scored_by_a_pocket_model_render_from_its_camera(pocket_dir):
@@ -146,6 +176,19 @@ def test_contrastive_uses_the_empty_caption(pocket_dir):
     errors = contrastive.errors(frames, *keys)
     np.testing.assert_allclose(contrastive.score(frames, *keys), errors.mse_uncond - errors.mse_cond, rtol=1e-5)
     assert not np.allclose(errors.mse_uncond, errors.mse_cond)
+
+
+def test_sigmoid_contrastive_scale_comes_from_the_card_unless_given(pocket_dir):
+    info = read_info(pocket_dir)
+    assert info.default_contrastive_scale > 0
+    base = dict(family="tadpol", model=str(pocket_dir), schedule="per-frame", seed=1, prompt="hopping forward",
+                contrastive=True)
+    frames, keys = _frames(4), (np.zeros(4, int), np.arange(4))
+    for options, scale in (({"contrastive_form": "sigmoid"}, info.default_contrastive_scale),
+                           ({"contrastive_form": "sigmoid", "contrastive_scale": 7.0}, 7.0)):
+        model = build(RewardSpec(options=options, **base))
+        d = model.errors(frames, *keys).mse_uncond - model.errors(frames, *keys).mse_cond
+        np.testing.assert_allclose(model.score(frames, *keys), 1 / (1 + np.exp(-scale * d)), rtol=1e-5)
 
 
 def test_unknown_prompt_is_one_line_listing_the_captions(pocket_dir):

@@ -32,15 +32,18 @@ class TadpolOptions:
                  nothing on most frames of an untrained policy, so on a task that ends when the
                  agent falls (Hopper, Walker2d) ending the episode early is their best return; a
                  positive reward never makes dying pay. Scale ~ 1 / the typical |d| of the model.
+    contrastive_scale: None (default) = the model's own: 200 (the authors' scale) for Stable
+      Diffusion checkpoints; a pocket model's card gives 1 / its median |d| on its training frames.
     """
 
     contrastive_form: str = "symlog"
-    contrastive_scale: float = 200.0
+    contrastive_scale: float | None = None
 
     def __post_init__(self):
         if self.contrastive_form not in CONTRASTIVE_FORMS:
             raise choices_error("contrastive form", self.contrastive_form, CONTRASTIVE_FORMS)
-        _check_positive("contrastive_scale", self.contrastive_scale)
+        if self.contrastive_scale is not None:
+            _check_positive("contrastive_scale", self.contrastive_scale)
 
 
 @dataclass(frozen=True)

@@ -43,6 +43,9 @@ from tadpol.rewards.tiny import read_marker
 # A model folder may name its own default (the tiny models' marker says 1.0: a random UNet's error
 # is ~1, and exp(-10) would flatten every reward to ~0).
 DEFAULT_KAPPA = 10.0
+# The contrastive forms' scale when a spec gives none and the model has no calibrated one of its
+# own: the authors' later code multiplies the error difference by 200 (see reward-models notes).
+DEFAULT_CONTRASTIVE_SCALE = 200.0
 
 
 def kappa_for_typical_mse(typical_mse: float) -> float:
@@ -116,6 +119,8 @@ class TadpolReward(RewardModel):
         super().__init__(spec, backbone)
         self.options: TadpolOptions = parse_options(spec.family, spec.options)  # vid-tadpol: a subclass
         self.kappa = float(spec.kappa) if spec.kappa is not None else backbone.default_kappa
+        self.contrastive_scale = (float(self.options.contrastive_scale) if self.options.contrastive_scale is not None
+                                  else backbone.default_contrastive_scale)
         self.resolution = backbone.check_resolution(spec.resolution)
         self.latent_shape = backbone.latent_shape(self.resolution)
         # Cached once: the service builds one of these per distinct spec.
@@ -130,7 +135,7 @@ class TadpolReward(RewardModel):
     def finish(self, raw: DenoisingErrors) -> np.ndarray:
         if self.spec.contrastive:
             return contrastive_reward(raw.mse_cond, raw.mse_uncond, raw.mse_cond_uncond,
-                                      self.options.contrastive_form, self.options.contrastive_scale)
+                                      self.options.contrastive_form, self.contrastive_scale)
         return reward_from_mse(raw.mse_cond, self.kappa)
 
     def errors(self, frames, episode_ids, steps) -> DenoisingErrors:
@@ -149,6 +154,7 @@ class StableDiffusionBackbone(Backbone):
                  default_kappa: float = DEFAULT_KAPPA):
         super().__init__(key, max_batch)
         self.default_kappa = default_kappa
+        self.default_contrastive_scale = DEFAULT_CONTRASTIVE_SCALE
         self.vae, self.unet, self.scheduler = vae, unet, scheduler
         self.tokenizer, self.text_encoder = tokenizer, text_encoder
         self.device, self.dtype = torch.device(device), dtype

@@ -24,7 +24,7 @@ from tadpol.rewards import hub
 from tadpol.rewards.base import Backbone, Request, slices
 from tadpol.rewards.pocket.model import model_pixels
 from tadpol.rewards.spec import RewardSpec
-from tadpol.rewards.tadpol_reward import DenoisingErrors, ErrorRows, TadpolReward
+from tadpol.rewards.tadpol_reward import DEFAULT_CONTRASTIVE_SCALE, DenoisingErrors, ErrorRows, TadpolReward
 
 
 def previous_rows(episode_ids: np.ndarray, steps: np.ndarray, gap: int) -> np.ndarray:
@@ -51,6 +51,7 @@ class PocketBackbone(Backbone):
         self.device, self.dtype = torch.device(device), dtype
         self.alphas = alphas_cumprod.to(self.device)
         self.default_kappa = float(info.default_kappa)
+        self.default_contrastive_scale = float(info.default_contrastive_scale or DEFAULT_CONTRASTIVE_SCALE)
         self.native_resolution = int(info.resolution)
         self._labels: dict[str, int] = {}
 

@@ -40,6 +40,9 @@ class PocketInfo:
     frame_gap: int
     default_kappa: float
     camera: str = "track"      # the env view of its frames: a run scored by this model renders from it
+    # 1 / the median caption effect |mse_u - mse_c| on its training frames at t = 450: the contrastive
+    # forms' scale when a run gives none (None on older cards: the Stable Diffusion default).
+    default_contrastive_scale: float | None = None
     weights_sha256: str = ""
     command: str = ""
     seed: int = 0

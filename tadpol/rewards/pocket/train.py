@@ -7,10 +7,18 @@ from captions.py, Stable Diffusion's scaled-linear betas, epsilon prediction, t 
 [t_min, t_max) only (a reward model is queried at t = 300..600, never asked to sample),
 class-balanced batches, the caption dropped to the null label with probability `cfg_dropout` so
 the same network gives the unconditional prediction, AdamW with a cosine decay over the steps (or the time budget, whichever ends first).
+
+The weights kept are the checkpoint with the best caption accuracy on validation frames (episodes
+from seeds of their own, never the training or the benchmark's held-out seeds), scored the way the
+reward scores a frame: one draw of source noise at t = 450, the caption with the lowest error wins.
+Why: that accuracy peaks early (a few hundred steps of batch 64 on Hopper pairs) and then falls
+while the loss still falls, as the denoiser learns to read the noisy image and leans on the caption
+less; the final weights of a long run were measurably worse rewards (see the card's validation table).
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import shutil
@@ -24,6 +32,7 @@ import numpy as np
 from tadpol.errors import TadpolError
 from tadpol.rewards.pocket.captions import rules_for
 from tadpol.rewards.pocket.data import SOURCES, FrameSet, collect_parallel
+from tadpol.rewards.pocket.evaluate import balanced_rows
 from tadpol.rewards.pocket.model import VARIANTS, PocketInfo, build_scheduler, build_unet, model_pixels, save
 
 
@@ -45,6 +54,10 @@ class PocketRecipe:
     t_max: int = 750
     cfg_dropout: float = 0.15
     uncaptioned_fraction: float = 0.1  # share of each batch from frames with no caption (as null)
+    validation_frames: int = 4000  # frames from validation seeds (0: keep the final weights)
+    validation_per_caption: int = 150
+    validate_every: int = 50       # training steps between validations
+    validation_noise_level: int = 450
     seed: int = 0
     workers: int = 1               # collection processes
     threads: int = 0               # torch threads (0: leave torch's default)
@@ -54,11 +67,16 @@ class PocketRecipe:
         if self.variant not in VARIANTS:
             from tadpol.errors import choices_error
             raise choices_error("pocket variant", self.variant, list(VARIANTS))
-        for name in ("frame_gap", "n_frames", "max_steps", "batch_size", "resolution"):
+        for name in ("frame_gap", "n_frames", "max_steps", "batch_size", "resolution", "validate_every",
+                     "validation_per_caption"):
             if int(getattr(self, name)) < 1:
                 raise TadpolError(f"pocket recipe: {name} must be at least 1")
         if not 0 <= self.t_min < self.t_max <= 1000:
             raise TadpolError(f"pocket recipe: need 0 <= t_min < t_max <= 1000, got {self.t_min}, {self.t_max}")
+        if self.validation_frames < 0:
+            raise TadpolError("pocket recipe: validation_frames must be 0 or more")
+        if not 0 < self.validation_noise_level < 1000:
+            raise TadpolError("pocket recipe: validation_noise_level must lie in (0, 1000)")
         if not self.budget_s > 0:
             raise TadpolError("pocket recipe: budget_s must be positive")
 
@@ -67,20 +85,53 @@ class PocketRecipe:
         flags = [f"--env {self.env}"]
         for name, flag in (("variant", "--variant"), ("budget_s", "--budget-s"), ("n_frames", "--frames"),
                            ("max_steps", "--max-steps"), ("seed", "--seed"), ("frame_gap", "--frame-gap"),
-                           ("camera", "--camera")):
+                           ("camera", "--camera"), ("validation_frames", "--validation-frames"),
+                           ("validate_every", "--validate-every"), ("workers", "--workers")):
             if getattr(self, name) != getattr(defaults, name):
                 flags.append(f"{flag} {getattr(self, name)}")
         return "tadpol models pocket " + " ".join(flags)
 
 
-def examples(frames: FrameSet, variant: str, gap: int, resolution: int):
-    """Model inputs float32 [N, 3 * frames, R, R] in [-1, 1] for every frame of the set."""
+class Examples:
+    """Model inputs float32 [n, 3 * frames, R, R] in [-1, 1], cut on demand: a frame set's pixels are
+    held once and a two-frame example is stacked when indexed (a 100k-frame pair set would
+    otherwise hold every frame twice)."""
+
+    def __init__(self, frames: FrameSet, variant: str, gap: int, resolution: int):
+        import torch
+
+        self.pixels = model_pixels(frames.frames, resolution)
+        self.previous = torch.from_numpy(frames.previous_index(gap)) if VARIANTS[variant] == 2 else None
+
+    def __len__(self) -> int:
+        return len(self.pixels)
+
+    def __getitem__(self, idx):
+        import torch
+
+        idx = torch.as_tensor(idx, dtype=torch.long)
+        if self.previous is None:
+            return self.pixels[idx]
+        return torch.cat([self.pixels[self.previous[idx]], self.pixels[idx]], dim=1)
+
+
+VALIDATION_SEED_OFFSET = 5000  # validation episodes: collect seeds (5000 + seed) * 1000 + i (held-out tests: 10000 + seed)
+
+
+def caption_accuracy(unet, alphas, x0, labels, n_captions: int, noise_level: int, eps) -> float:
+    """The share of examples whose lowest-error caption is their own, with one source-noise draw
+    `eps` per example shared by every caption: exactly how the reward would pick a caption."""
     import torch
 
-    x = model_pixels(frames.frames, resolution)
-    if VARIANTS[variant] == 2:
-        x = torch.cat([x[torch.from_numpy(frames.previous_index(gap))], x], dim=1)
-    return x
+    t = torch.full((len(x0),), noise_level)
+    a = alphas[noise_level]
+    noisy = a.sqrt() * x0 + (1 - a).sqrt() * eps
+    with torch.no_grad():
+        mse = torch.stack([
+            torch.cat([(unet(noisy[i:i + 256], t[i:i + 256], class_labels=torch.full((len(t[i:i + 256]),), k)).sample
+                        - eps[i:i + 256]).pow(2).flatten(1).mean(1) for i in range(0, len(x0), 256)])
+            for k in range(n_captions)], 1)
+    return float((mse.argmin(1).numpy() == np.asarray(labels)).mean())
 
 
 def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = False, progress=print) -> Path:
@@ -98,14 +149,25 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
     progress(f"collecting {recipe.n_frames} {recipe.env} frames ({', '.join(SOURCES)}) ...")
     data = collect_parallel(recipe.env, recipe.n_frames, recipe.seed, size=recipe.resolution, workers=recipe.workers,
                             camera=recipe.camera)
-    collect_s = time.time() - started
     counts = data.counts()
-    progress(f"  {len(data)} frames in {collect_s:.0f} s: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    progress(f"  {len(data)} frames in {time.time() - started:.0f} s: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
     present = [i for i in range(len(captions)) if counts[captions[i]] > 0]
     if len(present) < 2:
         raise TadpolError(f"the collected frames hold fewer than two captions ({counts}); collect more frames")
 
-    x_all = examples(data, recipe.variant, recipe.frame_gap, recipe.resolution)
+    validation = None
+    if recipe.validation_frames:
+        progress(f"collecting {recipe.validation_frames} validation frames (seeds of their own) ...")
+        vdata = collect_parallel(recipe.env, recipe.validation_frames, VALIDATION_SEED_OFFSET + recipe.seed,
+                                 size=recipe.resolution, workers=recipe.workers, camera=recipe.camera)
+        rows = balanced_rows(vdata, recipe.validation_per_caption, recipe.seed)
+        vx0 = Examples(vdata, recipe.variant, recipe.frame_gap, recipe.resolution)[rows]
+        veps = torch.randn(vx0.shape, generator=torch.Generator().manual_seed(recipe.seed + 4))
+        validation = (vx0, vdata.label[rows], veps)
+        progress(f"  {len(rows)} class-balanced validation examples: {vdata.counts()}")
+    collect_s = time.time() - started
+
+    x_all = Examples(data, recipe.variant, recipe.frame_gap, recipe.resolution)
     by_label = {i: np.flatnonzero(data.label == i) for i in present}
     uncaptioned = np.flatnonzero(data.label < 0)
     null = len(captions)
@@ -132,7 +194,15 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
         labels[rng.random(len(labels)) < recipe.cfg_dropout] = null
         return x_all[np.asarray(idx)], torch.from_numpy(labels).long()
 
+    def validate():
+        unet.eval()
+        acc = caption_accuracy(unet, alphas, validation[0], validation[1], len(captions),
+                               recipe.validation_noise_level, validation[2])
+        unet.train()
+        return acc
+
     losses, log, t0, step, ema = [], [], time.time(), 0, None
+    curve, best = [], (-1.0, 0, None)  # validation (step, accuracy); the best (accuracy, step, weights)
     unet.train()
     while step < recipe.max_steps:
         elapsed = time.time() - t0
@@ -159,21 +229,40 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
         if step % 100 == 0:
             log.append((step, round(time.time() - t0, 1), ema))
             progress(f"  step {step:5d}  {time.time() - t0:6.0f} s  loss {ema:.5f}  lr {lr:.2e}")
+        if validation is not None and step % recipe.validate_every == 0:
+            acc = validate()
+            curve.append((step, round(acc, 4)))
+            if acc > best[0]:
+                best = (acc, step, copy.deepcopy(unet.state_dict()))
+            progress(f"  step {step:5d}  validation caption accuracy {acc:.3f} (best {best[0]:.3f} at step {best[1]})")
     train_s = time.time() - t0
     if step == 0:
         raise TadpolError("the time budget ended before the first training step")
+    if validation is not None:
+        if not curve or curve[-1][0] != step:  # the last weights are a candidate too
+            acc = validate()
+            curve.append((step, round(acc, 4)))
+            if acc > best[0]:
+                best = (acc, step, copy.deepcopy(unet.state_dict()))
+        unet.load_state_dict(best[2])
+        progress(f"kept the weights of step {best[1]} (validation caption accuracy {best[0]:.3f})")
     unet.eval().requires_grad_(False)
 
     # kappa = 1 / the typical error on the training frames with their own captions at t = 450 (see
-    # tadpol_reward.kappa_for_typical_mse): where exp(-kappa * mse) is most sensitive.
-    typical = typical_mse(unet, alphas, x_all, data.label, null, recipe.seed)
+    # tadpol_reward.kappa_for_typical_mse): where exp(-kappa * mse) is most sensitive. Likewise the
+    # contrastive scale = 1 / the typical caption effect: where sigmoid(scale * d) is most sensitive.
+    typical, effect = typical_errors(unet, alphas, x_all, data.label, null, recipe.seed)
     info = PocketInfo(env=recipe.env, variant=recipe.variant, captions=list(captions),
                       aliases=dict(rules.aliases), resolution=recipe.resolution, frame_gap=recipe.frame_gap,
                       camera=recipe.camera,
-                      default_kappa=round(1.0 / typical, 3), command=recipe.command(), seed=recipe.seed,
+                      default_kappa=round(1.0 / typical, 3), default_contrastive_scale=round(1.0 / max(effect, 1e-12), 1),
+                      command=recipe.command(), seed=recipe.seed,
                       extra={"steps": step, "train_s": round(train_s, 1), "collect_s": round(collect_s, 1),
-                             "final_loss": round(float(np.mean(losses[-100:])), 6), "typical_mse_t450": typical,
-                             "parameters": n_params, "frames": counts, "recipe": asdict(recipe)})
+                             "final_loss": round(float(np.mean(losses[-100:])), 6), "typical_mse_t450": typical, "typical_caption_effect_t450": effect,
+                             "parameters": n_params, "frames": counts, "recipe": asdict(recipe),
+                             "selected_step": best[1] if validation is not None else step,
+                             "validation_accuracy": round(best[0], 4) if validation is not None else None,
+                             "validation_curve": curve})
     card = model_card(recipe, info, rules.describe(), log, data)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
@@ -190,18 +279,24 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
     return out
 
 
-def typical_mse(unet, alphas, x_all, labels, null: int, seed: int, n: int = 512, t: int = 450) -> float:
+def typical_errors(unet, alphas, x_all, labels, null: int, seed: int, n: int = 512, t: int = 450) -> tuple[float, float]:
+    """On n captioned training examples at noise level t: the median error with their own caption,
+    and the median caption effect |mse_uncond - mse_cond| (the scales of kappa and of the
+    contrastive reward)."""
     import torch
 
     gen = torch.Generator().manual_seed(seed + 3)
-    idx = torch.randperm(len(x_all), generator=gen)[:n]
+    captioned = torch.from_numpy(np.flatnonzero(labels >= 0))
+    idx = captioned[torch.randperm(len(captioned), generator=gen)[:n]]
     x0 = x_all[idx]
-    lab = torch.from_numpy(np.where(labels[idx.numpy()] >= 0, labels[idx.numpy()], null)).long()
+    lab = torch.from_numpy(labels[idx.numpy()]).long()
     eps = torch.randn(x0.shape, generator=gen)
     a = alphas[t]
+    noisy, tt = a.sqrt() * x0 + (1 - a).sqrt() * eps, torch.full((len(x0),), t)
     with torch.no_grad():
-        pred = unet(a.sqrt() * x0 + (1 - a).sqrt() * eps, torch.full((len(x0),), t), class_labels=lab).sample
-    return float((pred - eps).pow(2).flatten(1).mean(1).median())
+        mse_c = (unet(noisy, tt, class_labels=lab).sample - eps).pow(2).flatten(1).mean(1)
+        mse_u = (unet(noisy, tt, class_labels=torch.full_like(lab, null)).sample - eps).pow(2).flatten(1).mean(1)
+    return float(mse_c.median()), float((mse_u - mse_c).abs().median())
 
 
 def model_card(recipe: PocketRecipe, info: PocketInfo, rules: list[str], log, data: FrameSet) -> str:
@@ -223,7 +318,10 @@ def model_card(recipe: PocketRecipe, info: PocketInfo, rules: list[str], log, da
         f"- training: {info.extra['steps']} steps of batch {recipe.batch_size} in {info.extra['train_s']:.0f} s "
         f"(AdamW, lr {recipe.lr} cosine to {recipe.lr * recipe.lr_final_fraction:g}), class-balanced, caption "
         f"dropped to empty with p = {recipe.cfg_dropout}; final loss {info.extra['final_loss']:.5f}",
-        f"- default kappa: {info.default_kappa} (1 / median error {info.extra['typical_mse_t450']:.5f} at t = 450)",
+        f"- default kappa: {info.default_kappa} (1 / median error {info.extra['typical_mse_t450']:.5f} at t = 450); "
+        f"default contrastive scale: {info.default_contrastive_scale} (1 / median caption effect "
+        f"|mse_u - mse_c| {info.extra['typical_caption_effect_t450']:.3g} at t = 450)",
+        *selection_lines(recipe, info),
         "",
         "## Data",
         "",
@@ -243,6 +341,7 @@ def model_card(recipe: PocketRecipe, info: PocketInfo, rules: list[str], log, da
         "Prompts accepted: the captions above, and the aliases "
         + (", ".join(f"'{a}' -> '{c}'" for a, c in info.aliases.items()) or "(none)") + "; any other prompt is refused.",
         "",
+        *validation_table(info),
         "## Loss (moving average)",
         "",
         "| step | seconds | loss |",
@@ -251,3 +350,21 @@ def model_card(recipe: PocketRecipe, info: PocketInfo, rules: list[str], log, da
         "",
     ]
     return "\n".join(lines)
+
+
+def selection_lines(recipe: PocketRecipe, info: PocketInfo) -> list[str]:
+    if not recipe.validation_frames:
+        return ["- weights: the last step's (no validation)"]
+    return [f"- weights kept: step {info.extra['selected_step']} of {info.extra['steps']}, the best caption accuracy "
+            f"({info.extra['validation_accuracy']:.3f}, chance {1 / len(info.captions):.2f}) on "
+            f"{recipe.validation_frames} validation frames (collect seeds ({VALIDATION_SEED_OFFSET} + {recipe.seed}) "
+            f"* 1000 + i; {recipe.validation_per_caption} per caption) at t = {recipe.validation_noise_level}, "
+            f"checked every {recipe.validate_every} steps"]
+
+
+def validation_table(info: PocketInfo) -> list[str]:
+    curve = info.extra.get("validation_curve") or []
+    if not curve:
+        return []
+    return ["## Validation caption accuracy", "", "| step | accuracy |", "|---|---|",
+            *[f"| {s} | {a:.3f} |" for s, a in curve], ""]
