@@ -43,6 +43,8 @@ def shaping_only_is_valid(velocity_weight, c1) -> bool:
     """What `none` needs of the shaping terms: a velocity bonus, and no variance penalty (the
     variance of a text reward that is not there is 0, so the penalty would be a constant)."""
     return isinstance(velocity_weight, (int, float)) and velocity_weight > 0 and not c1
+
+
 CHECKPOINTS = "checkpoints"
 KEEP_CHECKPOINTS = 2
 # What a resumed run must share with the run in the folder (everything but the budget and

@@ -123,14 +123,16 @@ def caption_accuracy(unet, alphas, x0, labels, n_captions: int, noise_level: int
     `eps` per example shared by every caption: exactly how the reward would pick a caption."""
     import torch
 
-    t = torch.full((len(x0),), noise_level)
     a = alphas[noise_level]
     noisy = a.sqrt() * x0 + (1 - a).sqrt() * eps
+    mse = torch.empty(len(x0), n_captions)
     with torch.no_grad():
-        mse = torch.stack([
-            torch.cat([(unet(noisy[i:i + 256], t[i:i + 256], class_labels=torch.full((len(t[i:i + 256]),), k)).sample
-                        - eps[i:i + 256]).pow(2).flatten(1).mean(1) for i in range(0, len(x0), 256)])
-            for k in range(n_captions)], 1)
+        for i in range(0, len(x0), 256):  # chunks bound the activations' memory
+            x, e = noisy[i:i + 256], eps[i:i + 256]
+            t = torch.full((len(x),), noise_level)
+            for k in range(n_captions):
+                pred = unet(x, t, class_labels=torch.full((len(x),), k)).sample
+                mse[i:i + len(x), k] = (pred - e).pow(2).flatten(1).mean(1)
     return float((mse.argmin(1).numpy() == np.asarray(labels)).mean())
 
 
@@ -194,15 +196,20 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
         labels[rng.random(len(labels)) < recipe.cfg_dropout] = null
         return x_all[np.asarray(idx)], torch.from_numpy(labels).long()
 
-    def validate():
+    curve, best = [], (-1.0, 0, None)  # validation (step, accuracy); the best (accuracy, step, weights)
+
+    def validate(at_step: int) -> None:
+        nonlocal best
         unet.eval()
         acc = caption_accuracy(unet, alphas, validation[0], validation[1], len(captions),
                                recipe.validation_noise_level, validation[2])
         unet.train()
-        return acc
+        curve.append((at_step, round(acc, 4)))
+        if acc > best[0]:  # ties keep the earlier checkpoint
+            best = (acc, at_step, copy.deepcopy(unet.state_dict()))
+        progress(f"  step {at_step:5d}  validation caption accuracy {acc:.3f} (best {best[0]:.3f} at step {best[1]})")
 
     losses, log, t0, step, ema = [], [], time.time(), 0, None
-    curve, best = [], (-1.0, 0, None)  # validation (step, accuracy); the best (accuracy, step, weights)
     unet.train()
     while step < recipe.max_steps:
         elapsed = time.time() - t0
@@ -230,20 +237,13 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
             log.append((step, round(time.time() - t0, 1), ema))
             progress(f"  step {step:5d}  {time.time() - t0:6.0f} s  loss {ema:.5f}  lr {lr:.2e}")
         if validation is not None and step % recipe.validate_every == 0:
-            acc = validate()
-            curve.append((step, round(acc, 4)))
-            if acc > best[0]:
-                best = (acc, step, copy.deepcopy(unet.state_dict()))
-            progress(f"  step {step:5d}  validation caption accuracy {acc:.3f} (best {best[0]:.3f} at step {best[1]})")
+            validate(step)
     train_s = time.time() - t0
     if step == 0:
         raise TadpolError("the time budget ended before the first training step")
     if validation is not None:
         if not curve or curve[-1][0] != step:  # the last weights are a candidate too
-            acc = validate()
-            curve.append((step, round(acc, 4)))
-            if acc > best[0]:
-                best = (acc, step, copy.deepcopy(unet.state_dict()))
+            validate(step)
         unet.load_state_dict(best[2])
         progress(f"kept the weights of step {best[1]} (validation caption accuracy {best[0]:.3f})")
     unet.eval().requires_grad_(False)
