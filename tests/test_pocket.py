@@ -211,7 +211,9 @@ def test_service_scores_exactly_like_the_in_process_model(pocket_dir, tmp_path):
     finally:
         shutdown_services()
         ray.shutdown()
-    np.testing.assert_allclose(served, alone, rtol=1e-5, atol=1e-7)
+    # Same weights, same chunk shape, another process: bit for bit (the noise is keyed, the
+    # network calls have one fixed shape).
+    np.testing.assert_array_equal(served, alone)
 
 
 # --- the committed models ------------------------------------------------------------------------

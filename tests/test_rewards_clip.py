@@ -91,14 +91,16 @@ def test_score_many_mixed_prompts_equals_alone(clip):
     other = build(RewardSpec("clip", "a cat sleeping", model=clip.spec.model), clip.backbone)
     reqs = [(clip, frames(3, 97, 131, 4), np.zeros(3, int), np.arange(3)),
             (other, frames(4, 32, 32, 5), np.ones(4, int), np.arange(4))]
-    alone = [m.score(f, e, s) for m, f, e, s in reqs]
+    default = [m.score(f, e, s) for m, f, e, s in reqs]
     clip.backbone.max_batch, old = 2, clip.backbone.max_batch
     try:
+        alone = [m.score(f, e, s) for m, f, e, s in reqs]
         mixed = clip.backbone.score_many(reqs)
     finally:
         clip.backbone.max_batch = old
-    for x, y in zip(alone, mixed):
-        np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
+    for x, y, z in zip(alone, mixed, default):
+        np.testing.assert_array_equal(x, y)  # one chunk shape: bit for bit (base.at_fixed_batch)
+        np.testing.assert_allclose(x, z, rtol=1e-5, atol=1e-6)  # another shape: float rounding
 
 
 def test_clip_errors(clip, tmp_path):

@@ -115,7 +115,7 @@ def test_contrastive_equals_hand_formula(backbone, form):
     np.testing.assert_allclose(model.score(f, ep, st), expected, rtol=1e-4, atol=1e-6)
 
 
-def test_score_many_mixed_specs_equals_alone(backbone):
+def test_score_many_mixed_specs_equals_alone_bit_for_bit(backbone):
     path = backbone.key[1]
     a = build(RewardSpec("tadpol", "a dog walking", model=path), backbone)
     b = build(RewardSpec("tadpol", "a cat jumping", model=path, noise_level=300, schedule="per-frame", kappa=2.5), backbone)
@@ -124,20 +124,26 @@ def test_score_many_mixed_specs_equals_alone(backbone):
     reqs = [(a, frames(5, 97, 131, 3), np.arange(5), np.arange(5)),
             (b, frames(4, 32, 32, 4), np.zeros(4, int), np.arange(4)),
             (c, frames(3, 50, 20, 5), np.array([9, 9, 9]), np.arange(3))]
-    alone = [m.score(f, e, s) for m, f, e, s in reqs]
+    # Specs in place of models: built once on the backbone and kept. (Default chunk size.)
+    by_spec = backbone.score_many([(m.spec, f, e, s) for m, f, e, s in reqs])
+    assert backbone.model_for(a.spec) is backbone.model_for(a.spec)
     old = backbone.max_batch
     try:
         backbone.max_batch = 4  # chunks that straddle requests
+        alone = [m.score(f, e, s) for m, f, e, s in reqs]
+        one_by_one = [np.concatenate([m.score(f[i:i + 1], e[i:i + 1], s[i:i + 1]) for i in range(len(f))])
+                      for m, f, e, s in reqs]
         mixed = backbone.score_many(reqs)
     finally:
         backbone.max_batch = old
-    # Specs in place of models: built once on the backbone and kept.
-    by_spec = backbone.score_many([(m.spec, f, e, s) for m, f, e, s in reqs])
-    assert backbone.model_for(a.spec) is backbone.model_for(a.spec)
+    for x, y, z in zip(alone, mixed, one_by_one):
+        # Bit for bit: every network call has the fixed shape of max_batch rows, so a frame's
+        # score does not depend on its neighbours, contrastive or not (base.at_fixed_batch).
+        np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(x, z)
     for x, y in zip(alone, by_spec):
-        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)
-    for x, y in zip(alone, mixed):
-        # (the contrastive form multiplies a difference of errors by 200: float noise grows with it)
+        # Another chunk size is another kernel: equal up to float rounding only. (The contrastive
+        # form multiplies a difference of errors by 200: float noise grows with it.)
         np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)
     assert not np.allclose(alone[0][:4], alone[1])
 

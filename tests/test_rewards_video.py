@@ -176,15 +176,17 @@ def test_mixed_specs_share_batches_and_match_alone(backbone):
     b = build(spec(backbone, prompt="a dog", noise_level=250, contrastive=True, seed=3), backbone)
     reqs = [(a, frames(5, seed=5), np.array([0, 0, 0, 0, 1]), np.array([0, 1, 2, 3, 0])),
             (b, frames(4, seed=6), np.zeros(4, int), np.arange(4))]
-    alone = [m.score(f, e, s) for m, f, e, s in reqs]
+    default = [m.score(f, e, s) for m, f, e, s in reqs]
     old = backbone.max_batch
     try:
         backbone.max_batch = 8  # two 4-frame windows per UNet call, mixing the requests
+        alone = [m.score(f, e, s) for m, f, e, s in reqs]
         mixed = backbone.score_many(reqs)
     finally:
         backbone.max_batch = old
-    for x, y in zip(alone, mixed):
-        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)
+    for x, y, z in zip(alone, mixed, default):
+        np.testing.assert_array_equal(x, y)  # one call shape: bit for bit (base.at_fixed_batch)
+        np.testing.assert_allclose(x, z, rtol=1e-4, atol=1e-5)
     assert np.all(np.isfinite(b.errors(*reqs[1][1:]).mse_uncond))  # the contrastive rows ran unconditionally too
 
 

@@ -108,6 +108,9 @@ def test_checkpoint_restore_gives_the_same_actions(tmp_path):
         assert np.allclose(runner_module.act(obs)[0], before_plan, atol=1e-6)
         algo.save_to_path(str(tmp_path / "ckpt"))
         steps, grads = algo.agent_steps, algo.gradient_steps
+        # Seeded episode ids (the text reward's noise is keyed by them), their count checkpointed.
+        started = algo.env_runner._episode_ids.count
+        assert started >= 2 and algo.env_runner._ongoing_episodes[0].id_ == f"0.0.{started}"
     finally:
         algo.stop()
 
@@ -117,6 +120,7 @@ def test_checkpoint_restore_gives_the_same_actions(tmp_path):
         assert not np.allclose(fresh.policy_action(torch.as_tensor(obs)).numpy(), before_prior)
         restored.restore_from_path(str(tmp_path / "ckpt"))
         assert (restored.agent_steps, restored.gradient_steps) == (steps, grads)
+        assert restored.env_runner._episode_ids.count == started
         module = restored.learner_module()
         assert np.allclose(module.policy_action(torch.as_tensor(obs)).numpy(), before_prior, atol=1e-6)
         module.seed(7)
@@ -148,6 +152,9 @@ def test_remote_env_runners_act_with_the_synced_planner():
             lambda r: {k: v for k, v in r.module.get_state().items()}, local_env_runner=False)[0]
         for key, value in remote.items():
             assert np.allclose(value, learner_state[key]), key
+        remote_ids = algo.env_runner_group.foreach_env_runner(
+            lambda r: [e.id_ for e in r._ongoing_episodes], local_env_runner=False)[0]
+        assert all(i.startswith("0.1.") for i in remote_ids)  # seed 0, env runner 1
         assert "world_model.target_encoder.0.weight" not in remote  # inference-only module
     finally:
         algo.stop()

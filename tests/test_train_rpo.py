@@ -136,6 +136,41 @@ def test_learner_batch_rewards_are_the_service_scores_plus_shaping(tmp_path):
         algo.stop()
 
 
+def _learner_batches(settings, spec, iterations):
+    """The learner's batch rewards and the chunks' episode ids after each of `iterations`."""
+    algo = build_algorithm(settings, keep_last_batch=True,
+                           callbacks=[FrameRecorder, relabel_callback(spec, None, use_service=True)])
+    FrameRecorder.chunks = []
+    try:
+        rewards = []
+        for _ in range(iterations):
+            algo.train()
+            rewards.append(np.array(algo.learner_group._learner.last_batch[Columns.REWARDS]))
+        return rewards, [c["id"] for c in FrameRecorder.chunks]
+    finally:
+        algo.stop()
+
+
+def test_a_text_reward_run_reproduces_bit_for_bit_with_its_seed():
+    # The per-episode source noise is keyed by the episode id: with RLlib's random uuids two runs
+    # of one seed scored the same frames with different noise. Seeded ids make them identical.
+    spec = RewardSpec(family="tadpol", prompt="a stick balancing vertically", seed=1, profile="local",
+                      resolution=32)
+    settings = RunSettings.create(
+        env=IDP, reward="tadpol", prompt=spec.prompt, steps=10_000, seed=6, reward_spec=spec,
+        render={"size": 32}, overrides={"rollout_steps": 200, "update_epochs": 1})
+    first, first_ids = _learner_batches(settings, spec, 2)
+    second, second_ids = _learner_batches(settings, spec, 2)
+    assert first_ids == second_ids and first_ids[0] == "6.0.1"
+    assert len(set(first_ids)) > 2  # IDP episodes end inside 200 steps: several ids per run
+    for a, b in zip(first, second):
+        np.testing.assert_array_equal(a, b)
+    other, _ = _learner_batches(RunSettings.create(
+        env=IDP, reward="tadpol", prompt=spec.prompt, steps=10_000, seed=7, reward_spec=spec,
+        render={"size": 32}, overrides={"rollout_steps": 200, "update_epochs": 1}), spec, 1)
+    assert not np.array_equal(other[0], first[0])
+
+
 class VelocityRecorder(RLlibCallback):
     """Runs before the relabeller: keeps every step's x velocity, and whether any frame was rendered."""
 
@@ -192,6 +227,7 @@ def test_resume_continues_steps_optimizer_and_normalizers(tmp_path):
             "obs": algo.env_runner.obs_normalizer.get_state(),
             "reward": algo.env_runner.reward_normalizer.get_state(),
             "weights": {k: v.copy() for k, v in algo.env_runner.module.get_state().items()},
+            "episodes_started": algo.env_runner._episode_ids.count,
         }
 
     train(_small(512), run, progress=False, on_iteration=capture)
@@ -212,6 +248,8 @@ def test_resume_continues_steps_optimizer_and_normalizers(tmp_path):
         assert algo.env_runner.reward_normalizer.get_state()["returns"] == at_checkpoint["reward"]["returns"]
         for k, v in algo.env_runner.module.get_state().items():
             np.testing.assert_array_equal(v, at_checkpoint["weights"][k])
+        # Episode ids go on from the checkpoint's count: a resumed run reuses no episode's noise.
+        assert algo.env_runner._episode_ids.count == at_checkpoint["episodes_started"] > 0
     finally:
         algo.stop()
     # And a resumed run continues from there: the step counter, Adam's step and the lr schedule.

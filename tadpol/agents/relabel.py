@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import time
+import uuid
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,6 +55,31 @@ def episode_key(episode_id: str) -> int:
     The one place this mapping is defined; the same id gives the same key in every process."""
     digest = hashlib.sha256(str(episode_id).encode()).digest()
     return int.from_bytes(digest[:8], "big") & 0x7FFF_FFFF_FFFF_FFFF
+
+
+class EpisodeIds:
+    """Episode ids an env runner hands out: a pure function of (run seed, runner, count).
+
+    RLlib names episodes with random uuids, and the source noise is keyed by the episode id
+    (`episode_key`), so with uuids two runs of the same seed score the same frames with
+    different noise and cannot reproduce each other. These ids are
+    `"{seed}.{worker index}[e].{count}"` ("e" on evaluation runners); the count is part of the
+    runner's checkpointed state, so a resumed run goes on with new ids instead of reusing old
+    ones. Without a seed the run is not reproducible anyway: uuids, as RLlib does.
+    """
+
+    def __init__(self, config, worker_index: int | None):
+        self._prefix = None
+        if config.seed is not None:
+            evaluation = "e" if config.in_evaluation else ""
+            self._prefix = f"{int(config.seed)}.{worker_index or 0}{evaluation}"
+        self.count = 0
+
+    def next(self) -> str:
+        if self._prefix is None:
+            return uuid.uuid4().hex
+        self.count += 1
+        return f"{self._prefix}.{self.count}"
 
 
 @dataclass

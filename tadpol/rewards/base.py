@@ -4,7 +4,8 @@ A Backbone holds weights once. A RewardModel is a spec (prompt, noise level, kap
 backbone, with its prompt embeddings computed at construction. `Backbone.score_many` scores the
 requests of many reward models in shared forward passes -- what the reward service does with the
 requests of concurrent trials -- and `RewardModel.score` is score_many with one request, so there
-is one code path and "alone" and "mixed" give the same numbers up to float rounding.
+is one code path. Networks are called at one fixed batch shape (`at_fixed_batch`), so "alone" and
+"mixed" give the same numbers bit for bit.
 """
 
 from __future__ import annotations
@@ -119,6 +120,27 @@ class Backbone(ABC):
     def chunks(self, n: int):
         """Row ranges [start, stop) of at most max_batch rows covering 0..n."""
         return [(i, min(i + self.max_batch, n)) for i in range(0, n, self.max_batch)]
+
+
+def at_fixed_batch(fn, rows: int, *tensors):
+    """`fn(*tensors)` with every tensor's first axis padded to exactly `rows` (by repeating its
+    last row); the output is cut back to the real rows.
+
+    Why: kernels are chosen by shape, so one frame scored beside different neighbours, or in a
+    chunk of another size, differs in the last bits, and an RL run amplifies such bits into a
+    different run. At one fixed shape a row's output is a function of that row alone (checked
+    bit for bit in tests/test_rewards_tadpol.py), whatever the service batched it with, so a text
+    reward run reproduces. The cost: a request smaller than `rows` pays for `rows`.
+    """
+    import torch
+
+    n = tensors[0].shape[0]
+    if not 0 < n <= rows:
+        raise ValueError(f"at_fixed_batch takes 1..{rows} rows, got {n}")
+    if n < rows:
+        tensors = tuple(torch.cat([x, x[-1:].expand(rows - n, *x.shape[1:])]) for x in tensors)
+    # Contiguous always: a full chunk must reach the kernels in the same memory layout as a padded one.
+    return fn(*(x.contiguous() for x in tensors))[:n]
 
 
 def slices(requests: Sequence[Request], a: int, b: int):

@@ -23,7 +23,7 @@ import torch.nn.functional as F
 
 from tadpol.errors import TadpolError
 from tadpol.rewards import hub
-from tadpol.rewards.base import Backbone, Request, RewardModel, slices
+from tadpol.rewards.base import Backbone, Request, RewardModel, at_fixed_batch, slices
 from tadpol.rewards.frames import resize, to_unit_tensor
 from tadpol.rewards.options import ClipOptions, parse_options
 from tadpol.rewards.spec import RewardSpec
@@ -146,6 +146,10 @@ class ClipBackbone(Backbone):
         emb = self.model.encode_text(tokens, normalize=True)
         return emb.float().cpu().numpy()
 
+    def embed_images(self, x: torch.Tensor) -> torch.Tensor:
+        """Unit image embeddings [B, D] of preprocessed images."""
+        return self.model.encode_image(x, normalize=True)
+
     def preprocess(self, frames: np.ndarray) -> torch.Tensor:
         return preprocess(to_unit_tensor(frames, self.device), self.preprocess_cfg).to(self.dtype)
 
@@ -158,7 +162,7 @@ class ClipBackbone(Backbone):
         chunks = []
         for a, b in self.chunks(n):
             x = torch.cat([self.preprocess(r.frames[s]) for r, s in slices(requests, a, b)])
-            emb = self.model.encode_image(x, normalize=True).float().cpu().numpy()
+            emb = at_fixed_batch(self.embed_images, self.max_batch, x).float().cpu().numpy()
             chunks.append(emb)
             dim = emb.shape[1]
         all_emb = np.concatenate(chunks) if chunks else np.zeros((0, dim or 1), np.float32)

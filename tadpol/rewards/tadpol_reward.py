@@ -25,7 +25,7 @@ import torch
 
 from tadpol.errors import TadpolError
 from tadpol.rewards import hub
-from tadpol.rewards.base import Backbone, Request, RewardModel, slices
+from tadpol.rewards.base import Backbone, Request, RewardModel, at_fixed_batch, slices
 from tadpol.rewards.frames import resize, to_unit_tensor
 from tadpol.rewards.noise import source_noise
 from tadpol.rewards.options import TadpolOptions, parse_options
@@ -270,18 +270,27 @@ class StableDiffusionBackbone(Backbone):
             cond = torch.cat([r.model.prompt_embedding.unsqueeze(0).expand(s.stop - s.start, -1, -1) for r, s in parts])
             contrastive = torch.cat([torch.full((s.stop - s.start,), r.model.spec.contrastive) for r, s in parts])
 
-            latents = self.vae.encode(x).latent_dist.mean * self.vae.config.scaling_factor
+            latents = at_fixed_batch(self.encode, self.max_batch, x)
             noisy = self.scheduler.add_noise(latents, eps, t)
             target = self.target(latents, eps, t).float()
             c_rows = torch.nonzero(contrastive).flatten().to(self.device)
-            k = len(c_rows)
-            # One UNet call: the conditional rows, then the unconditional copies of contrastive rows.
-            unet_in = torch.cat([noisy, noisy[c_rows]])
-            unet_t = torch.cat([t, t[c_rows]])
-            unet_emb = torch.cat([cond, empty.unsqueeze(0).expand(k, -1, -1)])
-            pred = self.unet(unet_in, unet_t, encoder_hidden_states=unet_emb).sample.float()
-            errors.record(a, b, target, pred[: b - a], pred[b - a:], c_rows)
+            # The conditional rows, then the unconditional copies of the contrastive rows: two calls
+            # at the fixed shape, so a row's score does not depend on which neighbours are contrastive.
+            pred_c = at_fixed_batch(self.denoise, self.max_batch, noisy, t, cond).float()
+            pred_u = pred_c[:0]
+            if len(c_rows):
+                uncond = empty.unsqueeze(0).expand(len(c_rows), -1, -1)
+                pred_u = at_fixed_batch(self.denoise, self.max_batch, noisy[c_rows], t[c_rows], uncond).float()
+            errors.record(a, b, target, pred_c, pred_u, c_rows)
         return errors.split(requests)
+
+    def encode(self, x: torch.Tensor) -> torch.Tensor:
+        """Images in [-1, 1] -> scaled latent means (the VAE's mean, times its scaling factor)."""
+        return self.vae.encode(x).latent_dist.mean * self.vae.config.scaling_factor
+
+    def denoise(self, noisy: torch.Tensor, t: torch.Tensor, text_embeddings: torch.Tensor) -> torch.Tensor:
+        """The UNet's prediction (epsilon or v, as its scheduler is configured)."""
+        return self.unet(noisy, t, encoder_hidden_states=text_embeddings).sample
 
 
 def _mean_sq(d: torch.Tensor) -> torch.Tensor:

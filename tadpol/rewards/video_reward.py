@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from tadpol.errors import TadpolError
-from tadpol.rewards.base import Request, slices
+from tadpol.rewards.base import Request, at_fixed_batch, slices
 from tadpol.rewards.noise import draw, source_noise
 from tadpol.rewards.options import VidTadpolOptions, parse_options
 from tadpol.rewards.spec import RewardSpec
@@ -146,7 +146,7 @@ class VideoDiffusionBackbone(StableDiffusionBackbone):
             t = torch.cat([torch.full((s.stop - s.start,), r.model.spec.noise_level, dtype=torch.long)
                            for r, s in parts]).to(self.device)
             eps = torch.cat([r.model.noise_for(r.episode_ids[s], r.steps[s]) for r, s in parts]).to(self.device, self.dtype)
-            latents = self.vae.encode(x).latent_dist.mean * self.vae.config.scaling_factor
+            latents = at_fixed_batch(self.encode, self.max_batch, x)
             noisy[a:b] = self.scheduler.add_noise(latents, eps, t)
             target[a:b] = self.target(latents, eps, t).float()
 
@@ -172,12 +172,16 @@ class VideoDiffusionBackbone(StableDiffusionBackbone):
                 cond = torch.stack([m.prompt_embedding for m in models])
                 c_idx = torch.tensor([j for j, m in enumerate(models) if m.spec.contrastive], dtype=torch.long)
                 kc = len(c_idx)
-                unet_in = torch.cat([sample, sample[c_idx.to(self.device)]])
-                unet_t = torch.cat([t, t[c_idx.to(self.device)]])
-                unet_emb = torch.cat([cond, empty.unsqueeze(0).expand(kc, -1, -1)])
-                pred = self.unet(unet_in, unet_t, encoder_hidden_states=unet_emb).sample.float()
-                pred = pred.permute(0, 2, 1, 3, 4)                                 # [B', F, C, h, w]
-                pred_c, pred_u = pred[:len(batch)], pred[len(batch):]
+                # Conditional windows, then the unconditional copies of the contrastive ones, each
+                # call at the fixed shape of per_call windows (see at_fixed_batch).
+                pred_c = at_fixed_batch(self.denoise, per_call, sample, t, cond).float()
+                pred_c = pred_c.permute(0, 2, 1, 3, 4)                             # [Bw, F, C, h, w]
+                pred_u = pred_c[:0]
+                if kc:
+                    c_dev = c_idx.to(self.device)
+                    uncond = empty.unsqueeze(0).expand(kc, -1, -1)
+                    pred_u = at_fixed_batch(self.denoise, per_call, sample[c_dev], t[c_dev], uncond).float()
+                    pred_u = pred_u.permute(0, 2, 1, 3, 4)
                 tgt = target[rows.to(self.device)]                                  # [Bw, F, C, h, w]
                 flat = rows.flatten()
                 sum_c.index_add_(0, flat, _frame_mse(tgt - pred_c).cpu().double().flatten())

@@ -13,7 +13,8 @@ The observation normaliser (CleanRL: normalise, then clip to +-10) is applied as
 arrive, so episodes store what the policy saw; its statistics move only while exploring.
 The reward normaliser runs after the `on_sample_end` callbacks, on whatever rewards they left
 (the env's, or the text rewards the relabeller wrote), so the learner always sees normalised
-rewards. Both normalisers are part of this runner's state and so of every Algorithm checkpoint.
+rewards. Both normalisers are part of this runner's state and so of every Algorithm checkpoint,
+with the count of the seeded episode ids (`EpisodeIds`: the reward noise is keyed by them).
 
 Only `on_environment_created` and `on_sample_end` callbacks are made (no per-episode ones), and
 only num_env_runners=0 (this local runner samples) is supported: the normaliser statistics are
@@ -22,7 +23,6 @@ not merged across runners.
 
 from __future__ import annotations
 
-import uuid
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -33,7 +33,7 @@ from ray.rllib.env.single_agent_episode import SingleAgentEpisode
 from ray.rllib.utils.metrics import WEIGHTS_SEQ_NO
 
 from tadpol.agents.normalize import ObsNormalizer, RewardNormalizer
-from tadpol.agents.relabel import write_rewards
+from tadpol.agents.relabel import EpisodeIds, write_rewards
 
 NORMALIZERS_STATE = "tadpol_normalizers"
 
@@ -79,6 +79,7 @@ class FastEnvRunner(SingleAgentEnvRunner):
         seed = self._seed if self._seed is not None else None
         self._rng = np.random.default_rng(seed)
         self._chunks: list[_Chunk | None] = [None] * self.num_envs
+        self._episode_ids = EpisodeIds(config, self.worker_index)
         # Episode id -> vector slot of the chunks the last sample() returned (episodes are
         # slotted objects: no attribute of ours can ride on them).
         self._env_index: dict[str, int] = {}
@@ -110,7 +111,7 @@ class FastEnvRunner(SingleAgentEnvRunner):
     def _reset_env(self, index: int, seed=None, update: bool = True) -> None:
         obs, info = self.sub_envs[index].reset(seed=seed)
         norm = self.obs_normalizer(np.asarray(obs)[None], update=update)[0]
-        self._chunks[index] = _Chunk(uuid.uuid4().hex, 0, [norm], [info])
+        self._chunks[index] = _Chunk(self._episode_ids.next(), 0, [norm], [info])
 
     def _sample(self, *, num_timesteps=None, num_episodes=None, explore: bool,
                 random_actions: bool = False, force_reset: bool = False):
@@ -237,6 +238,7 @@ class FastEnvRunner(SingleAgentEnvRunner):
             "obs": self.obs_normalizer.get_state(),
             "reward": self.reward_normalizer.get_state(),
             "rng": self._rng.bit_generator.state,
+            "episodes_started": self._episode_ids.count,
         }
         return state
 
@@ -247,3 +249,4 @@ class FastEnvRunner(SingleAgentEnvRunner):
             self.obs_normalizer.set_state(saved["obs"])
             self.reward_normalizer.set_state(saved["reward"])
             self._rng.bit_generator.state = saved["rng"]
+            self._episode_ids.count = saved.get("episodes_started", 0)

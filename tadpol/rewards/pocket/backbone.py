@@ -21,7 +21,7 @@ import torch
 
 from tadpol.errors import TadpolError
 from tadpol.rewards import hub
-from tadpol.rewards.base import Backbone, Request, slices
+from tadpol.rewards.base import Backbone, Request, at_fixed_batch, slices
 from tadpol.rewards.pocket.model import model_pixels
 from tadpol.rewards.spec import RewardSpec
 from tadpol.rewards.tadpol_reward import DEFAULT_CONTRASTIVE_SCALE, DenoisingErrors, ErrorRows, TadpolReward
@@ -118,8 +118,16 @@ class PocketBackbone(Backbone):
             noisy = abar.sqrt() * x + (1 - abar).sqrt() * eps
             c_rows = torch.nonzero(contrastive).flatten().to(self.device)
             k = len(c_rows)
-            # One UNet call: the conditional rows, then the empty-caption copies of contrastive rows.
-            pred = self.unet(torch.cat([noisy, noisy[c_rows]]), torch.cat([t, t[c_rows]]),
-                             class_labels=torch.cat([labels, torch.full((k,), null, device=self.device)])).sample.float()
-            errors.record(a, b, eps.float(), pred[: b - a], pred[b - a:], c_rows)
+            # The conditional rows, then the empty-caption copies of the contrastive rows: two calls
+            # at the fixed shape (see at_fixed_batch).
+            pred_c = at_fixed_batch(self.denoise, self.max_batch, noisy, t, labels).float()
+            pred_u = pred_c[:0]
+            if k:
+                null_labels = torch.full((k,), null, device=self.device)
+                pred_u = at_fixed_batch(self.denoise, self.max_batch, noisy[c_rows], t[c_rows], null_labels).float()
+            errors.record(a, b, eps.float(), pred_c, pred_u, c_rows)
         return errors.split(requests)
+
+    def denoise(self, noisy: torch.Tensor, t: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+        """The UNet's noise prediction for caption labels (the null label: unconditional)."""
+        return self.unet(noisy, t, class_labels=labels).sample
