@@ -8,7 +8,7 @@ PROFILE ?= local
 PYTEST_ARGS ?=
 export MUJOCO_GL ?= egl
 
-.PHONY: install test bench bench-render bench-reward bench-train contact-sheet clean-venv table1 table2 table3 prompts ablations tables pocket pocket-eval pocket-table
+.PHONY: install test bench bench-render bench-reward bench-train cleanrl-deps contact-sheet clean-venv table1 table2 table3 prompts ablations tables pocket pocket-eval pocket-table
 
 install: $(STAMP)
 
@@ -79,8 +79,22 @@ bench: bench-render bench-reward bench-train
 bench-render: $(STAMP)
 	$(PY) benchmarks/render_speed.py --out results/$(PROFILE)/bench_render.md
 
+# CLEANRL_SCRIPT=path/to/cleanrl/rpo_continuous_action.py (a clone of github.com/vwxyzjn/cleanrl)
+# adds CleanRL's own script as shipped beside our rows; it needs `make cleanrl-deps` first.
 bench-train: $(STAMP)
-	$(PY) benchmarks/train_speed.py --out results/$(PROFILE)/bench_train.md
+	$(PY) benchmarks/train_speed.py --out results/$(PROFILE)/bench_train.md \
+	    $(if $(CLEANRL_SCRIPT),--cleanrl-script $(CLEANRL_SCRIPT))
+
+# gymnasium 0.29 (CleanRL's script needs its wrappers' old signatures) and CleanRL's other imports,
+# in a folder put first on that script's PYTHONPATH only; numpy, pillow and the rest come from the
+# venv, whose torch and mujoco are built against them. (pip then says tadpol requires gymnasium
+# 1.2.2: it does, in the venv, which this leaves untouched.)
+CLEANRL_DEPS := .cleanrl-deps
+cleanrl-deps: $(STAMP)
+	rm -rf $(CLEANRL_DEPS)
+	$(PY) -m pip install -q --target $(CLEANRL_DEPS) gymnasium==0.29.1 tyro tensorboard
+	cd $(CLEANRL_DEPS) && rm -rf numpy* PIL pillow* setuptools* _distutils_hack distutils-precedence.pth \
+	    typing_extensions* packaging*
 
 bench-reward: $(STAMP)
 	$(PY) benchmarks/reward_service.py --out results/$(PROFILE)/bench_reward_service.md

@@ -17,9 +17,16 @@ this process's resident memory over the measured iterations):
                         through the service inside env.step (the authors' later pattern)
   tiny-batched / tiny-per-step   the same two with the tiny TADPol model (CPU: the model dominates)
 
-Only ratios measured in one run mean anything: machines and their load differ. CleanRL's own
-single-file script needs gymnasium 0.29 and is not installed here; the issue's numbers for it
-(840-1500 steps/s on this kind of machine) are quoted in the printout, not measured.
+  cleanrl-rpo           CleanRL's own single-file `rpo_continuous_action.py` (its defaults: the
+                        same hyperparameters, RPO alpha 0.5, Hopper-v4, CPU), run as shipped in a
+                        subprocess, with `--cleanrl-script PATH` (from a clone of
+                        github.com/vwxyzjn/cleanrl; nothing of it is copied here). It needs
+                        gymnasium 0.29, which `make cleanrl-deps` installs into .cleanrl-deps/
+                        (put first on its PYTHONPATH; torch and mujoco come from this venv).
+                        Rate over its iterations after the first, from the SPS lines it prints.
+  cleanrl-rpo-1thread   the same with OMP_NUM_THREADS=1 (tadpol's rows run torch on one thread)
+
+Only ratios measured in one run mean anything: machines and their load differ.
 """
 
 from __future__ import annotations
@@ -42,6 +49,10 @@ def _parse():
     parser.add_argument("--no-tiny", dest="tiny", action="store_false",
                         help="skip the tiny TADPol model rows")
     parser.add_argument("--only", nargs="+", default=None, help="run only these rows")
+    parser.add_argument("--cleanrl-script", default=None,
+                        help="CleanRL's cleanrl/rpo_continuous_action.py, to run it side by side")
+    parser.add_argument("--cleanrl-deps", default=".cleanrl-deps",
+                        help="folder with gymnasium 0.29 for CleanRL's script (make cleanrl-deps)")
     parser.add_argument("--out", default=None, help="also write the table as markdown here")
     return parser.parse_args()
 
@@ -80,6 +91,55 @@ def measure(name: str, algo, steps: int, service_pid=None) -> dict:
     algo.stop()
     print(f"  {name:24s} {row['steps_per_s']:8.0f} steps/s  ({done} steps in {elapsed:.1f} s, "
           f"peak RSS {row['peak_rss_mb']:.0f} MB, growth {row['rss_growth_mb']:+.0f} MB)", flush=True)
+    return row
+
+
+CLEANRL_ENV_IDS = {"hopper": "Hopper-v4", "walker2d": "Walker2d-v4",
+                   "inverted-double-pendulum": "InvertedDoublePendulum-v4"}
+CLEANRL_BATCH = 2048  # its num_steps x num_envs
+
+
+def cleanrl(name: str, env: str, steps: int, threads: int | None = None) -> dict | None:
+    """CleanRL's script as shipped, in a subprocess: one warm-up iteration, then `steps` steps."""
+    import re
+    import subprocess
+    import tempfile
+
+    script, deps = ARGS.cleanrl_script, os.path.abspath(ARGS.cleanrl_deps)
+    if script is None:
+        print(f"  {name:24s} not measured: pass --cleanrl-script PATH (CleanRL's rpo_continuous_action.py)")
+        return None
+    if not os.path.isfile(script) or not os.path.isdir(os.path.join(deps, "gymnasium")):
+        raise SystemExit(f"train_speed: {name} needs {script} and gymnasium 0.29 in {deps} "
+                         "(make cleanrl-deps)")
+    iterations = 1 + -(-steps // CLEANRL_BATCH)
+    child_env = dict(os.environ, PYTHONPATH=os.pathsep.join([deps] + sys.path[1:]))
+    if threads:
+        child_env["OMP_NUM_THREADS"] = str(threads)
+    with tempfile.TemporaryDirectory() as cwd:  # it writes runs/ (TensorBoard) where it starts
+        proc = subprocess.Popen(
+            [sys.executable, os.path.abspath(script), "--env-id", CLEANRL_ENV_IDS[env], "--seed", "1",
+             "--total-timesteps", str(iterations * CLEANRL_BATCH), "--no-cuda"],
+            cwd=cwd, env=child_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        peak = 0.0
+        lines = []
+        for line in proc.stdout:  # its output, line by line, while sampling its memory
+            lines.append(line)
+            try:
+                peak = max(peak, rss_mb(proc.pid))
+            except OSError:
+                pass
+        if proc.wait() != 0:
+            raise SystemExit(f"train_speed: CleanRL's script failed:\n{''.join(lines[-20:])}")
+    # "SPS: N" after iteration k is k * batch / (time since its start): recover each end time.
+    sps = [int(m.group(1)) for m in map(re.compile(r"^SPS: (\d+)").match, lines) if m]
+    ends = [(k + 1) * CLEANRL_BATCH / v for k, v in enumerate(sps)]
+    done = (len(ends) - 1) * CLEANRL_BATCH
+    elapsed = ends[-1] - ends[0]
+    row = {"row": name, "steps": done, "seconds": elapsed, "steps_per_s": done / elapsed,
+           "peak_rss_mb": peak, "rss_growth_mb": float("nan")}
+    print(f"  {name:24s} {row['steps_per_s']:8.0f} steps/s  ({done} steps in {elapsed:.1f} s, "
+          f"peak RSS {peak:.0f} MB)", flush=True)
     return row
 
 
@@ -159,6 +219,10 @@ def main() -> int:
     wanted = (lambda name: ARGS.only is None or name in ARGS.only)
     print(f"train speed, env {env}, {os.cpu_count()} CPUs, torch threads {torch.get_num_threads()}")
     rows = []
+    for name, threads in [("cleanrl-rpo", None), ("cleanrl-rpo-1thread", 1)]:
+        if wanted(name) and env in CLEANRL_ENV_IDS:
+            row = cleanrl(name, env, ARGS.steps, threads)
+            rows += [row] if row else []
     if wanted("rllib-shipped"):
         rows.append(measure("rllib-shipped", shipped_ppo(env), ARGS.steps))
     threads_before = torch.get_num_threads()
@@ -200,16 +264,20 @@ def main() -> int:
 
     lines = ["| row | env steps/s | steps | peak RSS MB | RSS growth MB |", "|---|---|---|---|---|"]
     lines += [f"| {r['row']} | {r['steps_per_s']:.0f} | {r['steps']} | {r['peak_rss_mb']:.0f} | "
-              f"{r['rss_growth_mb']:+.0f} |" for r in rows]
+              + ("n/a |" if np.isnan(r["rss_growth_mb"]) else f"{r['rss_growth_mb']:+.0f} |") for r in rows]
     lines += ["", "ratios (targets from issue 4):",
               f"- tadpol-gt / rllib-shipped: {ratio('tadpol-gt', 'rllib-shipped')} (target >= 2.2x)",
               f"- tadpol-gt / rllib-shipped-1thread: {ratio('tadpol-gt', 'rllib-shipped-1thread')}",
               f"- stub-batched / stub-per-step: {ratio('stub-batched', 'stub-per-step')} (target >= 5x)",
               f"- stub-batched / tadpol-gt-render: {ratio('stub-batched', 'tadpol-gt-render')} (target >= 0.75x)",
               f"- tiny-batched / tiny-per-step: {ratio('tiny-batched', 'tiny-per-step')}",
-              "- CleanRL single-file RPO, not runnable here (gymnasium 0.29): the issue quotes "
-              "840-1500 steps/s on this kind of machine; tadpol-gt / 1500 = "
-              + (f"{by['tadpol-gt'] / 1500:.2f}x" if "tadpol-gt" in by else "n/a")]
+              f"- tadpol-gt / cleanrl-rpo: {ratio('tadpol-gt', 'cleanrl-rpo')} (target >= 1.5x)",
+              f"- tadpol-gt / cleanrl-rpo-1thread: {ratio('tadpol-gt', 'cleanrl-rpo-1thread')}",
+              f"- rllib-shipped / cleanrl-rpo: {ratio('rllib-shipped', 'cleanrl-rpo')} "
+              "(the issue saw 0.6-0.7x)"]
+    if "cleanrl-rpo" not in by:
+        lines.append("- CleanRL not measured in this run (--cleanrl-script); the issue quotes "
+                     "840-1500 steps/s on this kind of machine")
     table = "\n".join(lines)
     print("\n" + table)
     if ARGS.out:

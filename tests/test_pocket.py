@@ -88,6 +88,42 @@ def test_caption_accuracy_picks_the_lowest_error_caption_as_computed_by_hand():
     assert 0 < expected < 1
 
 
+def test_validation_metrics_are_accuracy_and_contrastive_speed_correlations_by_hand():
+    from types import SimpleNamespace
+
+    from scipy.stats import spearmanr
+
+    from tadpol.rewards.pocket.captions import rules_for
+    from tadpol.rewards.pocket.model import build_scheduler
+    from tadpol.rewards.pocket.train import validation_metrics
+
+    constants = torch.tensor([-0.6, -0.2, 0.2, 0.6, 0.0])  # captions 0..3, then the empty caption
+
+    class ConstantPerCaption(torch.nn.Module):
+        def forward(self, x, t, class_labels):
+            return SimpleNamespace(sample=constants[class_labels].view(-1, 1, 1, 1).expand_as(x))
+
+    gen = torch.Generator().manual_seed(1)
+    x0 = torch.rand(60, 3, 4, 4, generator=gen) * 2 - 1
+    eps = torch.randn(x0.shape, generator=gen) * 0.5 + torch.linspace(-1, 1, 60).view(-1, 1, 1, 1)
+    labels = np.arange(60) % 4
+    vx = np.random.default_rng(0).normal(size=60) + np.linspace(-1, 1, 60)
+    captions = rules_for("hopper").captions
+    m = validation_metrics(ConstantPerCaption(), build_scheduler().alphas_cumprod.float(), x0, labels, vx,
+                           captions, 450, eps)
+    # By hand: mse_k = mean((eps - c_k)^2); contrastive reward of caption k = mse_empty - mse_k.
+    mse = ((eps.flatten(1).numpy()[:, :, None] - constants.numpy()) ** 2).mean(1)
+    contrastive = mse[:, 4:5] - mse[:, :4]
+    assert m["accuracy"] == pytest.approx(float((mse[:, :4].argmin(1) == labels).mean()))
+    forward = spearmanr(contrastive[:, 1], vx).statistic
+    backward = spearmanr(contrastive[:, captions.index("moving backward")], -vx).statistic
+    assert m["forward~vx"] == pytest.approx(forward, abs=1e-9)
+    assert m["backward~-vx"] == pytest.approx(backward, abs=1e-9)
+    assert m["score"]["accuracy"] == m["accuracy"]
+    assert m["score"]["accuracy+speed"] == pytest.approx((m["accuracy"] + forward + backward) / 3)
+    assert abs(forward) > 0.3  # the eps trend makes the check non-trivial
+
+
 # --- a pocket model trained here, for a few seconds ------------------------------------------------
 
 @pytest.fixture(scope="module")
@@ -111,16 +147,21 @@ def test_trained_folder_reloads_by_path_and_matches_its_card(pocket_dir):
     assert info.weights_sha256 == file_sha256(pocket_dir / WEIGHTS_FILE)
     assert info.command.startswith("tadpol models pocket --env hopper --variant pair")
     assert info.extra["steps"] == 12
-    # Validated at steps 5, 10 and the last; the weights kept are the best validation's (first on ties).
+    # Validated at steps 5, 10 and the last; the weights kept are the best score's (first on ties),
+    # the score being the mean of accuracy and the two contrastive speed correlations (the default).
     curve = info.extra["validation_curve"]
-    assert [s for s, _ in curve] == [5, 10, 12]
-    best_step, best_acc = max(curve, key=lambda sa: (sa[1], -sa[0]))
-    assert info.extra["selected_step"] == best_step and info.extra["validation_accuracy"] == best_acc
+    assert [c["step"] for c in curve] == [5, 10, 12] and info.extra["selection"] == "accuracy+speed"
+    for c in curve:
+        speed = [0.0 if np.isnan(c[k]) else c[k] for k in ("forward~vx", "backward~-vx")]
+        assert c["score"] == pytest.approx((c["accuracy"] + sum(speed)) / 3, abs=2e-4)
+    best = max(curve, key=lambda c: (c["score"], -c["step"]))
+    assert info.extra["selected_step"] == best["step"] and info.extra["validation_kept"] == best
+    best_step = best["step"]
     assert info.camera == "raised" and "--camera raised" in info.command
     card = (pocket_dir / "README.md").read_text()
     assert info.weights_sha256 in card and info.command in card
     assert "falling down" in card and "torso height" in card  # data and caption rules
-    assert f"weights kept: step {best_step} of 12" in card and "## Validation caption accuracy" in card
+    assert f"weights kept: step {best_step} of 12" in card and "## Validation" in card
 
 
 def test_runs_scored_by_a_pocket_model_render_from_its_camera(pocket_dir):

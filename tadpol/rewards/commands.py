@@ -160,8 +160,11 @@ def register(subparsers) -> None:
                         help="env view to render from (runs scored by the model render from it too)")
     pocket.add_argument("--validation-frames", type=int, default=d.validation_frames,
                         help="frames from validation seeds; the weights kept are the checkpoint with the best "
-                        "caption accuracy on them (0: the last step's)")
+                        "validation score on them (0: the last step's)")
     pocket.add_argument("--validate-every", type=int, default=d.validate_every, help="training steps between validations")
+    pocket.add_argument("--selection", default=d.selection,
+                        help="validation score the kept weights maximise: 'accuracy' (caption accuracy) or "
+                        "'accuracy+speed' (its mean with the contrastive reward's speed rank correlations)")
     pocket.add_argument("--seed", type=int, default=d.seed)
     pocket.add_argument("--workers", type=int, default=1, help="collection processes")
     pocket.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
@@ -333,7 +336,7 @@ def run_models_pocket(args) -> int:
     recipe = PocketRecipe(env=args.env, variant=args.variant, budget_s=args.budget_s, n_frames=args.frames,
                           max_steps=args.max_steps, frame_gap=args.frame_gap, seed=args.seed,
                           camera=args.camera, validation_frames=args.validation_frames,
-                          validate_every=args.validate_every, workers=args.workers,
+                          validate_every=args.validate_every, selection=args.selection, workers=args.workers,
                           threads=args.threads)
     print(f"caption rules for {args.env} (first match wins):")
     for line in rules_for(args.env).describe():

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from tadpol.errors import TadpolError, choices_error
 
 FALLING, FORWARD, STILL, BACKWARD = "falling down", "hopping forward", "standing still", "moving backward"
+FORWARD_LABEL = 1  # CaptionRules.captions[1]: the env's own forward caption
 
 
 @dataclass(frozen=True)

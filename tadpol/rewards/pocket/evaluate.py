@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from tadpol.rewards.pocket.captions import BACKWARD, FALLING
+from tadpol.rewards.pocket.captions import BACKWARD, FALLING, FORWARD_LABEL
 from tadpol.rewards.pocket.data import FrameSet, collect_parallel
 from tadpol.rewards.pocket.model import build_unet, read_info, save
 
@@ -34,6 +34,12 @@ def spearman(a, b) -> float:
     if ra.std() == 0 or rb.std() == 0:
         return float("nan")
     return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def speed_correlations(rewards: np.ndarray, vx: np.ndarray, captions: list[str]) -> tuple[float, float]:
+    """Spearman of the forward caption's reward with vx, and of "moving backward"'s with -vx
+    (rewards [N, K], one column per caption)."""
+    return (spearman(rewards[:, FORWARD_LABEL], vx), spearman(rewards[:, captions.index(BACKWARD)], -vx))
 
 
 def held_out(env: str, n_frames: int, seed: int, workers: int = 1, camera: str | None = None) -> FrameSet:
@@ -91,15 +97,14 @@ def metrics(frames: FrameSet, scores: dict, rows: np.ndarray, captions: list[str
     contrastive = mse_u[:, None] - mse_c
     label = frames.label[rows]
     vx, height, angle = frames.vx[rows], frames.height[rows], frames.angle[rows]
-    k_fwd, k_back, k_fall = 1, captions.index(BACKWARD), captions.index(FALLING)
+    k_fwd, k_fall = FORWARD_LABEL, captions.index(FALLING)
     picked = raw.argmax(1)
     out = {"frames": int(len(rows)), "accuracy": float((picked == label).mean()),
            "chance": 1.0 / len(captions)}
     for k, caption in enumerate(captions):  # per-caption recall: which captions the model confuses
         out[f"recall: {caption}"] = float((picked[label == k] == k).mean()) if (label == k).any() else float("nan")
     for form, r in (("raw", raw), ("contrastive", contrastive)):
-        out[f"forward~vx {form}"] = spearman(r[:, k_fwd], vx)
-        out[f"backward~-vx {form}"] = spearman(r[:, k_back], -vx)
+        out[f"forward~vx {form}"], out[f"backward~-vx {form}"] = speed_correlations(r, vx, captions)
         out[f"falling~-height {form}"] = spearman(r[:, k_fall], -height)
         out[f"forward~lean {form}"] = spearman(r[:, k_fwd], angle)
     out["caption effect (median |mse_u - mse_c|)"] = float(np.median(np.abs(contrastive)))

@@ -8,12 +8,16 @@ from captions.py, Stable Diffusion's scaled-linear betas, epsilon prediction, t 
 class-balanced batches, the caption dropped to the null label with probability `cfg_dropout` so
 the same network gives the unconditional prediction, AdamW with a cosine decay over the steps (or the time budget, whichever ends first).
 
-The weights kept are the checkpoint with the best caption accuracy on validation frames (episodes
+The weights kept are the checkpoint with the best validation score on validation frames (episodes
 from seeds of their own, never the training or the benchmark's held-out seeds), scored the way the
 reward scores a frame: one draw of source noise at t = 450, the caption with the lowest error wins.
-Why: that accuracy peaks early (a few hundred steps of batch 64 on Hopper pairs) and then falls
-while the loss still falls, as the denoiser learns to read the noisy image and leans on the caption
-less; the final weights of a long run were measurably worse rewards (see the card's validation table).
+The score (`selection`, SELECTIONS) is that caption accuracy, by default averaged with the
+contrastive reward's rank correlations with speed (forward caption ~ vx, "moving backward" ~ -vx).
+Why: accuracy peaks early (a few hundred steps of batch 64 on Hopper pairs) and then falls while the
+loss still falls, as the denoiser learns to read the noisy image and leans on the caption less; the
+final weights of a long run were measurably worse rewards (see the card's validation table). And a
+checkpoint chosen by accuracy alone ranked speeds less well (forward~vx 0.47 at t = 450) than the
+same run's other checkpoints did on held-out draws.
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ import numpy as np
 from tadpol.errors import TadpolError
 from tadpol.rewards.pocket.captions import rules_for
 from tadpol.rewards.pocket.data import SOURCES, FrameSet, collect_parallel
-from tadpol.rewards.pocket.evaluate import balanced_rows
+from tadpol.rewards.pocket.evaluate import balanced_rows, speed_correlations
 from tadpol.rewards.pocket.model import VARIANTS, PocketInfo, build_scheduler, build_unet, model_pixels, save
 
 
@@ -58,6 +62,7 @@ class PocketRecipe:
     validation_per_caption: int = 150
     validate_every: int = 50       # training steps between validations
     validation_noise_level: int = 450
+    selection: str = "accuracy+speed"  # the validation score the kept weights maximise (SELECTIONS)
     seed: int = 0
     workers: int = 1               # collection processes
     threads: int = 0               # torch threads (0: leave torch's default)
@@ -79,6 +84,9 @@ class PocketRecipe:
             raise TadpolError("pocket recipe: validation_noise_level must lie in (0, 1000)")
         if not self.budget_s > 0:
             raise TadpolError("pocket recipe: budget_s must be positive")
+        if self.selection not in SELECTIONS:
+            from tadpol.errors import choices_error
+            raise choices_error("pocket selection", self.selection, list(SELECTIONS))
 
     def command(self) -> str:
         defaults = PocketRecipe(env=self.env)
@@ -86,7 +94,8 @@ class PocketRecipe:
         for name, flag in (("variant", "--variant"), ("budget_s", "--budget-s"), ("n_frames", "--frames"),
                            ("max_steps", "--max-steps"), ("seed", "--seed"), ("frame_gap", "--frame-gap"),
                            ("camera", "--camera"), ("validation_frames", "--validation-frames"),
-                           ("validate_every", "--validate-every"), ("workers", "--workers")):
+                           ("validate_every", "--validate-every"), ("selection", "--selection"),
+                           ("workers", "--workers")):
             if getattr(self, name) != getattr(defaults, name):
                 flags.append(f"{flag} {getattr(self, name)}")
         return "tadpol models pocket " + " ".join(flags)
@@ -118,22 +127,49 @@ class Examples:
 VALIDATION_SEED_OFFSET = 5000  # validation episodes: collect seeds (5000 + seed) * 1000 + i (held-out tests: 10000 + seed)
 
 
-def caption_accuracy(unet, alphas, x0, labels, n_captions: int, noise_level: int, eps) -> float:
-    """The share of examples whose lowest-error caption is their own, with one source-noise draw
-    `eps` per example shared by every caption: exactly how the reward would pick a caption."""
+# What the kept weights maximise on the validation frames:
+#   accuracy        caption accuracy (the reward's decision rule);
+#   accuracy+speed  the mean of caption accuracy and the contrastive reward's two speed rank
+#                   correlations (forward caption ~ vx, "moving backward" ~ -vx): an RL run reads
+#                   the reward's ranking of motions, which accuracy alone does not measure.
+SELECTIONS = ("accuracy", "accuracy+speed")
+
+
+def caption_errors(unet, alphas, x0, labels: list[int], noise_level: int, eps) -> np.ndarray:
+    """mse [N, len(labels)] of every example under every label, with one source-noise draw `eps`
+    per example shared by all labels: exactly how the reward compares captions."""
     import torch
 
     a = alphas[noise_level]
     noisy = a.sqrt() * x0 + (1 - a).sqrt() * eps
-    mse = torch.empty(len(x0), n_captions)
+    mse = torch.empty(len(x0), len(labels))
     with torch.no_grad():
         for i in range(0, len(x0), 256):  # chunks bound the activations' memory
             x, e = noisy[i:i + 256], eps[i:i + 256]
             t = torch.full((len(x),), noise_level)
-            for k in range(n_captions):
-                pred = unet(x, t, class_labels=torch.full((len(x),), k)).sample
-                mse[i:i + len(x), k] = (pred - e).pow(2).flatten(1).mean(1)
-    return float((mse.argmin(1).numpy() == np.asarray(labels)).mean())
+            for j, label in enumerate(labels):
+                pred = unet(x, t, class_labels=torch.full((len(x),), label)).sample
+                mse[i:i + len(x), j] = (pred - e).pow(2).flatten(1).mean(1)
+    return mse.numpy()
+
+
+def caption_accuracy(unet, alphas, x0, labels, n_captions: int, noise_level: int, eps) -> float:
+    """The share of examples whose lowest-error caption is their own (see caption_errors)."""
+    mse = caption_errors(unet, alphas, x0, list(range(n_captions)), noise_level, eps)
+    return float((mse.argmin(1) == np.asarray(labels)).mean())
+
+
+def validation_metrics(unet, alphas, x0, labels, vx, captions, noise_level: int, eps) -> dict:
+    """Caption accuracy and the contrastive reward's speed correlations on validation examples
+    (the checks benchmarks/pocket_eval.py reports on its own held-out frames), plus each
+    selection's score."""
+    n = len(captions)
+    mse = caption_errors(unet, alphas, x0, list(range(n + 1)), noise_level, eps)  # label n: the empty caption
+    accuracy = float((mse[:, :n].argmin(1) == np.asarray(labels)).mean())
+    forward, backward = speed_correlations(mse[:, n:] - mse[:, :n], np.asarray(vx), list(captions))
+    speed = [0.0 if math.isnan(c) else c for c in (forward, backward)]
+    return {"accuracy": accuracy, "forward~vx": forward, "backward~-vx": backward,
+            "score": {"accuracy": accuracy, "accuracy+speed": (accuracy + sum(speed)) / 3}}
 
 
 def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = False, progress=print) -> Path:
@@ -165,7 +201,7 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
         rows = balanced_rows(vdata, recipe.validation_per_caption, recipe.seed)
         vx0 = Examples(vdata, recipe.variant, recipe.frame_gap, recipe.resolution)[rows]
         veps = torch.randn(vx0.shape, generator=torch.Generator().manual_seed(recipe.seed + 4))
-        validation = (vx0, vdata.label[rows], veps)
+        validation = (vx0, vdata.label[rows], vdata.vx[rows], veps)
         progress(f"  {len(rows)} class-balanced validation examples: {vdata.counts()}")
     collect_s = time.time() - started
 
@@ -196,18 +232,23 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
         labels[rng.random(len(labels)) < recipe.cfg_dropout] = null
         return x_all[np.asarray(idx)], torch.from_numpy(labels).long()
 
-    curve, best = [], (-1.0, 0, None)  # validation (step, accuracy); the best (accuracy, step, weights)
+    # The validation curve: one dict per check; the best: (score, step, weights, that check).
+    curve, best = [], (-math.inf, 0, None, None)
 
     def validate(at_step: int) -> None:
         nonlocal best
         unet.eval()
-        acc = caption_accuracy(unet, alphas, validation[0], validation[1], len(captions),
-                               recipe.validation_noise_level, validation[2])
+        x0, labels, vx, eps = validation
+        m = validation_metrics(unet, alphas, x0, labels, vx, captions, recipe.validation_noise_level, eps)
         unet.train()
-        curve.append((at_step, round(acc, 4)))
-        if acc > best[0]:  # ties keep the earlier checkpoint
-            best = (acc, at_step, copy.deepcopy(unet.state_dict()))
-        progress(f"  step {at_step:5d}  validation caption accuracy {acc:.3f} (best {best[0]:.3f} at step {best[1]})")
+        check = {"step": at_step, **{k: round(m[k], 4) for k in ("accuracy", "forward~vx", "backward~-vx")},
+                 "score": round(m["score"][recipe.selection], 4)}
+        curve.append(check)
+        if check["score"] > best[0]:  # ties keep the earlier checkpoint
+            best = (check["score"], at_step, copy.deepcopy(unet.state_dict()), check)
+        progress(f"  step {at_step:5d}  validation accuracy {check['accuracy']:.3f}, contrastive forward~vx "
+                 f"{check['forward~vx']:.2f}, backward~-vx {check['backward~-vx']:.2f}: {recipe.selection} "
+                 f"{check['score']:.3f} (best {best[0]:.3f} at step {best[1]})")
 
     losses, log, t0, step, ema = [], [], time.time(), 0, None
     unet.train()
@@ -242,10 +283,10 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
     if step == 0:
         raise TadpolError("the time budget ended before the first training step")
     if validation is not None:
-        if not curve or curve[-1][0] != step:  # the last weights are a candidate too
+        if not curve or curve[-1]["step"] != step:  # the last weights are a candidate too
             validate(step)
         unet.load_state_dict(best[2])
-        progress(f"kept the weights of step {best[1]} (validation caption accuracy {best[0]:.3f})")
+        progress(f"kept the weights of step {best[1]} (validation {recipe.selection} {best[0]:.3f})")
     unet.eval().requires_grad_(False)
 
     # kappa = 1 / the typical error on the training frames with their own captions at t = 450 (see
@@ -261,8 +302,8 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
                              "final_loss": round(float(np.mean(losses[-100:])), 6), "typical_mse_t450": typical, "typical_caption_effect_t450": effect,
                              "parameters": n_params, "frames": counts, "recipe": asdict(recipe),
                              "selected_step": best[1] if validation is not None else step,
-                             "validation_accuracy": round(best[0], 4) if validation is not None else None,
-                             "validation_curve": curve})
+                             "selection": recipe.selection if validation is not None else None,
+                             "validation_kept": best[3], "validation_curve": curve})
     card = model_card(recipe, info, rules.describe(), log, data)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
@@ -355,8 +396,12 @@ def model_card(recipe: PocketRecipe, info: PocketInfo, rules: list[str], log, da
 def selection_lines(recipe: PocketRecipe, info: PocketInfo) -> list[str]:
     if not recipe.validation_frames:
         return ["- weights: the last step's (no validation)"]
-    return [f"- weights kept: step {info.extra['selected_step']} of {info.extra['steps']}, the best caption accuracy "
-            f"({info.extra['validation_accuracy']:.3f}, chance {1 / len(info.captions):.2f}) on "
+    kept = info.extra["validation_kept"]
+    what = ("caption accuracy" if recipe.selection == "accuracy" else
+            "mean of caption accuracy and the contrastive forward~vx and backward~-vx rank correlations")
+    return [f"- weights kept: step {info.extra['selected_step']} of {info.extra['steps']}, the best {what} "
+            f"({kept['score']:.3f}; accuracy {kept['accuracy']:.3f}, chance {1 / len(info.captions):.2f}; "
+            f"forward~vx {kept['forward~vx']:.2f}; backward~-vx {kept['backward~-vx']:.2f}) on "
             f"{recipe.validation_frames} validation frames (collect seeds ({VALIDATION_SEED_OFFSET} + {recipe.seed}) "
             f"* 1000 + i; {recipe.validation_per_caption} per caption) at t = {recipe.validation_noise_level}, "
             f"checked every {recipe.validate_every} steps"]
@@ -366,5 +411,7 @@ def validation_table(info: PocketInfo) -> list[str]:
     curve = info.extra.get("validation_curve") or []
     if not curve:
         return []
-    return ["## Validation caption accuracy", "", "| step | accuracy |", "|---|---|",
-            *[f"| {s} | {a:.3f} |" for s, a in curve], ""]
+    return ["## Validation", "", f"score: {info.extra['selection']}", "",
+            "| step | accuracy | forward~vx contrastive | backward~-vx contrastive | score |", "|---|---|---|---|---|",
+            *[f"| {c['step']} | {c['accuracy']:.3f} | {c['forward~vx']:.2f} | {c['backward~-vx']:.2f} | "
+              f"{c['score']:.3f} |" for c in curve], ""]
