@@ -275,6 +275,9 @@ def main() -> int:
               f"- tadpol-gt / cleanrl-rpo-1thread: {ratio('tadpol-gt', 'cleanrl-rpo-1thread')}",
               f"- rllib-shipped / cleanrl-rpo: {ratio('rllib-shipped', 'cleanrl-rpo')} "
               "(the issue saw 0.6-0.7x)"]
+    if "cleanrl-rpo" in by:
+        lines.append(f"- CleanRL steps {CLEANRL_ENV_IDS[env]} (gymnasium 0.29); the other rows the env as "
+                     "tadpol registers it (Gymnasium v5 unless told)")
     if "cleanrl-rpo" not in by:
         lines.append("- CleanRL not measured in this run (--cleanrl-script); the issue quotes "
                      "840-1500 steps/s on this kind of machine")
@@ -283,7 +286,8 @@ def main() -> int:
     if ARGS.out:
         from tadpol.io import write_text
 
-        write_text(ARGS.out, f"# benchmarks/train_speed.py ({env})\n\n{table}\n")
+        command = "python benchmarks/train_speed.py " + " ".join(sys.argv[1:])
+        write_text(ARGS.out, f"# benchmarks/train_speed.py ({env})\n\ncommand: `{command}`\n\n{table}\n")
     return 0
 
 
