@@ -124,6 +124,18 @@ def test_validation_metrics_are_accuracy_and_contrastive_speed_correlations_by_h
     assert abs(forward) > 0.3  # the eps trend makes the check non-trivial
 
 
+@pytest.mark.parametrize("field,value,message", [
+    ("validation_frames", -1, "validation_frames"), ("validate_every", 0, "validate_every"),
+    ("ema_decay", 1.0, "ema_decay"), ("ema_decay", -0.1, "ema_decay"), ("selection", "loss", "selection")])
+def test_a_bad_recipe_is_refused_in_one_line(field, value, message):
+    from tadpol.errors import TadpolError
+    from tadpol.rewards.pocket.train import PocketRecipe
+
+    with pytest.raises(TadpolError, match=message) as info:
+        PocketRecipe(env="hopper", **{field: value})
+    assert "\n" not in str(info.value)
+
+
 # --- a pocket model trained here, for a few seconds ------------------------------------------------
 
 @pytest.fixture(scope="module")
@@ -162,6 +174,7 @@ def test_trained_folder_reloads_by_path_and_matches_its_card(pocket_dir):
     assert info.weights_sha256 in card and info.command in card
     assert "falling down" in card and "torso height" in card  # data and caption rules
     assert f"weights kept: step {best_step} of 12" in card and "## Validation" in card
+    assert "exponential moving average of the trained ones (decay 0.99)" in card
 
 
 def test_runs_scored_by_a_pocket_model_render_from_its_camera(pocket_dir):

@@ -165,6 +165,9 @@ def register(subparsers) -> None:
     pocket.add_argument("--selection", default=d.selection,
                         help="validation score the kept weights maximise: 'accuracy' (caption accuracy) or "
                         "'accuracy+speed' (its mean with the contrastive reward's speed rank correlations)")
+    pocket.add_argument("--ema-decay", type=float, default=d.ema_decay,
+                        help="the weights validated and saved are this exponential moving average of the "
+                        "trained ones (0: the trained weights themselves)")
     pocket.add_argument("--seed", type=int, default=d.seed)
     pocket.add_argument("--workers", type=int, default=1, help="collection processes")
     pocket.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
@@ -336,7 +339,8 @@ def run_models_pocket(args) -> int:
     recipe = PocketRecipe(env=args.env, variant=args.variant, budget_s=args.budget_s, n_frames=args.frames,
                           max_steps=args.max_steps, frame_gap=args.frame_gap, seed=args.seed,
                           camera=args.camera, validation_frames=args.validation_frames,
-                          validate_every=args.validate_every, selection=args.selection, workers=args.workers,
+                          validate_every=args.validate_every, selection=args.selection, ema_decay=args.ema_decay,
+                          workers=args.workers,
                           threads=args.threads)
     print(f"caption rules for {args.env} (first match wins):")
     for line in rules_for(args.env).describe():

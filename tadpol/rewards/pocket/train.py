@@ -11,6 +11,7 @@ the same network gives the unconditional prediction, AdamW with a cosine decay o
 The weights kept are the checkpoint with the best validation score on validation frames (episodes
 from seeds of their own, never the training or the benchmark's held-out seeds), scored the way the
 reward scores a frame: one draw of source noise at t = 450, the caption with the lowest error wins.
+The weights judged and kept are an exponential moving average of the trained ones (`ema_decay`).
 The score (`selection`, SELECTIONS) is that caption accuracy, by default averaged with the
 contrastive reward's rank correlations with speed (forward caption ~ vx, "moving backward" ~ -vx).
 Why: accuracy peaks early (a few hundred steps of batch 64 on Hopper pairs) and then falls while the
@@ -58,6 +59,7 @@ class PocketRecipe:
     t_max: int = 750
     cfg_dropout: float = 0.15
     uncaptioned_fraction: float = 0.1  # share of each batch from frames with no caption (as null)
+    ema_decay: float = 0.99        # the weights validated and kept: this EMA of the trained ones (0: raw)
     validation_frames: int = 4000  # frames from validation seeds (0: keep the final weights)
     validation_per_caption: int = 150
     validate_every: int = 50       # training steps between validations
@@ -84,6 +86,8 @@ class PocketRecipe:
             raise TadpolError("pocket recipe: validation_noise_level must lie in (0, 1000)")
         if not self.budget_s > 0:
             raise TadpolError("pocket recipe: budget_s must be positive")
+        if not 0 <= self.ema_decay < 1:
+            raise TadpolError(f"pocket recipe: ema_decay must lie in [0, 1), got {self.ema_decay}")
         if self.selection not in SELECTIONS:
             from tadpol.errors import choices_error
             raise choices_error("pocket selection", self.selection, list(SELECTIONS))
@@ -95,6 +99,7 @@ class PocketRecipe:
                            ("max_steps", "--max-steps"), ("seed", "--seed"), ("frame_gap", "--frame-gap"),
                            ("camera", "--camera"), ("validation_frames", "--validation-frames"),
                            ("validate_every", "--validate-every"), ("selection", "--selection"),
+                           ("ema_decay", "--ema-decay"),
                            ("workers", "--workers")):
             if getattr(self, name) != getattr(defaults, name):
                 flags.append(f"{flag} {getattr(self, name)}")
@@ -211,6 +216,10 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
     null = len(captions)
 
     unet = build_unet(recipe.variant, recipe.resolution, len(captions), recipe.seed)
+    # The averaged weights are the ones validated and kept: between checkpoints 50 steps apart the
+    # raw weights swing (validation forward~vx 0.58 -> 0.38 -> 0.55 at steps 200, 250, 300 of the
+    # hopper pair recipe at lr 2e-3), an average over ~100 steps does not.
+    averaged = copy.deepcopy(unet).eval().requires_grad_(False) if recipe.ema_decay else None
     scheduler = build_scheduler()
     alphas = scheduler.alphas_cumprod.float()
     opt = torch.optim.AdamW(unet.parameters(), lr=recipe.lr, weight_decay=recipe.weight_decay)
@@ -235,22 +244,30 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
     # The validation curve: one dict per check; the best: (score, step, weights, that check).
     curve, best = [], (-math.inf, 0, None, None)
 
+    def update_average() -> None:
+        # EMA with the usual warm-up, min(decay, (1 + step) / (10 + step)): early weights fade fast.
+        decay = min(recipe.ema_decay, (1 + step) / (10 + step))
+        with torch.no_grad():
+            for a, w in zip(averaged.parameters(), unet.parameters()):
+                a.lerp_(w, 1 - decay)
+
     def validate(at_step: int) -> None:
         nonlocal best
-        unet.eval()
+        judged = averaged if averaged is not None else unet
+        judged.eval()
         x0, labels, vx, eps = validation
-        m = validation_metrics(unet, alphas, x0, labels, vx, captions, recipe.validation_noise_level, eps)
+        m = validation_metrics(judged, alphas, x0, labels, vx, captions, recipe.validation_noise_level, eps)
         unet.train()
         check = {"step": at_step, **{k: round(m[k], 4) for k in ("accuracy", "forward~vx", "backward~-vx")},
                  "score": round(m["score"][recipe.selection], 4)}
         curve.append(check)
         if check["score"] > best[0]:  # ties keep the earlier checkpoint
-            best = (check["score"], at_step, copy.deepcopy(unet.state_dict()), check)
+            best = (check["score"], at_step, copy.deepcopy(judged.state_dict()), check)
         progress(f"  step {at_step:5d}  validation accuracy {check['accuracy']:.3f}, contrastive forward~vx "
                  f"{check['forward~vx']:.2f}, backward~-vx {check['backward~-vx']:.2f}: {recipe.selection} "
                  f"{check['score']:.3f} (best {best[0]:.3f} at step {best[1]})")
 
-    losses, log, t0, step, ema = [], [], time.time(), 0, None
+    losses, log, t0, step, loss_ema = [], [], time.time(), 0, None
     unet.train()
     while step < recipe.max_steps:
         elapsed = time.time() - t0
@@ -271,12 +288,14 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
         loss.backward()
         opt.step()
         step += 1
+        if averaged is not None:
+            update_average()
         value = float(loss.detach())
         losses.append(value)
-        ema = value if ema is None else 0.98 * ema + 0.02 * value
+        loss_ema = value if loss_ema is None else 0.98 * loss_ema + 0.02 * value
         if step % 100 == 0:
-            log.append((step, round(time.time() - t0, 1), ema))
-            progress(f"  step {step:5d}  {time.time() - t0:6.0f} s  loss {ema:.5f}  lr {lr:.2e}")
+            log.append((step, round(time.time() - t0, 1), loss_ema))
+            progress(f"  step {step:5d}  {time.time() - t0:6.0f} s  loss {loss_ema:.5f}  lr {lr:.2e}")
         if validation is not None and step % recipe.validate_every == 0:
             validate(step)
     train_s = time.time() - t0
@@ -287,6 +306,8 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
             validate(step)
         unet.load_state_dict(best[2])
         progress(f"kept the weights of step {best[1]} (validation {recipe.selection} {best[0]:.3f})")
+    elif averaged is not None:
+        unet.load_state_dict(averaged.state_dict())
     unet.eval().requires_grad_(False)
 
     # kappa = 1 / the typical error on the training frames with their own captions at t = 450 (see
@@ -358,7 +379,9 @@ def model_card(recipe: PocketRecipe, info: PocketInfo, rules: list[str], log, da
         f"t drawn in [{recipe.t_min}, {recipe.t_max})",
         f"- training: {info.extra['steps']} steps of batch {recipe.batch_size} in {info.extra['train_s']:.0f} s "
         f"(AdamW, lr {recipe.lr} cosine to {recipe.lr * recipe.lr_final_fraction:g}), class-balanced, caption "
-        f"dropped to empty with p = {recipe.cfg_dropout}; final loss {info.extra['final_loss']:.5f}",
+        f"dropped to empty with p = {recipe.cfg_dropout}; final loss {info.extra['final_loss']:.5f}; "
+        + (f"weights: the exponential moving average of the trained ones (decay {recipe.ema_decay})"
+           if recipe.ema_decay else "weights: the trained ones (no averaging)"),
         f"- default kappa: {info.default_kappa} (1 / median error {info.extra['typical_mse_t450']:.5f} at t = 450); "
         f"default contrastive scale: {info.default_contrastive_scale} (1 / median caption effect "
         f"|mse_u - mse_c| {info.extra['typical_caption_effect_t450']:.3g} at t = 450)",
