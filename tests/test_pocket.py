@@ -65,29 +65,6 @@ def test_previous_rows_pair_each_frame_with_the_one_gap_steps_earlier():
     assert prev.tolist() == [0, 0, 2, 0, 2, 1, 5]
 
 
-def test_caption_accuracy_picks_the_lowest_error_caption_as_computed_by_hand():
-    from types import SimpleNamespace
-
-    from tadpol.rewards.pocket.model import build_scheduler
-    from tadpol.rewards.pocket.train import caption_accuracy
-
-    class ConstantPerCaption(torch.nn.Module):
-        """Predicts the constant c_k everywhere for caption k, whatever the input."""
-        def forward(self, x, t, class_labels):
-            return SimpleNamespace(sample=torch.tensor([-0.5, 0.0, 0.5])[class_labels].view(-1, 1, 1, 1).expand_as(x))
-
-    gen = torch.Generator().manual_seed(0)
-    x0 = torch.rand(40, 6, 4, 4, generator=gen) * 2 - 1
-    eps = torch.randn(x0.shape, generator=gen) + torch.linspace(-1, 1, 40).view(-1, 1, 1, 1)
-    labels = np.arange(40) % 3
-    # By hand: mean((eps - c_k)^2) is smallest for the c_k nearest to the mean of eps.
-    nearest = np.abs(eps.flatten(1).mean(1).numpy()[:, None] - np.array([-0.5, 0.0, 0.5])).argmin(1)
-    expected = float((nearest == labels).mean())
-    alphas = build_scheduler().alphas_cumprod.float()
-    assert caption_accuracy(ConstantPerCaption(), alphas, x0, labels, 3, 450, eps) == pytest.approx(expected)
-    assert 0 < expected < 1
-
-
 def test_validation_metrics_are_accuracy_and_contrastive_speed_correlations_by_hand():
     from types import SimpleNamespace
 
@@ -121,7 +98,7 @@ def test_validation_metrics_are_accuracy_and_contrastive_speed_correlations_by_h
     assert m["backward~-vx"] == pytest.approx(backward, abs=1e-9)
     assert m["score"]["accuracy"] == m["accuracy"]
     assert m["score"]["accuracy+speed"] == pytest.approx((m["accuracy"] + forward + backward) / 3)
-    assert abs(forward) > 0.3  # the eps trend makes the check non-trivial
+    assert abs(forward) > 0.3 and 0 < m["accuracy"] < 1  # the eps trend makes the checks non-trivial
 
 
 @pytest.mark.parametrize("field,value,message", [

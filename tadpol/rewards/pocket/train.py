@@ -158,16 +158,10 @@ def caption_errors(unet, alphas, x0, labels: list[int], noise_level: int, eps) -
     return mse.numpy()
 
 
-def caption_accuracy(unet, alphas, x0, labels, n_captions: int, noise_level: int, eps) -> float:
-    """The share of examples whose lowest-error caption is their own (see caption_errors)."""
-    mse = caption_errors(unet, alphas, x0, list(range(n_captions)), noise_level, eps)
-    return float((mse.argmin(1) == np.asarray(labels)).mean())
-
-
 def validation_metrics(unet, alphas, x0, labels, vx, captions, noise_level: int, eps) -> dict:
-    """Caption accuracy and the contrastive reward's speed correlations on validation examples
-    (the checks benchmarks/pocket_eval.py reports on its own held-out frames), plus each
-    selection's score."""
+    """Caption accuracy (the share of examples whose lowest-error caption is their own) and the
+    contrastive reward's speed correlations on validation examples (the checks
+    benchmarks/pocket_eval.py reports on its own held-out frames), plus each selection's score."""
     n = len(captions)
     mse = caption_errors(unet, alphas, x0, list(range(n + 1)), noise_level, eps)  # label n: the empty caption
     accuracy = float((mse[:, :n].argmin(1) == np.asarray(labels)).mean())
