@@ -143,6 +143,17 @@ def at_fixed_batch(fn, rows: int, *tensors):
     return fn(*(x.contiguous() for x in tensors))[:n]
 
 
+def conditional_and_unconditional(denoise, rows: int, x, t, cond, c_rows, uncond):
+    """`denoise(x, t, cond)` for every row, and `denoise(x[c_rows], t[c_rows], uncond)` for the
+    contrastive rows (`uncond`: the empty prompt's conditioning, one per contrastive row): two
+    calls at the fixed shape of `rows` (at_fixed_batch), so a row's prediction does not depend on
+    which of its neighbours are contrastive. Returns (conditional, unconditional) as float32."""
+    pred_c = at_fixed_batch(denoise, rows, x, t, cond).float()
+    if not len(c_rows):
+        return pred_c, pred_c[:0]
+    return pred_c, at_fixed_batch(denoise, rows, x[c_rows], t[c_rows], uncond).float()
+
+
 def slices(requests: Sequence[Request], a: int, b: int):
     """(request, row slice) pairs covering rows [a, b) of the requests laid end to end."""
     start = 0

@@ -25,7 +25,8 @@ import torch
 
 from tadpol.errors import TadpolError
 from tadpol.rewards import hub
-from tadpol.rewards.base import Backbone, Request, RewardModel, at_fixed_batch, slices
+from tadpol.rewards.base import (Backbone, Request, RewardModel, at_fixed_batch, conditional_and_unconditional,
+                                  slices)
 from tadpol.rewards.frames import resize, to_unit_tensor
 from tadpol.rewards.noise import source_noise
 from tadpol.rewards.options import TadpolOptions, parse_options
@@ -274,13 +275,9 @@ class StableDiffusionBackbone(Backbone):
             noisy = self.scheduler.add_noise(latents, eps, t)
             target = self.target(latents, eps, t).float()
             c_rows = torch.nonzero(contrastive).flatten().to(self.device)
-            # The conditional rows, then the unconditional copies of the contrastive rows: two calls
-            # at the fixed shape, so a row's score does not depend on which neighbours are contrastive.
-            pred_c = at_fixed_batch(self.denoise, self.max_batch, noisy, t, cond).float()
-            pred_u = pred_c[:0]
-            if len(c_rows):
-                uncond = empty.unsqueeze(0).expand(len(c_rows), -1, -1)
-                pred_u = at_fixed_batch(self.denoise, self.max_batch, noisy[c_rows], t[c_rows], uncond).float()
+            uncond = empty.unsqueeze(0).expand(len(c_rows), -1, -1)
+            pred_c, pred_u = conditional_and_unconditional(self.denoise, self.max_batch, noisy, t, cond,
+                                                           c_rows, uncond)
             errors.record(a, b, target, pred_c, pred_u, c_rows)
         return errors.split(requests)
 

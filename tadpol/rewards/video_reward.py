@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from tadpol.errors import TadpolError
-from tadpol.rewards.base import Request, at_fixed_batch, slices
+from tadpol.rewards.base import Request, at_fixed_batch, conditional_and_unconditional, slices
 from tadpol.rewards.noise import draw, source_noise
 from tadpol.rewards.options import VidTadpolOptions, parse_options
 from tadpol.rewards.spec import RewardSpec
@@ -172,16 +172,12 @@ class VideoDiffusionBackbone(StableDiffusionBackbone):
                 cond = torch.stack([m.prompt_embedding for m in models])
                 c_idx = torch.tensor([j for j, m in enumerate(models) if m.spec.contrastive], dtype=torch.long)
                 kc = len(c_idx)
-                # Conditional windows, then the unconditional copies of the contrastive ones, each
-                # call at the fixed shape of per_call windows (see at_fixed_batch).
-                pred_c = at_fixed_batch(self.denoise, per_call, sample, t, cond).float()
+                # Calls at the fixed shape of per_call windows.
+                uncond = empty.unsqueeze(0).expand(kc, -1, -1)
+                pred_c, pred_u = conditional_and_unconditional(self.denoise, per_call, sample, t, cond,
+                                                               c_idx.to(self.device), uncond)
                 pred_c = pred_c.permute(0, 2, 1, 3, 4)                             # [Bw, F, C, h, w]
-                pred_u = pred_c[:0]
-                if kc:
-                    c_dev = c_idx.to(self.device)
-                    uncond = empty.unsqueeze(0).expand(kc, -1, -1)
-                    pred_u = at_fixed_batch(self.denoise, per_call, sample[c_dev], t[c_dev], uncond).float()
-                    pred_u = pred_u.permute(0, 2, 1, 3, 4)
+                pred_u = pred_u.permute(0, 2, 1, 3, 4)
                 tgt = target[rows.to(self.device)]                                  # [Bw, F, C, h, w]
                 flat = rows.flatten()
                 sum_c.index_add_(0, flat, _frame_mse(tgt - pred_c).cpu().double().flatten())

@@ -21,7 +21,7 @@ import torch
 
 from tadpol.errors import TadpolError
 from tadpol.rewards import hub
-from tadpol.rewards.base import Backbone, Request, at_fixed_batch, slices
+from tadpol.rewards.base import Backbone, Request, conditional_and_unconditional, slices
 from tadpol.rewards.pocket.model import model_pixels
 from tadpol.rewards.spec import RewardSpec
 from tadpol.rewards.tadpol_reward import DEFAULT_CONTRASTIVE_SCALE, DenoisingErrors, ErrorRows, TadpolReward
@@ -117,14 +117,9 @@ class PocketBackbone(Backbone):
             abar = self.alphas[t].view(-1, 1, 1, 1).to(self.dtype)
             noisy = abar.sqrt() * x + (1 - abar).sqrt() * eps
             c_rows = torch.nonzero(contrastive).flatten().to(self.device)
-            k = len(c_rows)
-            # The conditional rows, then the empty-caption copies of the contrastive rows: two calls
-            # at the fixed shape (see at_fixed_batch).
-            pred_c = at_fixed_batch(self.denoise, self.max_batch, noisy, t, labels).float()
-            pred_u = pred_c[:0]
-            if k:
-                null_labels = torch.full((k,), null, device=self.device)
-                pred_u = at_fixed_batch(self.denoise, self.max_batch, noisy[c_rows], t[c_rows], null_labels).float()
+            null_labels = torch.full((len(c_rows),), null, device=self.device)
+            pred_c, pred_u = conditional_and_unconditional(self.denoise, self.max_batch, noisy, t, labels,
+                                                           c_rows, null_labels)
             errors.record(a, b, eps.float(), pred_c, pred_u, c_rows)
         return errors.split(requests)
 
