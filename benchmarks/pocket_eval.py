@@ -18,6 +18,13 @@ import time
 from pathlib import Path
 
 
+def model_labels(paths: list[str]) -> dict[str, str]:
+    """A table label per model folder: its name, or its path where two folders share a name
+    (a remade model beside the committed one must not replace it in the table)."""
+    names = [Path(p).name for p in paths]
+    return {(name if names.count(name) == 1 else str(p)): str(p) for name, p in zip(names, paths)}
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--env", default="hopper")
@@ -38,7 +45,7 @@ def main() -> int:
     from tadpol.rewards.pocket.evaluate import evaluate, random_control
 
     torch.set_num_threads(args.threads)
-    folders = {Path(m).name: m for m in args.models} if args.models else \
+    folders = model_labels(args.models) if args.models else \
         {f"{args.env}-{v}": model_for(args.env, v) for v in VARIANTS if model_for(args.env, v)}
     if not folders:
         print(f"error: no pocket model for {args.env}; make one with: tadpol models pocket --env {args.env}",

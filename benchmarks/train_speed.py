@@ -262,6 +262,16 @@ def main() -> int:
     def ratio(a, b):
         return f"{by[a] / by[b]:.2f}x" if a in by and b in by else "n/a"
 
+    def scoring_overhead(label):
+        # Seconds per env step that scoring adds beyond rendering, per-step pattern over batched:
+        # the pipeline's own cost, with the renderer's (the same in both) taken out.
+        rows_needed = (f"{label}-per-step", f"{label}-batched", "tadpol-gt-render")
+        if not all(r in by for r in rows_needed) or by[rows_needed[1]] >= by[rows_needed[2]]:
+            return "n/a"
+        per_step, batched = (1 / by[r] - 1 / by["tadpol-gt-render"] for r in rows_needed[:2])
+        return (f"{per_step / batched:.1f}x ({per_step * 1e3:.2f} ms against {batched * 1e3:.2f} ms "
+                "per step)")
+
     lines = ["| row | env steps/s | steps | peak RSS MB | RSS growth MB |", "|---|---|---|---|---|"]
     lines += [f"| {r['row']} | {r['steps_per_s']:.0f} | {r['steps']} | {r['peak_rss_mb']:.0f} | "
               + ("n/a |" if np.isnan(r["rss_growth_mb"]) else f"{r['rss_growth_mb']:+.0f} |") for r in rows]
@@ -269,6 +279,8 @@ def main() -> int:
               f"- tadpol-gt / rllib-shipped: {ratio('tadpol-gt', 'rllib-shipped')} (target >= 2.2x)",
               f"- tadpol-gt / rllib-shipped-1thread: {ratio('tadpol-gt', 'rllib-shipped-1thread')}",
               f"- stub-batched / stub-per-step: {ratio('stub-batched', 'stub-per-step')} (target >= 5x)",
+              f"- stub scoring cost per step beyond rendering, per-step / batched: "
+              f"{scoring_overhead('stub')}",
               f"- stub-batched / tadpol-gt-render: {ratio('stub-batched', 'tadpol-gt-render')} (target >= 0.75x)",
               f"- tiny-batched / tiny-per-step: {ratio('tiny-batched', 'tiny-per-step')}",
               f"- tadpol-gt / cleanrl-rpo: {ratio('tadpol-gt', 'cleanrl-rpo')} (target >= 1.5x)",

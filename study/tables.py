@@ -124,11 +124,17 @@ def _cell(stats: pd.DataFrame, metric: str, **keys) -> str:
 
 
 def _git_commit() -> str:
+    """The checkout's commit, with "+uncommitted" when code or sweeps differ from it.
+
+    Files under results/ are left out of the check: they are this command's own outputs (a
+    table written a moment ago must not mark the next one as made from uncommitted code).
+    """
+    root = Path(__file__).resolve().parents[1]
     try:
         done = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, cwd=Path(__file__).parent, timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain"], capture_output=True, text=True,
-                               cwd=Path(__file__).parent, timeout=10).stdout.strip()
+                              text=True, cwd=root, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", ".", ":(exclude)results"],
+                               capture_output=True, text=True, cwd=root, timeout=10).stdout.strip()
         return done.stdout.strip() + ("+uncommitted" if dirty else "") if done.returncode == 0 else "unknown"
     except (OSError, subprocess.SubprocessError):
         return "unknown"
