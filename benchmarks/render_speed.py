@@ -8,8 +8,9 @@ renderer) as a check that the speed-up comes from the scene, not from the measur
 
     python benchmarks/render_speed.py [--sizes 64 256] [--frames 60] [--envs hopper dog-run]
 
-Software EGL (Mesa llvmpipe) spreads a frame over all cores; LP_NUM_THREADS=1 (the default
-here; --threads to change) measures one core, the budget of one env runner.
+Software EGL (Mesa llvmpipe) spreads a frame over worker threads unless LP_NUM_THREADS=0 (the
+default here, as in tadpol's own processes: tadpol.envs.gl; --threads to change), which renders
+in the calling thread: one core, the budget of one env runner.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ def _parse():
     parser.add_argument("--sizes", type=int, nargs="+", default=[64, 256])
     parser.add_argument("--frames", type=int, default=60, help="frames timed per cell")
     parser.add_argument("--envs", nargs="+", default=None, help="default: every env")
-    parser.add_argument("--threads", default="1", help="LP_NUM_THREADS for Mesa llvmpipe")
+    parser.add_argument("--threads", default="0", help="LP_NUM_THREADS for Mesa llvmpipe")
     parser.add_argument("--out", default=None, help="also write the table as markdown here")
     return parser.parse_args()
 

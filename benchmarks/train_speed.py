@@ -26,6 +26,11 @@ this process's resident memory over the measured iterations):
                         Rate over its iterations after the first, from the SPS lines it prints.
   cleanrl-rpo-1thread   the same with OMP_NUM_THREADS=1 (tadpol's rows run torch on one thread)
 
+Besides the rows' ratios it prints the stub's scoring cost per env step beyond rendering (each
+text row's seconds per step minus tadpol-gt-render's), per-step over batched: what batching
+saves of the pipeline's own cost. On a CPU the software renderer's few ms per frame are paid by
+both patterns and bound their steps/s ratio; this one is not bounded by it.
+
 Only ratios measured in one run mean anything: machines and their load differ.
 """
 

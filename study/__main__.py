@@ -1,4 +1,5 @@
-"""`python -m study run SWEEP.yaml [--profile P]` and `python -m study table NAME [--profile P]`."""
+"""`python -m study run SWEEP.yaml [--profile P]`, `python -m study table NAME [--profile P]` and
+`python -m study plan SWEEP.yaml [--profile P]` (what a run would do, without running it)."""
 
 from __future__ import annotations
 
@@ -17,7 +18,10 @@ def main(argv=None) -> int:
     run.add_argument("sweep", type=Path, help="a sweep file, e.g. sweeps/table1.yaml")
     table = sub.add_parser("table", help="aggregate a sweep's trials into results/<profile>/")
     table.add_argument("name", help="the sweep's name, e.g. table1")
-    for p in (run, table):
+    plan = sub.add_parser("plan", help="what `run` would do: trials, reward services, resources, "
+                                        "whether the weights are here (runs nothing)")
+    plan.add_argument("sweep", type=Path, help="a sweep file, e.g. sweeps/table3.yaml")
+    for p in (run, table, plan):
         p.add_argument("--profile", default="local", help="local (default) or paper")
         p.add_argument("--results", type=Path, default=None,
                        help="results folder (default: the repository's results/)")
@@ -36,6 +40,10 @@ def main(argv=None) -> int:
             path = write_table(args.name, args.profile, results)
             print(path.read_text())
             print(f"wrote {path} and {path.with_suffix('.csv')}")
+        elif args.command == "plan":
+            from study.plan import plan as plan_text
+
+            print(plan_text(args.sweep, args.profile, results), end="")
         else:
             parser.print_help()
             return 2

@@ -116,6 +116,12 @@ def run_trial(config: dict) -> None:
     trainer(settings_for(trial, profile), run_dir, resume=resume, progress=False, on_iteration=report)
 
 
+def uses_service(spec) -> bool:
+    """Frame rewards are scored by a shared service; a state reward (Text2Reward's function) runs
+    in the env runner itself (tadpol.agents.relabel), so it needs no actor, nor its GPU."""
+    return spec is not None and spec.input_kind == "frames"
+
+
 def create_services(trials: list[Trial], profile: Profile) -> int:
     """One reward service per distinct reward model of the sweep, before any trial runs."""
     from tadpol.service import ServiceOptions, get_or_create
@@ -123,7 +129,7 @@ def create_services(trials: list[Trial], profile: Profile) -> int:
     seen = set()
     for trial in trials:
         spec = reward_spec_for(trial, profile)
-        if spec is None:
+        if not uses_service(spec):
             continue
         from tadpol.service import service_name
 

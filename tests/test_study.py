@@ -171,3 +171,29 @@ def test_direction_verdict_needs_every_seed_not_just_the_means():
     # Standing agents: means +0.01 / -0.01 from seeds of both signs.
     assert direction_verdict([-0.00, -0.02, 0.04], [0.001, -0.03, -0.01]).startswith("opposite signs on average only")
     assert direction_verdict([0.5, 0.4], [0.1, 0.2]) == "NOT opposite signs"
+
+
+def test_plan_lists_the_paper_sweep_and_reserves_gpus_only_for_frame_rewards(tmp_path, env):
+    """`study plan` on the paper's Table 3: what a cluster run would ask for, with nothing run."""
+    done = study("plan", "sweeps/table3.yaml", "--profile", "paper", "--results", str(tmp_path), env=env)
+    assert done.returncode == 0, done.stderr
+    text = done.stdout
+    # From sweeps/table3.yaml by hand: 4 methods x seeds [1, 2, 3] on dog-run, 1M steps each.
+    assert "12 trials, 0 finished before, 12 to run; agent tdmpc; 12,000,000 env steps" in text
+    rows = [line for line in text.splitlines() if line.startswith("| dog-run |")]
+    assert len(rows) == 4 and all("| 1, 2, 3 | 1,000,000 | 0/3 |" in row for row in rows)
+    assert "stabilityai/stable-diffusion-2-1-base" in text and "jasonyma/LIV" in text
+    # Text2Reward's function runs in the env runner: three services (CLIP, LIV, SD), not four,
+    # so three GPUs at the paper profile's one GPU per service.
+    assert "reward services: 3 " in text and "the services reserve 3 GPU in all" in text
+    assert "no service: Text2Reward" in text
+    assert not any(tmp_path.iterdir()), "a plan must write nothing"
+
+
+def test_the_driver_makes_no_service_for_a_state_reward():
+    from study.run import reward_spec_for, uses_service
+
+    profile = load_profiles()["paper"]
+    trials = load_sweep(ROOT / "sweeps" / "table3.yaml").trials(profile)
+    by_method = {t.method: uses_service(reward_spec_for(t, profile)) for t in trials}
+    assert by_method == {"CLIP-SimPol": True, "LIV": True, "Text2Reward": False, "TADPol": True}

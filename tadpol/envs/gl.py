@@ -52,6 +52,12 @@ def ensure_headless_gl() -> str:
 
     A backend the user set explicitly (``MUJOCO_GL``) is respected without probing.
     """
+    # Mesa's software rasteriser (llvmpipe) hands each frame to worker threads by default; for
+    # small frames the hand-off costs more than it saves. LP_NUM_THREADS=0 renders in the calling
+    # thread: measured here, Hopper at 64^2 went from ~4.0 to ~2.8 ms per step and frame, and a
+    # rendering RPO run from ~210 to ~300 env steps/s. Hardware GL ignores the variable; a value
+    # the user set wins. Set before any GL context exists, and inherited by child processes.
+    os.environ.setdefault("LP_NUM_THREADS", "0")
     chosen = os.environ.get("MUJOCO_GL", "").strip().lower()
     if chosen:
         os.environ.setdefault("PYOPENGL_PLATFORM", chosen if chosen != "glfw" else "")

@@ -1,0 +1,123 @@
+"""What a sweep will run under a profile, before anything runs: `python -m study plan SWEEP`.
+
+    python -m study plan sweeps/table3.yaml --profile paper
+
+Lists the trials (env, method, reward model, prompt, seeds, budget, finished or not), the reward
+services the driver would create (one per model, and the GPUs each reserves), the resources the
+sweep asks of a cluster, and, per reward model, whether its weights are on this machine. Nothing
+is trained, loaded or written: it is the check to make on a laptop before `ray job submit`.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from study.run import is_finished, reward_spec_for, settings_for, trial_run_dir, uses_service
+from study.sweep import Profile, Trial, load_sweep, profile_named
+
+# A file every complete copy of each family's pretrained model holds (its hub layout).
+_KEY_FILE = {"tadpol": "model_index.json", "vid-tadpol": "model_index.json", "liv": "model.pt"}
+
+
+@dataclass(frozen=True)
+class ModelCheck:
+    family: str
+    model: str        # what the spec resolves to: hub id, open_clip arch/tag, or a folder
+    kind: str         # tadpol.rewards.profiles.model_kind
+    here: str         # 'yes', 'no' or a short reason ('written on first use', ...)
+
+
+def weights_here(spec) -> str:
+    """Whether the model a spec scores with can be loaded on this machine without a download."""
+    from tadpol.rewards.hub import looks_like_path
+    from tadpol.rewards.profiles import model_kind
+
+    kind = model_kind(spec)
+    if kind == "stub":
+        return "no weights needed"
+    if spec.family == "text2reward":
+        return "reward code in the repository" if kind == "stand-in" else "generated reward code"
+    model = spec.resolved_model
+    if model is None:
+        return "no weights needed"
+    if os.path.isdir(model):
+        return "yes (folder)"
+    if kind == "tiny":
+        return "written on first use"
+    if looks_like_path(model):
+        return "no: folder does not exist"
+    try:
+        from huggingface_hub import try_to_load_from_cache
+
+        if spec.family == "clip":
+            import open_clip
+
+            arch, _, tag = model.partition("/")
+            hub = (open_clip.get_pretrained_cfg(arch, tag) or {}).get("hf_hub", "").rstrip("/")
+            if not hub:
+                return "unknown (open_clip downloads it from its own url)"
+            repo, filename = hub, "open_clip_pytorch_model.bin"
+        else:
+            repo, filename = model, _KEY_FILE.get(spec.family, "config.json")
+        found = try_to_load_from_cache(repo, filename)
+    except Exception as error:  # noqa: BLE001 - a plan reports, it never fails on a cache probe
+        return f"unknown ({type(error).__name__})"
+    return "yes (hub cache)" if isinstance(found, str) else \
+        "no: not in the hub cache (downloaded on first use where the hub is reachable)"
+
+
+def plan(sweep_path: str | Path, profile_name: str, results: Path) -> str:
+    """The plan as markdown text (the trial settings are validated on the way)."""
+    from tadpol.rewards.profiles import describe_model, model_kind
+    from tadpol.service import service_name
+
+    sweep = load_sweep(sweep_path)
+    profile: Profile = profile_named(profile_name)
+    trials: list[Trial] = sweep.trials(profile)
+    for trial in trials:
+        settings_for(trial, profile)  # the same validation `study run` does first
+    finished = {t.trial_id: is_finished(trial_run_dir(results, profile, t)) for t in trials}
+
+    groups: dict[tuple, list[Trial]] = {}
+    for trial in trials:
+        groups.setdefault((trial.env, trial.method, trial.prompt), []).append(trial)
+    lines = [f"# plan: sweep {sweep.name} ({sweep.title}), profile {profile.name}", "",
+             f"{len(trials)} trials, {sum(finished.values())} finished before, "
+             f"{sum(not f for f in finished.values())} to run; agent {sweep.agent}; "
+             f"{sum(t.steps for t in trials):,} env steps in all", "",
+             "| env | method | reward model | prompt | seeds | steps each | finished |",
+             "|---|---|---|---|---|---|---|"]
+    services: dict[str, ModelCheck] = {}
+    in_runner: list[str] = []  # state rewards: scored in the env runners, no service
+    for (env, method, prompt), group in groups.items():
+        spec = reward_spec_for(group[0], profile)
+        lines.append(f"| {env} | {method} | {describe_model(spec)} | {prompt or '-'} | "
+                     f"{', '.join(str(t.seed) for t in group)} | {group[0].steps:,} | "
+                     f"{sum(finished[t.trial_id] for t in group)}/{len(group)} |")
+        if uses_service(spec):
+            services.setdefault(service_name(spec), ModelCheck(
+                spec.family, spec.resolved_model or "-", model_kind(spec), weights_here(spec)))
+        elif spec is not None and method not in in_runner:
+            in_runner.append(method)
+
+    gpus = profile.service_gpus * len(services)
+    lines += ["", f"reward services: {len(services)} (one per reward model, shared by every trial), "
+              f"{profile.service_gpus:g} GPU each", ""]
+    if services:
+        lines += ["| service | family | model | kind | weights on this machine |", "|---|---|---|---|---|"]
+        lines += [f"| {name} | {m.family} | {m.model} | {m.kind} | {m.here} |"
+                  for name, m in services.items()]
+        lines.append("")
+    if in_runner:
+        lines += [f"scored in the env runners, no service: {', '.join(in_runner)} (a state "
+                  "reward's function)", ""]
+    concurrent = profile.max_concurrent_trials or "as many as fit"
+    lines.append(f"resources: each trial reserves {profile.trial_cpus:g} CPU; trials at once: "
+                 f"{concurrent}; the services reserve {gpus:g} GPU in all"
+                 + (f" (a cluster needs at least {gpus:g} GPUs, or the services wait)" if gpus else ""))
+    if profile.stand_in:
+        lines.append("note: this profile's text rewards come from stub, tiny or pocket models: "
+                     "they test the pipeline, not the paper's claims")
+    return "\n".join(lines) + "\n"
