@@ -8,7 +8,7 @@ PROFILE ?= local
 PYTEST_ARGS ?=
 export MUJOCO_GL ?= egl
 
-.PHONY: install test bench bench-render bench-reward bench-train cleanrl-deps contact-sheet clean-venv table1 table2 table3 prompts ablations tables pocket pocket-eval pocket-table
+.PHONY: install test bench bench-render bench-reward bench-train bench-tdmpc cleanrl-deps contact-sheet clean-venv table1 table2 table3 prompts ablations tables pocket pocket-eval pocket-table
 
 install: $(STAMP)
 
@@ -74,7 +74,7 @@ pocket-table: $(STAMP)
 contact-sheet: $(STAMP)
 	$(PY) -m tadpol.cli render all --size 128 --out results/$(PROFILE)/envs.png
 
-bench: bench-render bench-reward bench-train
+bench: bench-render bench-reward bench-train bench-tdmpc
 
 bench-render: $(STAMP)
 	$(PY) benchmarks/render_speed.py --out results/$(PROFILE)/bench_render.md
@@ -95,6 +95,9 @@ cleanrl-deps: $(STAMP)
 	$(PY) -m pip install -q --target $(CLEANRL_DEPS) gymnasium==0.29.1 tyro tensorboard
 	cd $(CLEANRL_DEPS) && rm -rf numpy* PIL pillow* setuptools* _distutils_hack distutils-precedence.pth \
 	    typing_extensions* packaging*
+
+bench-tdmpc: $(STAMP)
+	$(PY) benchmarks/tdmpc_speed.py --out results/$(PROFILE)/bench_tdmpc.md
 
 bench-reward: $(STAMP)
 	$(PY) benchmarks/reward_service.py --out results/$(PROFILE)/bench_reward_service.md

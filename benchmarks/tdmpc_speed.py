@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -142,12 +143,13 @@ def main(argv=None) -> int:
         machine += f", {torch.cuda.get_device_name(0)}"
     table = to_markdown(rows, machine)
     print(table)
+    from tadpol.io import write_text  # atomic: an interrupted run leaves the old file whole
+
+    command = "python benchmarks/tdmpc_speed.py " + " ".join(argv if argv is not None else sys.argv[1:])
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(table)
+        write_text(args.out, f"{table}\ncommand: `{command.strip()}`\n")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(rows, indent=1))
+        write_text(args.json, json.dumps(rows, indent=1))
     return 0
 
 
