@@ -69,12 +69,26 @@ def settings_for(trial: Trial, profile: Profile):
     if trial.agent == "tdmpc":
         from tadpol.agents.tdmpc.train import tdmpc_settings
 
-        return tdmpc_settings(
+        settings = tdmpc_settings(
             env=trial.env, reward=trial.reward, prompt=trial.prompt, steps=trial.steps,
             seed=trial.seed, preset=profile.tdmpc_preset,
             reward_spec=reward_spec_for(trial, profile), shaping=ShapingSpec(**trial.shaping),
             render={"size": profile.frame_size}, eval_every=profile.eval_every,
             eval_episodes=profile.eval_episodes)
+        # TD-MPC acts at random for its first seed_steps agent steps: a budget inside them
+        # trains on nothing, and every method's training columns would be one random policy's.
+        seed_env_steps = (settings.hyperparameters["seed_steps"]
+                          * settings.env_options.get("action_repeat", 1))
+        if trial.steps <= seed_env_steps:
+            from study.sweep import SweepError
+
+            raise SweepError(
+                f"sweep {trial.sweep}, profile {profile.name}: {trial.steps} env steps per trial "
+                f"are all TD-MPC seed steps (random actions; preset {profile.tdmpc_preset!r}: "
+                f"{settings.hyperparameters['seed_steps']} agent steps x action repeat "
+                f"{settings.env_options.get('action_repeat', 1)} = {seed_env_steps} env steps); "
+                "give the profile more steps in the sweep file")
+        return settings
     return RunSettings.create(
         env=trial.env, reward=trial.reward, prompt=trial.prompt, steps=trial.steps,
         seed=trial.seed, agent=trial.agent, reward_spec=reward_spec_for(trial, profile),

@@ -11,5 +11,5 @@ methods:
 prompts:
   dog-run: "a dog walking"
 profiles:
-  local: {steps: 2000, seeds: [0]}
+  local: {steps: 4000, seeds: [0]}
   paper: {steps: 1000000, seeds: [1, 2, 3]}

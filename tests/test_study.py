@@ -197,3 +197,19 @@ def test_the_driver_makes_no_service_for_a_state_reward():
     trials = load_sweep(ROOT / "sweeps" / "table3.yaml").trials(profile)
     by_method = {t.method: uses_service(reward_spec_for(t, profile)) for t in trials}
     assert by_method == {"CLIP-SimPol": True, "LIV": True, "Text2Reward": False, "TADPol": True}
+
+
+def test_a_tdmpc_budget_inside_the_seed_steps_is_refused(tmp_path, env):
+    # The local profile's TD-MPC preset ('small') acts at random for 1000 agent steps, i.e. 2000
+    # env steps on the dog (action repeat 2): a 2000-step trial would learn nothing.
+    path = tmp_path / "seedonly.yaml"
+    path.write_text("name: seedonly\ntable: table3\nagent: tdmpc\nenvs: [dog-run]\n"
+                    "methods: [{label: GT, reward: gt}]\nprofiles:\n  local: {steps: 2000}\n")
+    results = tmp_path / "results"
+    done = study("run", str(path), "--results", str(results), env=env)
+    assert done.returncode == 2, done.stdout
+    assert "2000 env steps per trial are all TD-MPC seed steps" in done.stderr
+    assert "1000 agent steps x action repeat 2 = 2000 env steps" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and not results.exists()
+    path.write_text(path.read_text().replace("steps: 2000", "steps: 2002"))
+    assert study("plan", str(path), "--results", str(results), env=env).returncode == 0
