@@ -8,7 +8,7 @@ PROFILE ?= local
 PYTEST_ARGS ?=
 export MUJOCO_GL ?= egl
 
-.PHONY: install test bench bench-render bench-reward bench-train bench-tdmpc cleanrl-deps contact-sheet clean-venv table1 table2 table3 prompts ablations tables pocket pocket-eval pocket-table
+.PHONY: install test bench bench-render bench-reward bench-train bench-tdmpc cleanrl-deps contact-sheet clean-venv table1 table2 figure3 table3 prompts ablations tables pocket pocket-eval pocket-table
 
 install: $(STAMP)
 
@@ -31,6 +31,11 @@ table2: $(STAMP)
 	$(PY) -m study run sweeps/table2.yaml --profile $(PROFILE)
 	$(PY) -m study table table2 --profile $(PROFILE)
 
+# The paper's Figure 3 view: Table 2's CLIP-SimPol and TADPol rewards over one Walker2d
+# trajectory (its TADPol policy when that trial has run), several source-noise draws.
+figure3: $(STAMP)
+	$(PY) -m study figure3 --profile $(PROFILE)
+
 prompts: $(STAMP)
 	$(PY) -m study run sweeps/prompts.yaml --profile $(PROFILE)
 	$(PY) -m study table prompts --profile $(PROFILE)
@@ -47,7 +52,7 @@ ablations: $(STAMP)
 	  $(PY) -m study table $$sweep --profile $(PROFILE) || exit 1; \
 	done
 
-tables: table1 table2 table3 prompts ablations pocket-table
+tables: table1 table2 figure3 table3 prompts ablations pocket-table
 
 # Pocket models (tadpol/rewards/pocket): `make pocket` remakes every committed model with the
 # command its card records (models/pocket/*/pocket.json; about 10-25 minutes each on 2 cores);

@@ -1,5 +1,6 @@
 """`python -m study run SWEEP.yaml [--profile P]`, `python -m study table NAME [--profile P]` and
-`python -m study plan SWEEP.yaml [--profile P]` (what a run would do, without running it)."""
+`python -m study plan SWEEP.yaml [--profile P]` (what a run would do, without running it) and
+`python -m study figure3 [--profile P]` (the paper's Figure 3 view)."""
 
 from __future__ import annotations
 
@@ -21,7 +22,12 @@ def main(argv=None) -> int:
     plan = sub.add_parser("plan", help="what `run` would do: trials, reward services, resources, "
                                         "whether the weights are here (runs nothing)")
     plan.add_argument("sweep", type=Path, help="a sweep file, e.g. sweeps/table3.yaml")
-    for p in (run, table, plan):
+    fig3 = sub.add_parser("figure3", help="the paper's Figure 3: one Walker2d trajectory scored by "
+                                          "CLIP-SimPol and by TADPol under several noise draws")
+    fig3.add_argument("--steps", type=int, default=200, help="trajectory length")
+    fig3.add_argument("--noise-seeds", type=int, nargs="+", default=[0, 1, 2])
+    fig3.add_argument("--seed", type=int, default=0, help="rollout seed")
+    for p in (run, table, plan, fig3):
         p.add_argument("--profile", default="local", help="local (default) or paper")
         p.add_argument("--results", type=Path, default=None,
                        help="results folder (default: the repository's results/)")
@@ -40,6 +46,13 @@ def main(argv=None) -> int:
             path = write_table(args.name, args.profile, results)
             print(path.read_text())
             print(f"wrote {path} and {path.with_suffix('.csv')}")
+        elif args.command == "figure3":
+            from study.figure3 import figure3
+
+            path = figure3(args.profile, results, steps=args.steps, noise_seeds=args.noise_seeds,
+                           seed=args.seed)
+            print(path.read_text())
+            print(f"wrote {path}, {path.with_suffix('.csv')} and {path.with_suffix('.png')}")
         elif args.command == "plan":
             from study.plan import plan as plan_text
 

@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -213,3 +214,27 @@ def test_a_tdmpc_budget_inside_the_seed_steps_is_refused(tmp_path, env):
     assert len(done.stderr.strip().splitlines()) == 1 and not results.exists()
     path.write_text(path.read_text().replace("steps: 2000", "steps: 2002"))
     assert study("plan", str(path), "--results", str(results), env=env).returncode == 0
+
+
+def test_figure3_scores_one_trajectory_with_table2s_rewards(tmp_path, env):
+    """Figure 3: every curve covers the same frames; CLIP's scores do not depend on the noise
+    seed, TADPol's do; the md's top frames are the csv's argmaxes; the stand-in notes are there."""
+    done = study("figure3", "--results", str(tmp_path), "--steps", "12", "--noise-seeds", "0", "5",
+                 env=env)
+    assert done.returncode == 0, done.stderr
+    out = tmp_path / "local"
+    table = pd.read_csv(out / "figure3.csv")
+    assert (out / "figure3.png").stat().st_size > 10_000
+    assert sorted(table.groupby(["method", table["noise_seed"].fillna(-1)]).size().tolist()) == [12, 12, 12]
+    tadpol = table[table["method"] == "TADPol"].pivot(index="frame", columns="noise_seed", values="reward")
+    assert not np.allclose(tadpol[0.0], tadpol[5.0]), "two noise draws gave one reward curve"
+    md = (out / "figure3.md").read_text()
+    clip = table[table["method"] == "CLIP-SimPol"]["reward"].to_numpy()
+    assert f"| CLIP-SimPol | {clip.mean():.4g} |" in md
+    assert f"| {int(np.argmax(clip))} (" in md.split("| CLIP-SimPol |")[1].splitlines()[0]
+    for seed in (0.0, 5.0):
+        line = md.split(f"| TADPol, noise seed {int(seed)} |")[1].splitlines()[0]
+        assert f"| {int(np.argmax(tadpol[seed].to_numpy()))} (" in line
+    assert "tests the pipeline, not the paper" in md and "random actions" in md
+    bad = study("figure3", "--results", str(tmp_path), "--noise-seeds", "3", env=env)
+    assert bad.returncode == 2 and "at least two distinct --noise-seeds" in bad.stderr

@@ -1,0 +1,168 @@
+"""The paper's Figure 3: one Walker2d trajectory scored by CLIP-SimPol and by TADPol under several
+source-noise draws. CLIP gives every frame one fixed score, so one pose is "the" most aligned;
+TADPol's most aligned frame moves with the noise (paper appendix A.1).
+
+    python -m study figure3 [--profile local|paper] [--steps 200] [--noise-seeds 0 1 2]
+
+The rewards are Table 2's own (its sweep's CLIP-SimPol and TADPol specs under the profile, so the
+local profile scores with the tiny CLIP and the Walker2d pocket model); the trajectory is Table
+2's TADPol policy (seed 0 of the profile) when that trial has finished, random actions otherwise.
+Writes results/<profile>/figure3.png (reward curves over the trajectory and the frame each curve
+ranks highest), figure3.csv (one row per frame and curve) and figure3.md (per curve: its top
+frame; across noise draws: how far their rankings agree).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pandas as pd
+
+from study.run import is_finished, reward_spec_for, trial_run_dir
+from study.sweep import SWEEPS_DIR, load_sweep, profile_named
+
+SWEEP = "table2"
+CLIP_METHOD, TADPOL_METHOD = "CLIP-SimPol", "TADPol"
+
+
+def _trial(trials, method):
+    found = [t for t in trials if t.method == method]
+    if not found:
+        from tadpol.errors import TadpolError
+
+        raise TadpolError(f"sweeps/{SWEEP}.yaml has no {method!r} method for Figure 3")
+    return sorted(found, key=lambda t: t.seed)[0]
+
+
+def figure3(profile_name: str, results: Path, steps: int = 200, noise_seeds=(0, 1, 2),
+            seed: int = 0) -> Path:
+    from tadpol.errors import TadpolError
+    from tadpol.io import write_text
+    from tadpol.rewards.commands import rollout_frames
+    from tadpol.rewards.profiles import describe_model, stand_in_note
+    from tadpol.service import RewardClient
+    from study.tables import _git_commit
+
+    if steps <= 1:
+        raise TadpolError(f"--steps must be at least 2, got {steps}")
+    if len(set(noise_seeds)) < 2:
+        raise TadpolError("give at least two distinct --noise-seeds: the figure compares noise draws")
+    profile = profile_named(profile_name)
+    trials = load_sweep(SWEEPS_DIR / f"{SWEEP}.yaml").trials(profile)
+    clip_trial, tadpol_trial = _trial(trials, CLIP_METHOD), _trial(trials, TADPOL_METHOD)
+    clip_spec = reward_spec_for(clip_trial, profile)
+    tadpol_specs = [dataclasses.replace(reward_spec_for(tadpol_trial, profile), seed=int(s))
+                    for s in noise_seeds]
+    run_dir = trial_run_dir(results, profile, tadpol_trial)
+    policy = run_dir if is_finished(run_dir) else None
+    actor = f"Table 2's TADPol policy (seed {tadpol_trial.seed})" if policy else "random actions"
+
+    options = SimpleNamespace(env=tadpol_trial.env, steps=steps, seed=seed, policy=policy,
+                              size=profile.frame_size, quality="fast", camera=None, floor=None)
+    frames, episode_ids, step_ids, extra = rollout_frames(options, specs=[clip_spec, *tadpol_specs])
+    series = [(CLIP_METHOD, None, clip_spec)] + [(TADPOL_METHOD, s, spec) for s, spec in
+                                                  zip(noise_seeds, tadpol_specs)]
+    rows = []
+    for method, noise_seed, spec in series:
+        rewards = RewardClient(spec, use_service=False).score(frames, episode_ids, step_ids)
+        rows += [{"frame": i, "episode_id": int(episode_ids[i]), "step": int(step_ids[i]),
+                  "method": method, "noise_seed": noise_seed, "reward": float(r), **extra[i]}
+                 for i, r in enumerate(rewards)]
+    table = pd.DataFrame(rows)
+
+    curves = {(m, s): table[(table["method"] == m) & (table["noise_seed"].isna() if s is None
+                                                       else table["noise_seed"] == s)]["reward"].to_numpy()
+              for m, s, _ in series}
+    top = {key: int(np.argmax(values)) for key, values in curves.items()}
+    tadpol_curves = [curves[(TADPOL_METHOD, s)] for s in noise_seeds]
+    pairwise = [pd.Series(a).corr(pd.Series(b), method="spearman")
+                for i, a in enumerate(tadpol_curves) for b in tadpol_curves[i + 1:]]
+    notes = [n for n in dict.fromkeys([stand_in_note(clip_spec), stand_in_note(tadpol_specs[0])]) if n]
+
+    out_dir = Path(results) / profile.name
+    out_dir.mkdir(parents=True, exist_ok=True)
+    from tadpol.io import atomic_path
+
+    with atomic_path(out_dir / "figure3.csv") as tmp:
+        table.to_csv(tmp, index=False)
+    source = f"{tadpol_trial.env}, {actor}, {steps} steps, rollout seed {seed}"
+    _plot(curves, top, frames, episode_ids, step_ids, noise_seeds, out_dir / "figure3.png",
+          title=f'Figure 3: "{tadpol_trial.prompt}" over one trajectory ({source})', notes=notes)
+
+    command = " ".join(["python -m study"] + sys.argv[1:]) if sys.argv[0].endswith(
+        ("__main__.py", "study")) else " ".join(sys.argv)
+    lines = [f"# Figure 3: one {tadpol_trial.env} trajectory, CLIP-SimPol against TADPol under "
+             f"{len(noise_seeds)} source-noise draws", ""]
+    lines += [f"> **{n}**" for n in notes] + ([""] if notes else [])
+    lines += [f"- profile `{profile.name}`; trajectory: {source}; prompt \"{tadpol_trial.prompt}\"",
+              f"- CLIP-SimPol: {describe_model(clip_spec)}; TADPol: {describe_model(tadpol_specs[0])}, "
+              f"t_noise {tadpol_specs[0].noise_level}, noise seeds {', '.join(map(str, noise_seeds))}",
+              f"- made by `{command}` at commit `{_git_commit()}`, "
+              f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M UTC}", "",
+              "| curve | mean reward | std | top frame (episode, step) |", "|---|---|---|---|"]
+    for (method, noise_seed), values in curves.items():
+        i = top[(method, noise_seed)]
+        label = method if noise_seed is None else f"{method}, noise seed {noise_seed}"
+        lines.append(f"| {label} | {values.mean():.4g} | {values.std():.3g} | {i} "
+                     f"({episode_ids[i]}, {step_ids[i]}) |")
+    distinct = len({top[(TADPOL_METHOD, s)] for s in noise_seeds})
+    lines += ["", f"TADPol's top frame differs between noise draws: {distinct} distinct top frames "
+              f"over {len(noise_seeds)} draws (CLIP-SimPol has one, whatever the noise); Spearman "
+              f"rank correlation between the draws' curves: mean {np.mean(pairwise):.2f} "
+              f"(min {np.min(pairwise):.2f}, max {np.max(pairwise):.2f})."]
+    md = out_dir / "figure3.md"
+    write_text(md, "\n".join(lines) + "\n")
+    return md
+
+
+def _plot(curves, top, frames, episode_ids, step_ids, noise_seeds, out: Path, title: str, notes):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import seaborn as sns
+
+    from tadpol.io import atomic_path
+
+    sns.set_theme(style="whitegrid", context="notebook")
+    n_thumbs = 1 + len(noise_seeds)
+    fig = plt.figure(figsize=(10, 7.2))
+    grid = fig.add_gridspec(3, n_thumbs, height_ratios=[1, 1.25, 0.9])
+    ax_clip, ax_tadpol = fig.add_subplot(grid[0, :]), fig.add_subplot(grid[1, :])
+    palette = sns.color_palette("deep", len(noise_seeds) + 1)
+    x = np.arange(len(frames))
+    ax_clip.plot(x, curves[(CLIP_METHOD, None)], color=palette[0], linewidth=1.3)
+    ax_clip.axvline(top[(CLIP_METHOD, None)], color=palette[0], linestyle="--", linewidth=1)
+    ax_clip.set_ylabel("CLIP-SimPol\ncosine similarity")
+    for k, s in enumerate(noise_seeds):
+        ax_tadpol.plot(x, curves[(TADPOL_METHOD, s)], color=palette[k + 1], linewidth=1.2,
+                       label=f"noise seed {s}")
+        ax_tadpol.axvline(top[(TADPOL_METHOD, s)], color=palette[k + 1], linestyle="--", linewidth=1)
+    ax_tadpol.set_ylabel("TADPol reward")
+    ax_tadpol.set_xlabel("frame of the trajectory (dashed: each curve's top frame; dotted: a new episode)")
+    ax_tadpol.legend(fontsize=8, loc="best")
+    for ax in (ax_clip, ax_tadpol):
+        for start in np.flatnonzero((step_ids == 0) & (x > 0)):
+            ax.axvline(start - 0.5, color="0.6", linewidth=0.8, linestyle=":")
+        ax.set_xlim(0, len(frames) - 1)
+    thumbs = [(CLIP_METHOD, None, "CLIP-SimPol top")] + [
+        (TADPOL_METHOD, s, f"TADPol top, seed {s}") for s in noise_seeds]
+    for k, (method, s, label) in enumerate(thumbs):
+        ax = fig.add_subplot(grid[2, k])
+        i = top[(method, s)]
+        ax.imshow(frames[i], interpolation="nearest")
+        ax.set_title(f"{label}\nframe {i}", fontsize=8)
+        ax.axis("off")
+    import textwrap
+
+    heading = "\n".join([textwrap.fill(title, 120)] + [textwrap.fill(n.upper(), 120) for n in notes])
+    fig.suptitle(heading, fontsize=8.5)
+    fig.tight_layout()
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=130)
+    plt.close(fig)
