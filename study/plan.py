@@ -64,8 +64,9 @@ def weights_here(spec) -> str:
         found = try_to_load_from_cache(repo, filename)
     except Exception as error:  # noqa: BLE001 - a plan reports, it never fails on a cache probe
         return f"unknown ({type(error).__name__})"
+    # Runs load cached weights only (tadpol.rewards.hub): the nodes must have them beforehand.
     return "yes (hub cache)" if isinstance(found, str) else \
-        "no: not in the hub cache (downloaded on first use where the hub is reachable)"
+        f"no: not in the local hub cache; `huggingface-cli download {repo}` on the nodes that score"
 
 
 def plan(sweep_path: str | Path, profile_name: str, results: Path) -> str:
