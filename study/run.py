@@ -77,17 +77,14 @@ def settings_for(trial: Trial, profile: Profile):
             eval_episodes=profile.eval_episodes)
         # TD-MPC acts at random for its first seed_steps agent steps: a budget inside them
         # trains on nothing, and every method's training columns would be one random policy's.
-        seed_env_steps = (settings.hyperparameters["seed_steps"]
-                          * settings.env_options.get("action_repeat", 1))
-        if trial.steps <= seed_env_steps:
+        from tadpol.agents.tdmpc.train import seed_steps_problem
+
+        problem = seed_steps_problem(settings)
+        if problem:
             from study.sweep import SweepError
 
-            raise SweepError(
-                f"sweep {trial.sweep}, profile {profile.name}: {trial.steps} env steps per trial "
-                f"are all TD-MPC seed steps (random actions; preset {profile.tdmpc_preset!r}: "
-                f"{settings.hyperparameters['seed_steps']} agent steps x action repeat "
-                f"{settings.env_options.get('action_repeat', 1)} = {seed_env_steps} env steps); "
-                "give the profile more steps in the sweep file")
+            raise SweepError(f"sweep {trial.sweep}, profile {profile.name}: {problem} per trial; "
+                             "give the profile more steps in the sweep file")
         return settings
     return RunSettings.create(
         env=trial.env, reward=trial.reward, prompt=trial.prompt, steps=trial.steps,

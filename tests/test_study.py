@@ -209,7 +209,7 @@ def test_a_tdmpc_budget_inside_the_seed_steps_is_refused(tmp_path, env):
     results = tmp_path / "results"
     done = study("run", str(path), "--results", str(results), env=env)
     assert done.returncode == 2, done.stdout
-    assert "2000 env steps per trial are all TD-MPC seed steps" in done.stderr
+    assert "2000 env steps are all TD-MPC seed steps" in done.stderr
     assert "1000 agent steps x action repeat 2 = 2000 env steps" in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1 and not results.exists()
     path.write_text(path.read_text().replace("steps: 2000", "steps: 2002"))

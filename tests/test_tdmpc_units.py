@@ -163,3 +163,17 @@ def test_losses_are_finite_and_the_policy_loss_leaves_q_alone():
     wm = module.world_model
     assert all(p.grad is None or not p.grad.any() for p in wm.model_parameters())
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in wm.policy_parameters())
+
+
+def test_a_budget_inside_the_seed_steps_is_named():
+    from tadpol.agents.tdmpc.train import seed_env_steps, seed_steps_problem, tdmpc_settings
+
+    # small preset: 1000 seed agent steps; the dog repeats each action twice.
+    dog = tdmpc_settings(env="dog-run", reward="gt", prompt=None, steps=2000, preset="small")
+    assert seed_env_steps(dog) == 2000
+    assert "2000 env steps are all TD-MPC seed steps" in seed_steps_problem(dog)
+    assert seed_steps_problem(tdmpc_settings(env="dog-run", reward="gt", prompt=None, steps=2002,
+                                             preset="small")) is None
+    fewer = tdmpc_settings(env="dog-run", reward="gt", prompt=None, steps=2000, preset="small",
+                           overrides={"seed_steps": 100})
+    assert seed_env_steps(fewer) == 200 and seed_steps_problem(fewer) is None

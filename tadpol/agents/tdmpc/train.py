@@ -67,6 +67,22 @@ def tdmpc_settings(*, env: str, reward: str, prompt: str | None, steps: int, see
                        shaping=dataclasses.asdict(shaping), env_options=options, **kwargs)
 
 
+def seed_env_steps(settings) -> int:
+    """Env steps TD-MPC acts at random before it learns (seed_steps agent steps x action repeat):
+    a budget at or below this trains on random actions only."""
+    return int(settings.hyperparameters["seed_steps"]) * int(settings.env_options.get("action_repeat", 1))
+
+
+def seed_steps_problem(settings) -> str | None:
+    """One line saying that the whole budget is seed steps, or None when some learning is left."""
+    seeds = seed_env_steps(settings)
+    if settings.steps > seeds:
+        return None
+    return (f"{settings.steps} env steps are all TD-MPC seed steps (random actions; preset "
+            f"{settings.preset!r}: {settings.hyperparameters['seed_steps']} agent steps x action repeat "
+            f"{settings.env_options.get('action_repeat', 1)} = {seeds} env steps)")
+
+
 def parse_overrides(pairs: list[str]) -> dict:
     """`--hp NAME=VALUE` pairs -> TDMPCPreset overrides (names and types checked)."""
     from tadpol.agents.tdmpc.config import TDMPC_V1, PRESET_FIELDS
@@ -309,6 +325,9 @@ def run_train(args) -> int:
     check_run_dir(args.out, settings, args.resume)  # refuse a bad --out before Ray starts
     if settings.note:
         print(f"NOTE: {settings.note}")
+    problem = seed_steps_problem(settings)
+    if problem:  # allowed (a smoke run), but said: the policy it saves learned nothing
+        print(f"WARNING: {problem}: nothing is learned; give more --steps or a smaller --hp seed_steps=N")
     summary = train_tdmpc(settings, args.out, resume=args.resume, progress=args.progress,
                           video_frames=int(getattr(args, "video_frames", 0) or 0))
     final = summary.get("final_eval") or {}
