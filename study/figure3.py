@@ -15,8 +15,6 @@ frame; across noise draws: how far their rankings agree).
 from __future__ import annotations
 
 import dataclasses
-import datetime
-import sys
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -46,7 +44,7 @@ def figure3(profile_name: str, results: Path, steps: int = 200, noise_seeds=(0, 
     from tadpol.rewards.commands import rollout_frames
     from tadpol.rewards.profiles import describe_model, stand_in_note
     from tadpol.service import RewardClient
-    from study.tables import _git_commit
+    from study.tables import git_commit, this_command, utc_now
 
     if steps <= 1:
         raise TadpolError(f"--steps must be at least 2, got {steps}")
@@ -67,17 +65,13 @@ def figure3(profile_name: str, results: Path, steps: int = 200, noise_seeds=(0, 
     frames, episode_ids, step_ids, extra = rollout_frames(options, specs=[clip_spec, *tadpol_specs])
     series = [(CLIP_METHOD, None, clip_spec)] + [(TADPOL_METHOD, s, spec) for s, spec in
                                                   zip(noise_seeds, tadpol_specs)]
-    rows = []
-    for method, noise_seed, spec in series:
-        rewards = RewardClient(spec, use_service=False).score(frames, episode_ids, step_ids)
-        rows += [{"frame": i, "episode_id": int(episode_ids[i]), "step": int(step_ids[i]),
-                  "method": method, "noise_seed": noise_seed, "reward": float(r), **extra[i]}
-                 for i, r in enumerate(rewards)]
-    table = pd.DataFrame(rows)
-
-    curves = {(m, s): table[(table["method"] == m) & (table["noise_seed"].isna() if s is None
-                                                       else table["noise_seed"] == s)]["reward"].to_numpy()
-              for m, s, _ in series}
+    curves = {(method, noise_seed): np.asarray(
+        RewardClient(spec, use_service=False).score(frames, episode_ids, step_ids), np.float64)
+        for method, noise_seed, spec in series}
+    table = pd.DataFrame([{"frame": i, "episode_id": int(episode_ids[i]), "step": int(step_ids[i]),
+                           "method": method, "noise_seed": noise_seed, "reward": float(r), **extra[i]}
+                          for (method, noise_seed), rewards in curves.items()
+                          for i, r in enumerate(rewards)])
     top = {key: int(np.argmax(values)) for key, values in curves.items()}
     tadpol_curves = [curves[(TADPOL_METHOD, s)] for s in noise_seeds]
     pairwise = [pd.Series(a).corr(pd.Series(b), method="spearman")
@@ -94,16 +88,13 @@ def figure3(profile_name: str, results: Path, steps: int = 200, noise_seeds=(0, 
     _plot(curves, top, frames, episode_ids, step_ids, noise_seeds, out_dir / "figure3.png",
           title=f'Figure 3: "{tadpol_trial.prompt}" over one trajectory ({source})', notes=notes)
 
-    command = " ".join(["python -m study"] + sys.argv[1:]) if sys.argv[0].endswith(
-        ("__main__.py", "study")) else " ".join(sys.argv)
     lines = [f"# Figure 3: one {tadpol_trial.env} trajectory, CLIP-SimPol against TADPol under "
              f"{len(noise_seeds)} source-noise draws", ""]
     lines += [f"> **{n}**" for n in notes] + ([""] if notes else [])
     lines += [f"- profile `{profile.name}`; trajectory: {source}; prompt \"{tadpol_trial.prompt}\"",
               f"- CLIP-SimPol: {describe_model(clip_spec)}; TADPol: {describe_model(tadpol_specs[0])}, "
               f"t_noise {tadpol_specs[0].noise_level}, noise seeds {', '.join(map(str, noise_seeds))}",
-              f"- made by `{command}` at commit `{_git_commit()}`, "
-              f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M UTC}", "",
+              f"- made by `{this_command()}` at commit `{git_commit()}`, {utc_now()}", "",
               "| curve | mean reward | std | top frame (episode, step) |", "|---|---|---|---|"]
     for (method, noise_seed), values in curves.items():
         i = top[(method, noise_seed)]

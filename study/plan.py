@@ -17,9 +17,6 @@ from pathlib import Path
 from study.run import is_finished, reward_spec_for, settings_for, trial_run_dir, uses_service
 from study.sweep import Profile, Trial, load_sweep, profile_named
 
-# A file every complete copy of each family's pretrained model holds (its hub layout).
-_KEY_FILE = {"tadpol": "model_index.json", "vid-tadpol": "model_index.json", "liv": "model.pt"}
-
 
 @dataclass(frozen=True)
 class ModelCheck:
@@ -48,25 +45,35 @@ def weights_here(spec) -> str:
         return "written on first use"
     if looks_like_path(model):
         return "no: folder does not exist"
+    from tadpol.errors import TadpolError
+
     try:
-        from huggingface_hub import try_to_load_from_cache
-
+        # The loaders' own offline lookups, so the plan says what a run would find.
         if spec.family == "clip":
-            import open_clip
+            from tadpol.rewards.clip_reward import resolve_offline
 
-            arch, _, tag = model.partition("/")
-            hub = (open_clip.get_pretrained_cfg(arch, tag) or {}).get("hf_hub", "").rstrip("/")
-            if not hub:
-                return "unknown (open_clip downloads it from its own url)"
-            repo, filename = hub, "open_clip_pytorch_model.bin"
+            resolve_offline(model)
+        elif spec.family == "liv":
+            from tadpol.rewards.liv_reward import locate_offline
+
+            locate_offline(model)
         else:
-            repo, filename = model, _KEY_FILE.get(spec.family, "config.json")
-        found = try_to_load_from_cache(repo, filename)
+            # A diffusers checkpoint has no lookup short of loading it: probe the file every
+            # snapshot of that layout holds.
+            from huggingface_hub import try_to_load_from_cache
+
+            if not isinstance(try_to_load_from_cache(model, "model_index.json"), str):
+                return _not_cached("not in the local hub cache")
+    except TadpolError as error:  # MissingModelError: the loader's one-line reason
+        return _not_cached(str(error).split("; ")[0])
     except Exception as error:  # noqa: BLE001 - a plan reports, it never fails on a cache probe
         return f"unknown ({type(error).__name__})"
+    return "yes (hub cache)"
+
+
+def _not_cached(reason: str) -> str:
     # Runs load cached weights only (tadpol.rewards.hub): the nodes must have them beforehand.
-    return "yes (hub cache)" if isinstance(found, str) else \
-        f"no: not in the local hub cache; `huggingface-cli download {repo}` on the nodes that score"
+    return f"no: {reason}; put it in the hub cache of the nodes that score"
 
 
 def plan(sweep_path: str | Path, profile_name: str, results: Path) -> str:

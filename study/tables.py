@@ -123,7 +123,7 @@ def _cell(stats: pd.DataFrame, metric: str, **keys) -> str:
     return f"{row['mean']:.1f} ± {row['std']:.1f} (n={row['n']})"
 
 
-def _git_commit() -> str:
+def git_commit() -> str:
     """The checkout's commit, with "+uncommitted" when code or sweeps differ from it.
 
     Files under results/ are left out of the check: they are this command's own outputs (a
@@ -145,11 +145,20 @@ def provenance(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> dict:
     return {
         "sweep": str(sweep.path.name), "profile": profile.name,
         "budget_env_steps": steps or [t.steps for t in sweep.trials(profile)][:1],
-        "seeds": sorted(set(trials["seed"])), "commit": _git_commit(),
-        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-        "command": " ".join(["python -m study"] + sys.argv[1:]) if sys.argv[0].endswith(
-            ("__main__.py", "study")) else " ".join(sys.argv),
+        "seeds": sorted(set(trials["seed"])), "commit": git_commit(),
+        "date": utc_now(), "command": this_command(),
     }
+
+
+def this_command() -> str:
+    """The command line that is running, as a person would type it again."""
+    if sys.argv[0].endswith(("__main__.py", "study")):
+        return " ".join(["python -m study"] + sys.argv[1:])
+    return " ".join(sys.argv)
+
+
+def utc_now() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
 
 
 @dataclass(frozen=True)

@@ -119,7 +119,7 @@ class ClipBackbone(Backbone):
 
         device, dtype = spec.resolved_device, hub.torch_dtype(spec.resolved_dtype)
         hub.device_ok(device)
-        name, pretrained, quick_gelu = _resolve(model)
+        name, pretrained, quick_gelu = resolve_offline(model)
         try:
             clip_model, _, _ = open_clip.create_model_and_transforms(
                 name, pretrained=pretrained, force_quick_gelu=quick_gelu, device="cpu")
@@ -173,7 +173,7 @@ class ClipBackbone(Backbone):
         return out
 
 
-def _resolve(model: str) -> tuple[str, str | None, bool]:
+def resolve_offline(model: str) -> tuple[str, str | None, bool]:
     """(open_clip model name, pretrained file or None, quick_gelu) for a model string, offline."""
     import open_clip
 

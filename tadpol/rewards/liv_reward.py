@@ -120,7 +120,7 @@ class LivBackbone(ClipBackbone):
 
         device, dtype = spec.resolved_device, hub.torch_dtype(spec.resolved_dtype)
         hub.device_ok(device)
-        folder, checkpoint_path = _locate(model)
+        folder, checkpoint_path = locate_offline(model)
         arch_cfg, preprocess_cfg = _architecture(folder)
         if arch_cfg is None:  # LIV's RN50: OpenAI's, so QuickGELU
             arch_cfg = dict(open_clip.get_model_config(LIV_ARCH), quick_gelu=True)
@@ -148,7 +148,7 @@ class LivBackbone(ClipBackbone):
         return [(emb, r.episode_ids, r.steps) for emb, r in zip(embeddings, requests)]
 
 
-def _locate(model: str) -> tuple[str | None, str]:
+def locate_offline(model: str) -> tuple[str | None, str]:
     """(folder or None, path of model.pt) for a local folder or a hub id in the local cache."""
     if os.path.isdir(model):
         path = os.path.join(model, LIV_CHECKPOINT)

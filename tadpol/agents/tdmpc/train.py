@@ -78,9 +78,10 @@ def seed_steps_problem(settings) -> str | None:
     seeds = seed_env_steps(settings)
     if settings.steps > seeds:
         return None
+    agent_steps = settings.hyperparameters["seed_steps"]
     return (f"{settings.steps} env steps are all TD-MPC seed steps (random actions; preset "
-            f"{settings.preset!r}: {settings.hyperparameters['seed_steps']} agent steps x action repeat "
-            f"{settings.env_options.get('action_repeat', 1)} = {seeds} env steps)")
+            f"{settings.preset!r}: {agent_steps} agent steps x action repeat {seeds // agent_steps} "
+            f"= {seeds} env steps)")
 
 
 def parse_overrides(pairs: list[str]) -> dict:
