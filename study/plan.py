@@ -82,7 +82,7 @@ def plan(sweep_path: str | Path, profile_name: str, results: Path) -> str:
     from tadpol.service import service_name
 
     sweep = load_sweep(sweep_path)
-    profile: Profile = profile_named(profile_name)
+    profile: Profile = sweep.profile_for(profile_named(profile_name))
     trials: list[Trial] = sweep.trials(profile)
     for trial in trials:
         settings_for(trial, profile)  # the same validation `study run` does first

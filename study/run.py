@@ -17,12 +17,13 @@ levels loads each model once.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
 from pathlib import Path
 
-from study.sweep import Profile, Sweep, Trial, load_sweep, profile_named
+from study.sweep import EVAL_OVERRIDES, Profile, Sweep, Trial, load_sweep, profile_named
 
 # What Tune's progress display shows per trial (short names: they are table headers).
 PROGRESS_KEYS = {"env_steps": "env_steps", "charts/gt_return_mean": "gt_return",
@@ -98,7 +99,8 @@ def run_trial(config: dict) -> None:
     from ray import tune
 
     trial = Trial(**config["trial"])
-    profile = profile_named(config["profile"])
+    # The sweep's own evaluation cadence (Sweep.profile_for), resolved by the driver.
+    profile = dataclasses.replace(profile_named(config["profile"]), **config.get("evaluation", {}))
     run_dir = Path(config["run_dir"])
     if is_finished(run_dir):
         summary = json.loads((run_dir / "summary.json").read_text())
@@ -158,7 +160,7 @@ def run_sweep(sweep_path: str | Path, profile_name: str = "local", results: Path
     from ray import tune
 
     sweep: Sweep = load_sweep(sweep_path)
-    profile = profile_named(profile_name)
+    profile = sweep.profile_for(profile_named(profile_name))
     trials = sweep.trials(profile)
     # Validate every trial's settings before anything starts (bad options fail here, at once).
     for trial in trials:
@@ -186,7 +188,8 @@ def run_sweep(sweep_path: str | Path, profile_name: str = "local", results: Path
         print(f"reward services: {n_services} (one per reward model, shared by all trials)",
               flush=True)
     storage = results / profile.name / "tune"
-    configs = {tid: {"trial": t.to_dict(), "profile": profile.name,
+    evaluation = {k: getattr(profile, k) for k in EVAL_OVERRIDES}
+    configs = {tid: {"trial": t.to_dict(), "profile": profile.name, "evaluation": evaluation,
                      "run_dir": str(run_dirs[tid])} for tid, t in
                ((t.trial_id, t) for t in trials)}
 

@@ -15,6 +15,7 @@ A sweep file (sweeps/<name>.yaml) names one table or ablation of the paper:
     profiles:                         # budget and seeds per profile (defaults in profiles.yaml)
       local: {steps: 20000, seeds: [0]}
       paper: {steps: 1000000, seeds: [1, 2, 3]}
+                                      # eval_every / eval_episodes may be set here too
 
 The grid is envs x methods x prompts(env) x seeds. Two rewards are no text reward and ignore
 prompts: `gt` (the env's own) and `none` (the shaping terms alone, e.g. `velocity_weight: 1.0`:
@@ -41,7 +42,7 @@ from tadpol.errors import TadpolError
 SWEEPS_DIR = Path(__file__).resolve().parent.parent / "sweeps"
 PROFILES_FILE = SWEEPS_DIR / "profiles.yaml"
 AGENTS = ("rpo", "ppo", "tdmpc")
-TABLES = ("table1", "table2", "table3", "prompts", "ablation", "pocket")
+TABLES = ("table1", "table2", "table3", "prompts", "ablation", "pocket", "reference")
 
 # Keys a method may carry beside label/reward: RewardSpec fields and shaping weights.
 METHOD_REWARD_KEYS = ("model", "noise_level", "schedule", "kappa", "resolution", "dtype",
@@ -298,7 +299,15 @@ class Sweep:
     envs: tuple[str, ...]
     methods: tuple[Method, ...]
     prompts: dict
-    budgets: dict   # profile -> {"steps": int, "seeds": [...]} as written
+    budgets: dict   # profile -> {"steps", "seeds", "eval_every", "eval_episodes"} as written
+
+    def profile_for(self, profile: Profile) -> Profile:
+        """The profile as this sweep runs it: its evaluation cadence may be set per sweep (a
+        1M-step run evaluating every 2048-step iteration would spend most of its time there).
+        Evaluation is not part of a trial's identity: a finished trial stays finished."""
+        budget = self.budgets.get(profile.name, {})
+        overrides = {k: budget[k] for k in EVAL_OVERRIDES if k in budget}
+        return dataclasses.replace(profile, **overrides) if overrides else profile
 
     def trials(self, profile: Profile) -> list[Trial]:
         budget = self.budgets.get(profile.name, {})
@@ -325,6 +334,7 @@ class Sweep:
         return out
 
 
+EVAL_OVERRIDES = ("eval_every", "eval_episodes")
 SWEEP_KEYS = ("name", "title", "table", "agent", "envs", "methods", "prompts", "profiles")
 
 
@@ -391,10 +401,11 @@ def load_sweep(path: str | Path) -> Sweep:
             if profile_name not in known_profiles:
                 pr.fail(profile_name, f"unknown profile; choose one of: {', '.join(known_profiles)}")
             b = _Reader(path, located, f"profiles.{profile_name}")
-            b.check_keys(("steps", "seeds"))
+            b.check_keys(("steps", "seeds", *EVAL_OVERRIDES))
             budget = {}
-            if "steps" in b.items:
-                budget["steps"] = _positive(b, "steps")
+            for key in ("steps", *EVAL_OVERRIDES):
+                if key in b.items:
+                    budget[key] = _positive(b, key)
             if "seeds" in b.items:
                 budget["seeds"] = b.list_of("seeds", int)
             budgets[profile_name] = budget
