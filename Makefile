@@ -8,7 +8,7 @@ PROFILE ?= local
 PYTEST_ARGS ?=
 export MUJOCO_GL ?= egl
 
-.PHONY: install test bench bench-render bench-reward bench-train bench-tdmpc cleanrl-deps contact-sheet clean-venv table1 table2 figure3 table3 prompts ablations tables pocket pocket-eval pocket-table
+.PHONY: install test bench bench-render bench-reward bench-train bench-tdmpc cleanrl-deps contact-sheet clean-venv table1 table2 figure3 table3 prompts ablations tables pocket pocket-eval pocket-table hopper-1m
 
 install: $(STAMP)
 
@@ -51,6 +51,12 @@ ablations: $(STAMP)
 	  $(PY) -m study run sweeps/$$sweep.yaml --profile $(PROFILE) && \
 	  $(PY) -m study table $$sweep --profile $(PROFILE) || exit 1; \
 	done
+
+# Issue 4's long check of the agent itself: RPO on Hopper's own reward for 1M steps (two seeds,
+# about 25 minutes on 2 cores), beside CleanRL's PPO and RPO results.
+hopper-1m: $(STAMP)
+	$(PY) -m study run sweeps/hopper-1m.yaml --profile $(PROFILE)
+	$(PY) -m study table hopper-1m --profile $(PROFILE)
 
 tables: table1 table2 figure3 table3 prompts ablations pocket-table
 

@@ -15,7 +15,9 @@ this process's resident memory over the measured iterations):
   stub-batched          --reward stub through the service, one score call per sample()
   stub-per-step         the same env and agent, but a wrapper scores each frame synchronously
                         through the service inside env.step (the authors' later pattern)
-  tiny-batched / tiny-per-step   the same two with the tiny TADPol model (CPU: the model dominates)
+  tiny-batched / tiny-per-step   the same two with the tiny TADPol model (CPU: the model dominates),
+                        over --tiny-steps steps
+  (the per-step rows' service runs its networks at batch one, as that pattern does)
 
   cleanrl-rpo           CleanRL's own single-file `rpo_continuous_action.py` (its defaults: the
                         same hyperparameters, RPO alpha 0.5, Hopper-v4, CPU), run as shipped in a
@@ -51,6 +53,8 @@ def _parse():
     parser.add_argument("--text-steps", type=int, default=4096,
                         help="measured env steps for the text-reward rows")
     parser.add_argument("--size", default="64", help="frame size for the text-reward rows")
+    parser.add_argument("--tiny-steps", type=int, default=2048,
+                        help="measured env steps for the tiny-model rows")
     parser.add_argument("--no-tiny", dest="tiny", action="store_false",
                         help="skip the tiny TADPol model rows")
     parser.add_argument("--only", nargs="+", default=None, help="run only these rows")
@@ -215,7 +219,7 @@ def main() -> int:
     from ray.tune.registry import register_env
 
     from tadpol.rewards.spec import RewardSpec
-    from tadpol.service import RewardClient, shutdown_services
+    from tadpol.service import RewardClient, ServiceOptions, get_or_create, shutdown_services
 
     ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False)
     tenvs.register_rllib()
@@ -244,20 +248,27 @@ def main() -> int:
         families.append(("tiny", RewardSpec(family="tadpol", prompt="a person hopping",
                                             profile="local", device="cpu")))
     for label, spec in families:
+        steps = ARGS.tiny_steps if label == "tiny" else ARGS.text_steps
         client = RewardClient(spec)
         service_pid = ray.get(client.handles[0].ping.remote())  # starts (and loads) it first
         if wanted(f"{label}-batched"):
             rows.append(measure(f"{label}-batched", ours(env, label, True, spec=spec,
                                                           options=frame_options),
-                                ARGS.text_steps, service_pid))
+                                steps, service_pid))
         if wanted(f"{label}-per-step"):
+            # The per-step pattern scores batches of one: its service runs the networks at batch
+            # one too. The default one pads every call to its fixed chunk (32 rows for the
+            # diffusion model; rewards do not depend on how requests were batched), which would
+            # charge the per-step pattern 32 rows of compute per frame.
+            shutdown_services()
+            service_pid = ray.get(get_or_create(spec, ServiceOptions(max_batch=1))[0].ping.remote())
             env_id = f"tadpol-bench/{label}-per-step-{env}"
             spec_dict = spec.to_dict()
             register_env(env_id, lambda cfg, _d=spec_dict: PerStepScored.make(
                 env, dict(cfg), _d))
             rows.append(measure(f"{label}-per-step", ours(env, "gt", True, env_id=env_id,
                                                            options=frame_options),
-                                ARGS.text_steps, service_pid))
+                                steps, service_pid))
     shutdown_services()
     ray.shutdown()
     torch.set_num_threads(threads_before)
@@ -288,6 +299,9 @@ def main() -> int:
               f"{scoring_overhead('stub')}",
               f"- stub-batched / tadpol-gt-render: {ratio('stub-batched', 'tadpol-gt-render')} (target >= 0.75x)",
               f"- tiny-batched / tiny-per-step: {ratio('tiny-batched', 'tiny-per-step')}",
+              f"- tiny scoring cost per step beyond rendering, per-step / batched: "
+              f"{scoring_overhead('tiny')}",
+              f"- tiny-batched / tadpol-gt-render: {ratio('tiny-batched', 'tadpol-gt-render')}",
               f"- tadpol-gt / cleanrl-rpo: {ratio('tadpol-gt', 'cleanrl-rpo')} (target >= 1.5x)",
               f"- tadpol-gt / cleanrl-rpo-1thread: {ratio('tadpol-gt', 'cleanrl-rpo-1thread')}",
               f"- rllib-shipped / cleanrl-rpo: {ratio('rllib-shipped', 'cleanrl-rpo')} "

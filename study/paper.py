@@ -32,3 +32,12 @@ TABLE3 = {"CLIP-SimPol": 53.19, "LIV": 16.86, "Text2Reward": 63.15, "TADPol": 84
 
 # Section 4.4: Hopper-v3, best ground-truth return during training per prompt.
 PROMPTS = {"hopping forward": 2393.78, "jumping up": 2133.22, "try your best": 1209.31}
+
+# Not the paper's: reference numbers for the agent itself (issue 4), printed as their sources'.
+# CleanRL's published PPO (ppo_continuous_action.py) on Hopper-v4 after 1M steps: the mean
+# episodic return at the end of training, mean +- std over seeds (CleanRL's benchmark report).
+CLEANRL_PPO_HOPPER_1M = {"final": 2382.0, "final_std": 272.0}
+# CleanRL's RPO (rpo_continuous_action.py, alpha 0.5) on Hopper-v4 for 1M steps, run on a 2-core
+# machine of the kind this project's local profile targets: per seed, the mean over the episodes
+# of the last 100k steps and the best episode.
+CLEANRL_RPO_HOPPER_1M = {1: {"final": 2318.0, "best": 3814.0}, 2: {"final": 1699.0, "best": 3382.0}}

@@ -393,8 +393,42 @@ def pocket_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[
     return "\n".join(lines), stats
 
 
+def reference_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, pd.DataFrame]:
+    """The agent checked on its own (issue 4): Hopper on the env's reward, one row per seed and
+    their mean, beside CleanRL's published PPO and CleanRL's RPO run on this kind of machine.
+    CleanRL's `final` is the same measure as ours at 1M steps (the last 100k steps' episodes)."""
+    stats = aggregate(trials, ["env", "method"])
+    env, method = sweep.envs[0], sweep.methods[0].label
+    metrics = ("best", "final", "eval")
+    header = ["run", *[METRICS[m] for m in metrics], "env steps"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    fmt = lambda v: "-" if v is None or pd.isna(v) else f"{v:.1f}"
+    ours = trials[(trials.env == env) & (trials.method == method)].sort_values("seed")
+    for row in ours.itertuples():
+        cells = [fmt(getattr(row, m)) if row.finished else "not finished" for m in metrics]
+        lines.append(f"| ours, RPO, seed {row.seed} | " + " | ".join(cells)
+                     + f" | {int(row.env_steps) if row.finished else '-'} |")
+    lines.append("| **ours, mean +- std** | " + " | ".join(_cell(stats, m, env=env, method=method)
+                                                         for m in metrics) + " | |")
+    for seed, ref in paper.CLEANRL_RPO_HOPPER_1M.items():
+        lines.append(f"| CleanRL RPO (alpha 0.5), Hopper-v4, seed {seed}, run on a 2-core machine | "
+                     f"{ref['best']:.1f} | {ref['final']:.1f} | - | 1000000 |")
+    ppo = paper.CLEANRL_PPO_HOPPER_1M
+    lines.append(f"| CleanRL PPO, Hopper-v4, published | - | {ppo['final']:.0f} +- {ppo['final_std']:.0f} | - "
+                 "| 1000000 |")
+    if env in paper.TABLE1:
+        lines.append(f"| the paper's Table 1, Environment Reward ({paper.TABLE1[env]['env_version']}) | "
+                     f"{paper.TABLE1[env]['Environment Reward']:.2f} | - | - | 1000000 |")
+    lines += ["", f"`final` is the mean ground-truth return of the training episodes in the last "
+              f"{int(FINAL_FRACTION * 100)}% of the budget (the last 100k of 1M steps, CleanRL's measure "
+              "too), `best` the best training episode, `eval` the final deterministic evaluation. "
+              "Ours run the env as tadpol registers it (Gymnasium v5 unless told); CleanRL's "
+              "rows ran Hopper-v4."]
+    return "\n".join(lines), stats
+
+
 LAYOUTS = {"table1": table1, "table2": table2, "table3": table3, "prompts": prompts_table, "ablation": ablation,
-           "pocket": pocket_table}
+           "pocket": pocket_table, "reference": reference_table}
 
 
 def write_table(name: str, profile_name: str = "local", results: Path = DEFAULT_RESULTS) -> Path:

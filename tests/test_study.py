@@ -64,6 +64,31 @@ def test_every_checked_in_sweep_and_profile_loads():
     assert reward_spec_for(aux[0], profiles["local"]) is None and aux[0].shaping == {"velocity_weight": 1.0}
 
 
+def test_a_sweep_sets_its_own_evaluation_cadence_without_changing_trial_identity():
+    from study.run import settings_for
+    from study.tables import reference_table
+
+    profile = load_profiles()["local"]
+    sweep = load_sweep(ROOT / "sweeps" / "hopper-1m.yaml")
+    own = sweep.profile_for(profile)
+    assert (own.eval_every, own.eval_episodes) == (25, 5) and profile.eval_every == 1
+    assert sweep.trials(own) == sweep.trials(profile)  # same trials, same ids: finished stays finished
+    settings = settings_for(sweep.trials(own)[0], own)
+    assert (settings.eval_every, settings.eval_episodes) == (25, 5)
+    # Its table: one row per seed, their mean, and CleanRL's references as theirs.
+    trials = pd.DataFrame([
+        {"env": "hopper", "method": "Environment Reward", "prompt": None, "seed": 1, "finished": True,
+         "best": 3000.0, "final": 2000.0, "eval": 2500.0, "env_steps": 1000000},
+        {"env": "hopper", "method": "Environment Reward", "prompt": None, "seed": 2, "finished": True,
+         "best": 3400.0, "final": 1000.0, "eval": 1500.0, "env_steps": 1000000}])
+    for metric in ("distance", "velocity", "displacement", "length", "dog_run", "dog_walk", "dog_stand"):
+        trials[metric] = np.nan
+    text, _ = reference_table(sweep, own, trials)
+    assert "| ours, RPO, seed 2 | 3400.0 | 1000.0 | 1500.0 | 1000000 |" in text
+    assert "1500.0 ± 707.1 (n=2)" in text  # final: mean 1500, sample std 707.1
+    assert "CleanRL PPO, Hopper-v4, published | - | 2382 +- 272" in text
+
+
 @pytest.mark.parametrize("text, message", [
     ("name: x\ntable: table1\nenvz: [hopper]\nmethods: [{label: a, reward: gt}]\n",
      ":3: sweep.envz: unknown key"),
@@ -79,6 +104,10 @@ def test_every_checked_in_sweep_and_profile_loads():
     ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: stub}\n",
      "need prompts for hopper"),
     ("name: [x\n", "not valid YAML"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: gt}\n"
+     "profiles:\n  local: {eval_every: 0}\n", ":7: profiles.local.eval_every: must be a positive integer"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: gt}\n"
+     "profiles:\n  local: {eval_evry: 3}\n", "profiles.local.eval_evry: unknown key"),
     ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: none}\n",
      ":5: methods[0].reward: a 'none' method trains on the velocity bonus alone"),
     ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: none, velocity_weight: 1, kappa: 2}\n",
