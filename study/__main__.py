@@ -17,6 +17,9 @@ def main(argv=None) -> int:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     run = sub.add_parser("run", help="run a sweep (resumes: finished trials are not rerun)")
     run.add_argument("sweep", type=Path, help="a sweep file, e.g. sweeps/table1.yaml")
+    run.add_argument("--wait-for-gpus", action="store_true",
+                     help="start even if the cluster has fewer GPUs than the reward services "
+                          "reserve (an autoscaling cluster that adds GPU nodes on demand)")
     table = sub.add_parser("table", help="aggregate a sweep's trials into results/<profile>/")
     table.add_argument("name", help="the sweep's name, e.g. table1")
     plan = sub.add_parser("plan", help="what `run` would do: trials, reward services, resources, "
@@ -39,7 +42,7 @@ def main(argv=None) -> int:
         if args.command == "run":
             from study.run import run_sweep
 
-            run_sweep(args.sweep, args.profile, results)
+            run_sweep(args.sweep, args.profile, results, wait_for_gpus=args.wait_for_gpus)
         elif args.command == "table":
             from study.tables import write_table
 

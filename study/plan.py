@@ -124,7 +124,8 @@ def plan(sweep_path: str | Path, profile_name: str, results: Path) -> str:
     concurrent = profile.max_concurrent_trials or "as many as fit"
     lines.append(f"resources: each trial reserves {profile.trial_cpus:g} CPU; trials at once: "
                  f"{concurrent}; the services reserve {gpus:g} GPU in all"
-                 + (f" (a cluster needs at least {gpus:g} GPUs, or the services wait)" if gpus else ""))
+                 + (f" (`study run` refuses a cluster with fewer GPUs than {gpus:g} unless given "
+                    "--wait-for-gpus)" if gpus else ""))
     if profile.stand_in:
         lines.append("note: this profile's text rewards come from stub, tiny or pocket models: "
                      "they test the pipeline, not the paper's claims")

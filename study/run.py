@@ -135,26 +135,47 @@ def uses_service(spec) -> bool:
     return spec is not None and spec.input_kind == "frames"
 
 
+def service_specs(trials: list[Trial], profile: Profile) -> dict:
+    """{service name: reward spec}: the reward services a sweep's trials need, one per model."""
+    from tadpol.service import service_name
+
+    specs = {}
+    for trial in trials:
+        spec = reward_spec_for(trial, profile)
+        if uses_service(spec):
+            specs.setdefault(service_name(spec), spec)
+    return specs
+
+
+def check_gpus(n_services: int, profile: Profile, wait_for_gpus: bool = False) -> None:
+    """Refuse, in one line, a sweep whose reward services reserve GPUs the cluster does not have:
+    Ray would keep those actors pending, and every text-reward trial would wait on them forever
+    (an autoscaling cluster that adds GPU nodes on demand passes wait_for_gpus)."""
+    import ray
+
+    needed = n_services * profile.service_gpus
+    have = ray.cluster_resources().get("GPU", 0.0)
+    if needed and have < needed and not wait_for_gpus:
+        from study.sweep import SweepError
+
+        raise SweepError(f"profile {profile.name}: the sweep's {n_services} reward service(s) reserve "
+                         f"{needed:g} GPU, the Ray cluster has {have:g}; run it on a cluster with "
+                         "GPUs (`python -m study plan` lists what it needs), or pass --wait-for-gpus "
+                         "on one that adds GPU nodes on demand")
+
+
 def create_services(trials: list[Trial], profile: Profile) -> int:
     """One reward service per distinct reward model of the sweep, before any trial runs."""
     from tadpol.service import ServiceOptions, get_or_create
 
-    seen = set()
-    for trial in trials:
-        spec = reward_spec_for(trial, profile)
-        if not uses_service(spec):
-            continue
-        from tadpol.service import service_name
-
-        name = service_name(spec)
-        if name not in seen:
-            seen.add(name)
-            get_or_create(spec, ServiceOptions(num_gpus=profile.service_gpus or None))
-    return len(seen)
+    specs = service_specs(trials, profile)
+    for spec in specs.values():
+        get_or_create(spec, ServiceOptions(num_gpus=profile.service_gpus or None))
+    return len(specs)
 
 
 def run_sweep(sweep_path: str | Path, profile_name: str = "local", results: Path = DEFAULT_RESULTS,
-              verbose: int = 1) -> dict:
+              verbose: int = 1, wait_for_gpus: bool = False) -> dict:
     """Run every trial of the sweep not finished yet; returns {trial_id: run_dir}."""
     import ray
     from ray import tune
@@ -183,6 +204,7 @@ def run_sweep(sweep_path: str | Path, profile_name: str = "local", results: Path
         else:
             ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False,
                      runtime_env={"env_vars": _worker_env()})
+    check_gpus(len(service_specs(list(todo.values()), profile)), profile, wait_for_gpus)
     n_services = create_services(list(todo.values()), profile)
     if n_services:
         print(f"reward services: {n_services} (one per reward model, shared by all trials)",

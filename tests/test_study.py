@@ -132,6 +132,19 @@ def test_malformed_sweep_on_the_cli_leaves_no_results(tmp_path, env):
     assert not results.exists()
 
 
+def test_a_sweep_whose_services_need_absent_gpus_is_refused_before_any_trial(tmp_path, env):
+    # The paper profile reserves a GPU per reward service; here there is none. Without the check
+    # the ground-truth trials would run and every text-reward trial wait forever on a pending actor.
+    sweep_file = tmp_path / "gpu.yaml"
+    sweep_file.write_text(TINY)
+    results = tmp_path / "results"
+    done = study("run", str(sweep_file), "--profile", "paper", "--results", str(results), env=env)
+    assert done.returncode == 2, done.stderr[-2000:]
+    assert "reserve 1 GPU, the Ray cluster has 0" in done.stderr and "--wait-for-gpus" in done.stderr
+    assert "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) == 1
+    assert not (results / "paper").exists()
+
+
 def test_tiny_sweep_end_to_end_and_table_equals_the_trials(tmp_path, env):
     sweep_file = tmp_path / "tiny.yaml"
     sweep_file.write_text(TINY)
