@@ -1,0 +1,16 @@
+# Beyond the paper: the contrastive half of sweeps/pocket.yaml at twice its local budget. At
+# 40960 steps (pocket.yaml) the "moving backward" agents went backward on one seed of three and
+# stood still on the others, which surviving pays for too; this asks whether that was the budget.
+name: pocket-2x
+title: "Pocket TADPol on Hopper, contrastive reward, twice the local budget: hopping forward vs moving backward"
+table: pocket
+agent: rpo
+envs: [hopper]
+methods:
+  - {label: TADPol pocket (contrastive), reward: tadpol, model: pocket, noise_level: 450, schedule: per-episode,
+     contrastive: true, options: {contrastive_form: sigmoid}}
+prompts:
+  hopper: ["hopping forward", "moving backward"]
+profiles:
+  local: {steps: 81920, seeds: [0, 1, 2], eval_every: 4}
+  paper: {steps: 1000000, seeds: [1, 2, 3]}
