@@ -8,7 +8,7 @@ PROFILE ?= local
 PYTEST_ARGS ?=
 export MUJOCO_GL ?= egl
 
-.PHONY: install test bench bench-render bench-reward bench-train bench-tdmpc cleanrl-deps contact-sheet clean-venv table1 table2 figure3 table3 prompts ablations tables pocket pocket-eval pocket-table hopper-1m
+.PHONY: install test bench bench-render bench-reward bench-train bench-tdmpc cleanrl-deps contact-sheet clean-venv table1 table2 figure3 table3 prompts ablations tables pocket pocket-eval pocket-table pocket-2x hopper-1m
 
 install: $(STAMP)
 
@@ -80,6 +80,11 @@ pocket-eval: $(STAMP)
 pocket-table: $(STAMP)
 	$(PY) -m study run sweeps/pocket.yaml --profile $(PROFILE)
 	$(PY) -m study table pocket --profile $(PROFILE)
+
+# The contrastive rows of pocket-table at twice its budget (~45 min): every seed's direction.
+pocket-2x: $(STAMP)
+	$(PY) -m study run sweeps/pocket-2x.yaml --profile $(PROFILE)
+	$(PY) -m study table pocket-2x --profile $(PROFILE)
 
 # Every env rendered into one labelled sheet.
 contact-sheet: $(STAMP)
