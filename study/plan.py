@@ -14,7 +14,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from study.run import is_finished, reward_spec_for, settings_for, trial_run_dir, uses_service
+from study.run import (is_finished, reward_spec_for, service_specs, settings_for, trial_run_dir,
+                       uses_service)
 from study.sweep import Profile, Trial, load_sweep, profile_named
 
 
@@ -79,7 +80,6 @@ def _not_cached(reason: str) -> str:
 def plan(sweep_path: str | Path, profile_name: str, results: Path) -> str:
     """The plan as markdown text (the trial settings are validated on the way)."""
     from tadpol.rewards.profiles import describe_model, model_kind
-    from tadpol.service import service_name
 
     sweep = load_sweep(sweep_path)
     profile: Profile = sweep.profile_for(profile_named(profile_name))
@@ -97,18 +97,17 @@ def plan(sweep_path: str | Path, profile_name: str, results: Path) -> str:
              f"{sum(t.steps for t in trials):,} env steps in all", "",
              "| env | method | reward model | prompt | seeds | steps each | finished |",
              "|---|---|---|---|---|---|---|"]
-    services: dict[str, ModelCheck] = {}
     in_runner: list[str] = []  # state rewards: scored in the env runners, no service
     for (env, method, prompt), group in groups.items():
         spec = reward_spec_for(group[0], profile)
         lines.append(f"| {env} | {method} | {describe_model(spec)} | {prompt or '-'} | "
                      f"{', '.join(str(t.seed) for t in group)} | {group[0].steps:,} | "
                      f"{sum(finished[t.trial_id] for t in group)}/{len(group)} |")
-        if uses_service(spec):
-            services.setdefault(service_name(spec), ModelCheck(
-                spec.family, spec.resolved_model or "-", model_kind(spec), weights_here(spec)))
-        elif spec is not None and method not in in_runner:
+        if spec is not None and not uses_service(spec) and method not in in_runner:
             in_runner.append(method)
+    services = {name: ModelCheck(spec.family, spec.resolved_model or "-", model_kind(spec),
+                                 weights_here(spec))
+                for name, spec in service_specs(trials, profile).items()}
 
     gpus = profile.service_gpus * len(services)
     lines += ["", f"reward services: {len(services)} (one per reward model, shared by every trial), "

@@ -164,14 +164,12 @@ def check_gpus(n_services: int, profile: Profile, wait_for_gpus: bool = False) -
                          "on one that adds GPU nodes on demand")
 
 
-def create_services(trials: list[Trial], profile: Profile) -> int:
-    """One reward service per distinct reward model of the sweep, before any trial runs."""
+def create_services(specs: dict, profile: Profile) -> None:
+    """The sweep's reward services (service_specs), created before any trial runs."""
     from tadpol.service import ServiceOptions, get_or_create
 
-    specs = service_specs(trials, profile)
     for spec in specs.values():
         get_or_create(spec, ServiceOptions(num_gpus=profile.service_gpus or None))
-    return len(specs)
 
 
 def run_sweep(sweep_path: str | Path, profile_name: str = "local", results: Path = DEFAULT_RESULTS,
@@ -204,10 +202,11 @@ def run_sweep(sweep_path: str | Path, profile_name: str = "local", results: Path
         else:
             ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False,
                      runtime_env={"env_vars": _worker_env()})
-    check_gpus(len(service_specs(list(todo.values()), profile)), profile, wait_for_gpus)
-    n_services = create_services(list(todo.values()), profile)
-    if n_services:
-        print(f"reward services: {n_services} (one per reward model, shared by all trials)",
+    specs = service_specs(list(todo.values()), profile)
+    check_gpus(len(specs), profile, wait_for_gpus)
+    create_services(specs, profile)
+    if specs:
+        print(f"reward services: {len(specs)} (one per reward model, shared by all trials)",
               flush=True)
     storage = results / profile.name / "tune"
     evaluation = {k: getattr(profile, k) for k in EVAL_OVERRIDES}
