@@ -145,6 +145,20 @@ def test_cameras():
     env.close()
 
 
+def test_every_walker_view_renders_its_own_picture():
+    frames = {}
+    for camera in ("track", "side", "raised", "near"):
+        env = tenvs.make("walker2d", size=32, render=True, camera=camera)
+        _, info = env.reset(seed=0)
+        frames[camera] = info["frame"].astype(np.int16)
+        env.close()
+        assert frames[camera].std() > 5.0, camera
+    names = list(frames)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            assert np.abs(frames[a] - frames[b]).mean() > 2.0, (a, b)
+
+
 def test_v4_is_selectable():
     env = tenvs.make("walker2d", version="v4")
     assert env.spec.id == "Walker2d-v4"

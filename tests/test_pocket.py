@@ -122,7 +122,7 @@ def pocket_dir(tmp_path_factory):
     done = subprocess.run(
         [sys.executable, "-m", "tadpol.cli", "models", "pocket", "--env", "hopper", "--variant", "pair",
          "--frames", "400", "--budget-s", "60", "--max-steps", "12", "--threads", "1", "--camera", "raised",
-         "--validation-frames", "300", "--validate-every", "5",
+         "--resolution", "24", "--validation-frames", "300", "--validate-every", "5",
          "--out", str(out)],
         capture_output=True, text=True, timeout=600, env=dict(os.environ, MUJOCO_GL="egl"))
     assert done.returncode == 0, done.stderr[-2000:]
@@ -147,6 +147,7 @@ def test_trained_folder_reloads_by_path_and_matches_its_card(pocket_dir):
     assert info.extra["selected_step"] == best["step"] and info.extra["validation_kept"] == best
     best_step = best["step"]
     assert info.camera == "raised" and "--camera raised" in info.command
+    assert info.resolution == 24 and "--resolution 24" in info.command
     card = (pocket_dir / "README.md").read_text()
     assert info.weights_sha256 in card and info.command in card
     assert "falling down" in card and "torso height" in card  # data and caption rules
@@ -154,11 +155,13 @@ def test_trained_folder_reloads_by_path_and_matches_its_card(pocket_dir):
     assert "exponential moving average of the trained ones (decay 0.99)" in card
 
 
-def test_runs_scored_by_a_pocket_model_render_from_its_camera(pocket_dir):
+def test_runs_scored_by_a_pocket_model_render_from_its_camera_at_its_resolution(pocket_dir):
     from tadpol.agents.train import reward_env_options
 
     spec = RewardSpec(family="tadpol", prompt="hopping forward", model=str(pocket_dir))
-    assert reward_env_options({"size": 32}, spec) == {"size": 32, "camera": "raised", "render": True,
+    # The model was trained on frames rendered at 24 x 24: a run renders at that size, not the
+    # profile's (resizing 32 or 64 to 24 is not what it saw).
+    assert reward_env_options({"size": 32}, spec) == {"size": 24, "camera": "raised", "render": True,
                                                       "state": False}
     assert reward_env_options({"camera": "raised"}, spec)["camera"] == "raised"
     with pytest.raises(TadpolError, match="trained on frames from camera 'raised'; this run renders from 'track'"):
@@ -186,7 +189,7 @@ def test_reward_equals_the_formula_computed_by_hand(pocket_dir):
     unet = UNet2DModel.from_pretrained(pocket_dir / "unet").eval()
     abar = DDPMScheduler.from_pretrained(pocket_dir / "scheduler").alphas_cumprod[450]
     x = torch.nn.functional.interpolate(torch.from_numpy(frames).permute(0, 3, 1, 2).float() / 127.5 - 1,
-                                        size=(32, 32), mode="bilinear", antialias=True, align_corners=False)
+                                        size=(24, 24), mode="bilinear", antialias=True, align_corners=False)
     gap = info.frame_gap  # 4: row 2 (step 5) pairs with step 1 (row 1), row 5 (step 8) with step 4 (row 4)
     before = x[[0, 0, 1, 3, 3, 4]]
     x = torch.cat([before, x], 1)

@@ -160,12 +160,12 @@ def reward_env_options(options: dict | None, reward_spec) -> dict:
     """The env options a run's reward needs, on top of `options`: frames rendered only for a
     pixel reward (from the view its model was trained on, where it says), states only for a state
     reward (Text2Reward), neither for the ground truth."""
-    from tadpol.rewards.pocket import with_model_camera
+    from tadpol.rewards.pocket import with_model_view
 
     options = dict(options or {})
     kind = reward_spec.input_kind if reward_spec is not None else None
     if kind == "frames":
-        options = with_model_camera(options, [reward_spec])
+        options = with_model_view(options, [reward_spec])
     options["render"] = kind == "frames"
     options["state"] = kind == "state"
     return options

@@ -31,14 +31,17 @@ class GymTask:
     stock_view: str | OrbitView
     # The extra view that keeps the whole agent and a stretch of floor in frame.
     side_distance: float
+    # The `near` view's distance: the agent fills most of the frame's height.
+    near_distance: float
 
 
 GYM_TASKS = {
-    "hopper": GymTask("Hopper", "track", 3.0),
-    "walker2d": GymTask("Walker2d", "track", 4.0),
+    "hopper": GymTask("Hopper", "track", 3.0, 2.2),
+    "walker2d": GymTask("Walker2d", "track", 4.0, 2.5),
     "inverted-double-pendulum": GymTask(
         "InvertedDoublePendulum",
         OrbitView(distance=4.1225, lookat=(0.0, 0.0, 0.1225), elevation=-20.0),
+        4.1225,
         4.1225,
     ),
 }
@@ -79,6 +82,12 @@ class GymPhysics:
         # is a few rows at a small frame size; see tadpol/rewards/pocket).
         views["raised"] = OrbitView(
             distance=self._task.side_distance, elevation=-25.0, azimuth=90.0, track_body=1
+        )
+        # `near`: closer and a little lower than `raised`, so a thin body (Walker2d's legs overlap
+        # in a side view) is more than a pixel wide at a small frame size while the floor still
+        # fills the lower half.
+        views["near"] = OrbitView(
+            distance=self._task.near_distance, elevation=-20.0, azimuth=90.0, track_body=1
         )
         model_cams = [self.mj_model.camera(i).name for i in range(self.mj_model.ncam)]
         views.update({name: name for name in model_cams if name and name not in views})

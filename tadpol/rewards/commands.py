@@ -156,6 +156,8 @@ def register(subparsers) -> None:
     pocket.add_argument("--frames", type=int, default=d.n_frames, help="training frames to collect")
     pocket.add_argument("--max-steps", type=int, default=d.max_steps)
     pocket.add_argument("--frame-gap", type=int, default=d.frame_gap)
+    pocket.add_argument("--resolution", type=int, default=d.resolution,
+                        help="model pixels per side (frames are rendered at it)")
     pocket.add_argument("--camera", default=d.camera,
                         help="env view to render from (runs scored by the model render from it too)")
     pocket.add_argument("--validation-frames", type=int, default=d.validation_frames,
@@ -200,7 +202,7 @@ def read_input_frames(path: Path) -> np.ndarray:
 
 def rollout_frames(args, with_states: bool = False, specs=()):
     """A rollout of --env: random actions, or with --policy RUN_DIR that run's trained policy
-    (deterministic), rendered from the view the reward `specs` need (see with_model_camera).
+    (deterministic), rendered from the view the reward `specs` need (see with_model_view).
     Returns frames o_{t+1}, episode ids, steps and per-step metrics; with with_states also the
     per-step state dicts text2reward scores (a fifth list)."""
     import contextlib
@@ -210,9 +212,9 @@ def rollout_frames(args, with_states: bool = False, specs=()):
 
     if args.steps <= 0:
         raise TadpolError(f"--steps must be positive with --env, got {args.steps}")
-    from tadpol.rewards.pocket import with_model_camera
+    from tadpol.rewards.pocket import with_model_view
 
-    env = make(args.env, **with_model_camera(render_options(args), specs), render=True)
+    env = make(args.env, **with_model_view(render_options(args), specs), render=True)
     rng = np.random.default_rng(args.seed)
     frames, episode_ids, steps, extra, states = [], [], [], [], []
     if args.policy is not None:
@@ -337,7 +339,7 @@ def run_models_pocket(args) -> int:
     from tadpol.rewards.pocket.train import PocketRecipe, make_pocket
 
     recipe = PocketRecipe(env=args.env, variant=args.variant, budget_s=args.budget_s, n_frames=args.frames,
-                          max_steps=args.max_steps, frame_gap=args.frame_gap, seed=args.seed,
+                          max_steps=args.max_steps, frame_gap=args.frame_gap, resolution=args.resolution, seed=args.seed,
                           camera=args.camera, validation_frames=args.validation_frames,
                           validate_every=args.validate_every, selection=args.selection, ema_decay=args.ema_decay,
                           workers=args.workers,

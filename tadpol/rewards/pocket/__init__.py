@@ -75,33 +75,40 @@ def knows(env: str, prompt: str, variant: str = DEFAULT_VARIANT) -> bool:
         return False
 
 
-def required_camera(spec) -> str | None:
-    """The env view a reward spec's model was trained on, where its model says (a pocket model's
-    card); None for any other reward. Frames from another view are out of its distribution."""
+def required_view(spec) -> tuple[str, int] | None:
+    """The env view and frame size a reward spec's model was trained on, where its model says (a
+    pocket model's card: its camera, and its resolution, at which its frames were rendered); None
+    for any other reward. Frames from another view, or rendered at another size and resized, are
+    out of its distribution."""
     from tadpol.rewards.pocket.model import read_info
 
     path = spec.resolved_model if spec is not None else None
     if path is None or not is_pocket(path):
         return None
-    return read_info(path).camera
+    info = read_info(path)
+    return info.camera, int(info.resolution)
 
 
-def with_model_camera(options: dict, specs) -> dict:
-    """Render options with the camera the reward models need (see required_camera); a camera asked
-    for explicitly that differs is refused in one line rather than scored off-distribution."""
+def with_model_view(options: dict, specs) -> dict:
+    """Render options with the camera and frame size the reward models need (see required_view).
+    A camera asked for explicitly that differs is refused in one line rather than scored
+    off-distribution; the frame size is the model's whatever was asked (a profile's default size
+    is a rendering detail: these frames exist only for the reward)."""
     from tadpol.errors import TadpolError
 
     options = dict(options)
     for spec in specs:
-        camera = required_camera(spec)
-        if camera is None:
+        view = required_view(spec)
+        if view is None:
             continue
+        camera, size = view
         asked = options.get("camera")
         if asked is not None and asked != camera:
             raise TadpolError(f"the reward model {spec.resolved_model} was trained on frames from camera "
                               f"{camera!r}; this run renders from {asked!r} (leave --camera out)")
         options["camera"] = camera
+        options["size"] = size
     return options
 
 
-__all__ = ["required_camera", "with_model_camera", "POCKET", "is_pocket_name", "resolve_model", "knows","COMMITTED_DIR", "DEFAULT_VARIANT", "VARIANTS", "committed_path", "model_for", "is_pocket"]
+__all__ = ["required_view", "with_model_view", "POCKET", "is_pocket_name", "resolve_model", "knows","COMMITTED_DIR", "DEFAULT_VARIANT", "VARIANTS", "committed_path", "model_for", "is_pocket"]

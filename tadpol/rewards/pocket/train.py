@@ -97,6 +97,7 @@ class PocketRecipe:
         flags = [f"--env {self.env}"]
         for name, flag in (("variant", "--variant"), ("budget_s", "--budget-s"), ("n_frames", "--frames"),
                            ("max_steps", "--max-steps"), ("seed", "--seed"), ("frame_gap", "--frame-gap"),
+                           ("resolution", "--resolution"),
                            ("camera", "--camera"), ("validation_frames", "--validation-frames"),
                            ("validate_every", "--validate-every"), ("selection", "--selection"),
                            ("ema_decay", "--ema-decay"),
