@@ -1,12 +1,14 @@
-# Beyond the paper: the contrastive half of sweeps/pocket.yaml at twice its local budget. At
-# 40960 steps (pocket.yaml) the "moving backward" agents went backward on one seed of three and
-# stood still on the others, which surviving pays for too; this asks whether that was the budget.
+# Beyond the paper: sweeps/pocket.yaml's text rewards at twice its local budget. At 40960 steps
+# (pocket.yaml) the contrastive "moving backward" agents went backward on one seed of three and
+# stood still on the others, which surviving pays for too, and both raw-reward prompts stood still;
+# this asks whether that was the budget.
 name: pocket-2x
-title: "Pocket TADPol on Hopper, contrastive reward, twice the local budget: hopping forward vs moving backward"
+title: "Pocket TADPol on Hopper, raw and contrastive rewards, twice the local budget: hopping forward vs moving backward"
 table: pocket
 agent: rpo
 envs: [hopper]
 methods:
+  - {label: TADPol pocket (raw), reward: tadpol, model: pocket, noise_level: 450, schedule: per-episode}
   - {label: TADPol pocket (contrastive), reward: tadpol, model: pocket, noise_level: 450, schedule: per-episode,
      contrastive: true, options: {contrastive_form: sigmoid}}
 prompts:
