@@ -8,7 +8,7 @@ PROFILE ?= local
 PYTEST_ARGS ?=
 export MUJOCO_GL ?= egl
 
-.PHONY: install test bench bench-render bench-reward bench-train bench-tdmpc cleanrl-deps contact-sheet clean-venv table1 table2 figure3 table3 prompts ablations tables pocket pocket-eval pocket-table pocket-2x hopper-1m
+.PHONY: install test bench bench-render bench-reward bench-train bench-tdmpc cleanrl-deps contact-sheet clean-venv table1 table2 figure3 table3 prompts ablations tables pocket pocket-eval pocket-table pocket-2x pocket-walker2d hopper-1m
 
 install: $(STAMP)
 
@@ -85,6 +85,11 @@ pocket-table: $(STAMP)
 pocket-2x: $(STAMP)
 	$(PY) -m study run sweeps/pocket-2x.yaml --profile $(PROFILE)
 	$(PY) -m study table pocket-2x --profile $(PROFILE)
+
+# The same on Walker2d with its pocket model (contrastive reward; ~60 min): forward vs backward.
+pocket-walker2d: $(STAMP)
+	$(PY) -m study run sweeps/pocket-walker2d.yaml --profile $(PROFILE)
+	$(PY) -m study table pocket-walker2d --profile $(PROFILE)
 
 # Every env rendered into one labelled sheet.
 contact-sheet: $(STAMP)
