@@ -327,11 +327,19 @@ def random_policy(env: str, episodes: int = 20, seed: int = 0) -> dict:
             "displacement": float(np.mean(displacement)), "n": episodes}
 
 
+# An agent whose final evaluation ends within this of its start stood still, whatever the sign: a
+# quarter metre over up to 1000 steps is less than the Hopper's foot (0.39 m long).
+STILL_M = 0.25
+
+
 def direction_verdict(forward_seeds, backward_seeds) -> str:
     """Whether the agents went the way their prompts say: per-seed signed displacements of the
     "forward" and the "backward" prompt. Means of opposite sign can come from agents that all
-    stand still (+-0.01 m), so the claim needs every seed's direction to agree with its prompt."""
+    stand still (+-0.01 m), so the claim needs every seed's direction to agree with its prompt,
+    and agents that all stay within STILL_M of their start are called what they are."""
     f, b = np.asarray(forward_seeds, float), np.asarray(backward_seeds, float)
+    if (np.abs(np.concatenate([f, b])) < STILL_M).all():
+        return f"no agent moved (every seed within {STILL_M} m of its start): standing still, whatever the signs"
     if (f > 0).all() and (b < 0).all():
         return "opposite signs on every seed"
     if f.mean() > 0 > b.mean():

@@ -211,8 +211,10 @@ def test_direction_verdict_needs_every_seed_not_just_the_means():
     from study.tables import direction_verdict
 
     assert direction_verdict([0.28, 0.79, 1.33], [-0.11, -0.08, -0.10]) == "opposite signs on every seed"
-    # Standing agents: means +0.01 / -0.01 from seeds of both signs.
-    assert direction_verdict([-0.00, -0.02, 0.04], [0.001, -0.03, -0.01]).startswith("opposite signs on average only")
+    # Standing agents: means +0.01 / -0.01 from seeds of both signs are no direction at all.
+    assert direction_verdict([-0.00, -0.02, 0.04], [0.001, -0.03, -0.01]).startswith("no agent moved")
+    assert direction_verdict([0.11, 0.01, -0.01], [-0.00, -0.04, -0.06]).startswith("no agent moved")
+    assert direction_verdict([1.25, 1.47, 1.68], [-2.38, -0.00, 0.05]).startswith("opposite signs on average only")
     assert direction_verdict([0.5, 0.4], [0.1, 0.2]) == "NOT opposite signs"
 
 
