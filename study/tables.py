@@ -40,6 +40,7 @@ METRICS = {
     "distance": "final evaluation, mean distance abs(x_T - x_0)",
     "velocity": "final evaluation, mean sum_t v_x",
     "displacement": "final evaluation, mean x_T - x_0 (signed)",
+    "train_displacement": "training episodes, mean x_T - x_0 (signed), last 10% of training",
     "length": "final evaluation, mean episode length",
     "dog_run": "final evaluation, gt dog-run return",
     "dog_walk": "final evaluation, gt dog-walk return",
@@ -61,6 +62,12 @@ def trial_metrics(run_dir: Path) -> dict:
     weights = np.array([r.get("charts/episodes") or 1 for r in last], float)
     final = (float(np.average([r["charts/gt_return_mean"] for r in last], weights=weights))
              if last else None)
+    # The stochastic policy's episodes, as trained: a deterministic evaluation of a few episodes
+    # can end elsewhere (the mean action of an RPO policy is not what it was trained acting with).
+    moved = [(r["charts/displacement_mean"], w) for r, w in zip(last, weights)
+             if r.get("charts/displacement_mean") is not None]
+    train_displacement = (float(np.average([d for d, _ in moved], weights=[w for _, w in moved]))
+                          if moved else None)
     evaluation = summary.get("final_eval") or {}
     return {
         "best": best, "final": final,
@@ -68,6 +75,7 @@ def trial_metrics(run_dir: Path) -> dict:
         "distance": evaluation.get("eval/distance_mean"),
         "velocity": evaluation.get("eval/total_velocity_mean"),
         "displacement": evaluation.get("eval/displacement_mean"),
+        "train_displacement": train_displacement,
         "length": evaluation.get("eval/episode_length_mean"),
         # TD-MPC dog runs evaluate the same episodes under each dog task's reward.
         "dog_run": evaluation.get("eval/dog-run_return_mean"),
@@ -351,7 +359,7 @@ def pocket_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[
     """The miniature of Table 1 and of the prompt study: one row per method and prompt, a random
     policy beside them, and the two checks the pocket models exist for, computed from the cells."""
     stats = aggregate(trials, ["env", "method", "prompt"])
-    metrics = ["eval", "best", "displacement", "velocity", "length"]
+    metrics = ["eval", "best", "displacement", "train_displacement", "velocity", "length"]
     lines = []
     for env in sweep.envs:
         rows = []
@@ -361,7 +369,7 @@ def pocket_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[
         grid = _grid(rows, metrics, stats)
         rnd = random_policy(env)
         grid.append(f"| random policy (uniform actions, {rnd['n']} episodes) | {rnd['eval']:.1f} | "
-                    f"{rnd['best']:.1f} | {rnd['displacement']:.2f} | - | - |")
+                    f"{rnd['best']:.1f} | {rnd['displacement']:.2f} | {rnd['displacement']:.2f} | - | - |")
         lines += [f"## {env}", "", *grid, ""]
 
         def mean(metric, method, prompt):
@@ -380,15 +388,19 @@ def pocket_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[
             f_eval = mean("eval", m.label, forward)
             checks = []
             if f_disp is not None and b_disp is not None:
-                def seeds(prompt):
+                def seeds(prompt, column):
                     sel = trials[(trials.env == env) & (trials.method == m.label) & (trials.prompt == prompt)]
-                    return sel.sort_values("seed")["displacement"].to_numpy()
+                    return sel.sort_values("seed")[column].to_numpy(float)
 
-                f_seeds, b_seeds = seeds(forward), seeds(backward)
-                verdict = direction_verdict(f_seeds, b_seeds)
                 listed = lambda v: ", ".join(f"{x:+.2f}" for x in v)
-                checks.append(f"displacement \"{forward}\" {f_disp:+.2f} (seeds: {listed(f_seeds)}) vs "
-                              f"\"{backward}\" {b_disp:+.2f} (seeds: {listed(b_seeds)}): {verdict}")
+                for column, where in (("displacement", "final evaluation"),
+                                      ("train_displacement", "training episodes, last 10%")):
+                    f_seeds, b_seeds = seeds(forward, column), seeds(backward, column)
+                    if np.isnan(np.concatenate([f_seeds, b_seeds])).any():
+                        continue
+                    checks.append(f"{where}: displacement \"{forward}\" {f_seeds.mean():+.2f} (seeds: "
+                                  f"{listed(f_seeds)}) vs \"{backward}\" {b_seeds.mean():+.2f} (seeds: "
+                                  f"{listed(b_seeds)}): {direction_verdict(f_seeds, b_seeds)}")
             if f_eval is not None:
                 checks.append(f"\"{forward}\" eval return {f_eval:.1f} vs random policy {rnd['eval']:.1f} "
                               f"({f_eval / rnd['eval']:.1f}x)")

@@ -169,6 +169,15 @@ def test_tiny_sweep_end_to_end_and_table_equals_the_trials(tmp_path, env):
         # The table's numbers are the trial's own: its best training episode and final eval.
         assert own["best"] == pytest.approx(summary["best_training_gt_return"])
         assert own["eval"] == pytest.approx(summary["final_eval"]["eval/gt_return_mean"])
+        # Training displacement: the episodes of the last 10% of the steps, weighted by their count,
+        # read here straight from the run's metrics file.
+        logged = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+        tail = [r for r in logged if "charts/displacement_mean" in r
+                and r["env_steps"] >= 0.9 * summary["env_steps"]]
+        assert tail
+        by_hand = (sum(r["charts/displacement_mean"] * r["charts/episodes"] for r in tail)
+                   / sum(r["charts/episodes"] for r in tail))
+        assert own["train_displacement"] == pytest.approx(by_hand)
         for metric in ("best", "eval"):
             cell = stats[(stats.env == row.env) & (stats.method == row.method)
                          & (stats.metric == metric)]
