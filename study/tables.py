@@ -64,10 +64,10 @@ def trial_metrics(run_dir: Path) -> dict:
              if last else None)
     # The stochastic policy's episodes, as trained: a deterministic evaluation of a few episodes
     # can end elsewhere (the mean action of an RPO policy is not what it was trained acting with).
-    moved = [(r["charts/displacement_mean"], w) for r, w in zip(last, weights)
-             if r.get("charts/displacement_mean") is not None]
-    train_displacement = (float(np.average([d for d, _ in moved], weights=[w for _, w in moved]))
-                          if moved else None)
+    moved = np.array([np.nan if r.get("charts/displacement_mean") is None else r["charts/displacement_mean"]
+                      for r in last], float)
+    logged = ~np.isnan(moved)
+    train_displacement = float(np.average(moved[logged], weights=weights[logged])) if logged.any() else None
     evaluation = summary.get("final_eval") or {}
     return {
         "best": best, "final": final,
@@ -335,8 +335,8 @@ def random_policy(env: str, episodes: int = 20, seed: int = 0) -> dict:
             "displacement": float(np.mean(displacement)), "n": episodes}
 
 
-# An agent whose final evaluation ends within this of its start stood still, whatever the sign: a
-# quarter metre over up to 1000 steps is less than the Hopper's foot (0.39 m long).
+# An agent whose episodes (evaluation or training) end within this of its start stood still,
+# whatever the sign: a quarter metre over up to 1000 steps is less than the Hopper's foot (0.39 m).
 STILL_M = 0.25
 
 
