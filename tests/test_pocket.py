@@ -103,7 +103,8 @@ def test_validation_metrics_are_accuracy_and_contrastive_speed_correlations_by_h
 
 @pytest.mark.parametrize("field,value,message", [
     ("validation_frames", -1, "validation_frames"), ("validate_every", 0, "validate_every"),
-    ("ema_decay", 1.0, "ema_decay"), ("ema_decay", -0.1, "ema_decay"), ("selection", "loss", "selection")])
+    ("ema_decay", 1.0, "ema_decay"), ("ema_decay", -0.1, "ema_decay"), ("selection", "loss", "selection"),
+    ("resolution", 30, "resolution must be a multiple of 4"), ("resolution", 0, "resolution")])
 def test_a_bad_recipe_is_refused_in_one_line(field, value, message):
     from tadpol.errors import TadpolError
     from tadpol.rewards.pocket.train import PocketRecipe

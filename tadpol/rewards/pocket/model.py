@@ -74,6 +74,12 @@ def model_pixels(frames, resolution: int, device="cpu"):
     return resize(to_unit_tensor(frames, device).mul_(2.0).sub_(1.0), resolution, resolution)
 
 
+# The UNet's channels per level; each level after the first halves the frame, so the model's
+# resolution must divide by RESOLUTION_MULTIPLE.
+BLOCK_CHANNELS = (16, 32, 64)
+RESOLUTION_MULTIPLE = 2 ** (len(BLOCK_CHANNELS) - 1)
+
+
 def build_unet(variant: str, resolution: int, n_captions: int, seed: int):
     """The pocket UNet (637k parameters for one frame at 32x32), initialised from `seed`."""
     import torch
@@ -86,8 +92,9 @@ def build_unet(variant: str, resolution: int, n_captions: int, seed: int):
     channels = 3 * VARIANTS[variant]
     return UNet2DModel(
         sample_size=resolution, in_channels=channels, out_channels=channels,
-        block_out_channels=(16, 32, 64), layers_per_block=1, norm_num_groups=8,
-        down_block_types=("DownBlock2D",) * 3, up_block_types=("UpBlock2D",) * 3,
+        block_out_channels=BLOCK_CHANNELS, layers_per_block=1, norm_num_groups=8,
+        down_block_types=("DownBlock2D",) * len(BLOCK_CHANNELS),
+        up_block_types=("UpBlock2D",) * len(BLOCK_CHANNELS),
         num_class_embeds=n_captions + 1)
 
 

@@ -38,7 +38,8 @@ from tadpol.errors import TadpolError
 from tadpol.rewards.pocket.captions import rules_for
 from tadpol.rewards.pocket.data import SOURCES, FrameSet, collect_parallel
 from tadpol.rewards.pocket.evaluate import balanced_rows, speed_correlations
-from tadpol.rewards.pocket.model import VARIANTS, PocketInfo, build_scheduler, build_unet, model_pixels, save
+from tadpol.rewards.pocket.model import (BLOCK_CHANNELS, RESOLUTION_MULTIPLE, VARIANTS, PocketInfo,
+                                         build_scheduler, build_unet, model_pixels, save)
 
 
 @dataclass
@@ -78,6 +79,9 @@ class PocketRecipe:
                      "validation_per_caption"):
             if int(getattr(self, name)) < 1:
                 raise TadpolError(f"pocket recipe: {name} must be at least 1")
+        if self.resolution % RESOLUTION_MULTIPLE:
+            raise TadpolError(f"pocket recipe: resolution must be a multiple of {RESOLUTION_MULTIPLE} "
+                              f"(the UNet halves it {RESOLUTION_MULTIPLE.bit_length() - 1} times), got {self.resolution}")
         if not 0 <= self.t_min < self.t_max <= 1000:
             raise TadpolError(f"pocket recipe: need 0 <= t_min < t_max <= 1000, got {self.t_min}, {self.t_max}")
         if self.validation_frames < 0:
@@ -368,7 +372,7 @@ def model_card(recipe: PocketRecipe, info: PocketInfo, rules: list[str], log, da
         "- weights: `unet/diffusion_pytorch_model.safetensors`, sha256 `{weights_sha256}`",  # filled by save()
         f"- architecture: diffusers `UNet2DModel`, pixel space {recipe.resolution}x{recipe.resolution}, "
         f"{VARIANTS[recipe.variant] * 3} input channels ({'frame t - %d beside frame t' % recipe.frame_gap if recipe.variant == 'pair' else 'one frame'}), "
-        f"channels (16, 32, 64), no attention, one class embedding per caption plus the empty caption; "
+        f"channels {BLOCK_CHANNELS}, no attention, one class embedding per caption plus the empty caption; "
         f"{info.extra['parameters']:,} parameters",
         f"- noise: Stable Diffusion's scaled-linear betas (0.00085..0.012, 1000 steps), epsilon prediction, "
         f"t drawn in [{recipe.t_min}, {recipe.t_max})",
