@@ -4,8 +4,13 @@ frame per call (the authors' later code scores one frame per env step).
 Printed side by side in one run, for each model: frames/s at batch 1, 8, 64, 256
 - `service`: RewardClient -> named Ray actor (the path training uses),
 - `direct`: the same RewardModel called in this process,
-- `1/call`: the service called once per frame, the same number of frames,
-plus the model's FLOPs per frame (torch's FlopCounterMode). Ratios are what carry across
+- `1/call`: the service called once per frame (the chunk's first two frames, scaled),
+plus the model's FLOPs per frame (torch's FlopCounterMode). The service and direct paths are
+called in turn, call by call, on the same chunks, and rates come from median call times
+(`paired_call_times`). Beside them: the service's own cost per call (the caller's wait minus the
+actor's compute), and two noise floors paired the same way, the direct path against itself and
+against the same model in a bare actor (what a second process alone costs on this machine), so a
+ratio can be read against what the machine does without any service. Ratios are what carry across
 machines. On a CPU the model is compute-bound, so batching gains little for a real model; what the
 CPU run shows is the service's own cost (service / direct) and, with the stub, the per-call cost.
 
@@ -33,7 +38,9 @@ def _parse():
     p.add_argument("--batches", type=int, nargs="+", default=[1, 8, 64, 256])
     p.add_argument("--frames", type=int, default=512, help="frames scored per cell")
     p.add_argument("--size", type=int, default=64, help="frame side in pixels")
-    p.add_argument("--rounds", type=int, default=3, help="alternating rounds per cell (best kept)")
+    p.add_argument("--rounds", type=int, default=5, help="passes over the frames per cell")
+    p.add_argument("--max-calls", type=int, default=32,
+                   help="calls per path and pass at most (bounds the batch-1 cells)")
     p.add_argument("--device", default="auto")
     p.add_argument("--threads", type=int, default=1, help="torch threads (1: one core)")
     p.add_argument("--out", default=None, help="also write the table as markdown here")
@@ -68,14 +75,135 @@ def flops_per_frame(model, frames) -> float:
     return counter.get_total_flops() / 2
 
 
-def rate(fn, frames, batch: int) -> float:
-    n = len(frames)
+def warm_up(paths: dict, frames, batch: int) -> None:
+    """One call of each path (prompt cache, allocations), untimed."""
+    ids, steps = np.zeros(batch, np.int64), np.arange(batch)
+    for fn in paths.values():
+        fn(frames[:batch], ids, steps)
+
+
+def paired_call_times(paths: dict, frames, batch: int, rounds: int, max_calls: int) -> dict:
+    """Seconds per call of each path, the paths called in turn on the same chunk of frames.
+
+    A path is `fn(frames, episode_ids, steps)`; it is timed by the wall clock around the call,
+    unless it returns a float: the seconds it measured itself (the bare actor's compute).
+    Why in turn, call by call, and medians: this shared 2-core machine has bursts lasting
+    seconds (one batch-64 call of the tiny model ranges 100-220 ms). Timing each path in rounds
+    of consecutive calls lets a burst land on one side of the comparison; alternating every call
+    (the order rotated, so neither side always goes first) exposes both to the same conditions,
+    and the median drops the calls a burst hit.
+    """
+    n = min(len(frames), batch * max_calls)
     ids, steps = np.zeros(n, np.int64), np.arange(n)
-    fn(frames[:batch], ids[:batch], steps[:batch])  # warm-up (prompt cache, allocations)
-    start = time.perf_counter()
-    for i in range(0, n, batch):
-        fn(frames[i:i + batch], ids[i:i + batch], steps[i:i + batch])
-    return n / (time.perf_counter() - start)
+    names = list(paths)
+    seconds = {name: [] for name in names}
+    calls = 0
+    for _ in range(rounds):
+        for i in range(0, n, batch):
+            order = names[calls % len(names):] + names[:calls % len(names)]
+            calls += 1
+            for name in order:
+                start = time.perf_counter()
+                own = paths[name](frames[i:i + batch], ids[i:i + batch], steps[i:i + batch])
+                wall = time.perf_counter() - start
+                seconds[name].append(own if isinstance(own, float) else wall)
+    return {name: np.asarray(t) for name, t in seconds.items()}
+
+
+class BareActor:
+    """The direct path in another process: the same model, called on frames the actor already
+    holds, timed inside. Paired with the driver's direct path it measures what running in a
+    second process alone does to the compute (on this VM two identical processes differ by up
+    to ~5%, for their whole life), which no service can do better than."""
+
+    def __init__(self, spec_dict: dict, frames, threads: int):
+        import torch
+
+        from tadpol.rewards import RewardSpec
+        from tadpol.service import RewardClient
+
+        torch.set_num_threads(threads)
+        self.client = RewardClient(RewardSpec.from_dict(spec_dict), use_service=False)
+        self.frames = frames
+
+    def time_score(self, rows: int, offset: int) -> float:
+        ids, steps = np.zeros(rows, np.int64), np.arange(offset, offset + rows)
+        start = time.perf_counter()
+        self.client.score(self.frames[offset:offset + rows], ids, steps)
+        return time.perf_counter() - start
+
+
+def compare(times_a, times_b) -> tuple[float, float, float]:
+    """a's rate over b's (ratio of median call times), and the per-pair ratios' quartiles."""
+    pair = times_b / times_a
+    return (float(np.median(times_b) / np.median(times_a)), float(np.percentile(pair, 25)),
+            float(np.percentile(pair, 75)))
+
+
+def measure_cell(served, direct, frames, batch: int, args) -> dict:
+    """One table cell: the service batched, the direct path, and the service one frame per
+    call, paired call by call (`paired_call_times`) on the same chunks."""
+    own_seconds = []
+
+    def busy_s() -> float:
+        return served.service_stats()[0]["busy_s"]
+
+    def service(chunk, episode_ids, steps) -> float:
+        # Timed here so the two stats calls around it stay outside: the service's own cost is
+        # the caller's wait minus the actor's compute (forward + finish, `busy_s`), i.e.
+        # messaging, queueing and checks.
+        before = busy_s()
+        start = time.perf_counter()
+        served.score(chunk, episode_ids, steps)
+        wall = time.perf_counter() - start
+        own_seconds.append(wall - (busy_s() - before))
+        return wall
+
+    def one_per_call(chunk, episode_ids, steps) -> float:
+        # The authors' pattern on the chunk's first frames (two, to bound the cost of a model
+        # padded to a fixed batch), scaled to what scoring the whole chunk that way would take.
+        rows = min(len(chunk), 2)
+        start = time.perf_counter()
+        for j in range(rows):
+            served.score(chunk[j:j + 1], episode_ids[j:j + 1], steps[j:j + 1])
+        return (time.perf_counter() - start) / rows * len(chunk)
+
+    paths = {"service": service, "direct": direct.score, "one": one_per_call}
+    warm_up(paths, frames, batch)
+    own_seconds.clear()
+    times = paired_call_times(paths, frames, batch, args.rounds, args.max_calls)
+    rates = {name: batch / float(np.median(t)) for name, t in times.items()}
+    return {**rates, "ratio": compare(times["service"], times["direct"]),
+            "pairs": len(times["service"]), "own_ms": 1000 * float(np.median(own_seconds))}
+
+
+def noise_floors(name: str, spec, direct, frames, batch: int, args) -> list[str]:
+    """What the machine alone does to a ratio, paired the same way as the table's cells: the
+    direct path against itself (same process), and against the same model in a bare actor."""
+    import ray
+
+    times = paired_call_times({"a": direct.score, "b": direct.score}, frames, batch,
+                              args.rounds, args.max_calls)
+    out = [("direct against itself (same process)", times["a"], times["b"])]
+    bare = ray.remote(num_cpus=0)(BareActor).remote(spec.to_dict(), frames, args.threads)
+
+    def bare_path(chunk, episode_ids, steps) -> float:
+        # paired_call_times numbers the steps from 0 over its frames: steps[0] is the offset.
+        return ray.get(bare.time_score.remote(len(chunk), int(steps[0])))
+
+    paths = {"bare actor": bare_path, "direct": direct.score}
+    warm_up(paths, frames, batch)
+    times = paired_call_times(paths, frames, batch, args.rounds, args.max_calls)
+    ray.kill(bare)
+    out.append(("the same model in a bare actor, its compute only, against direct",
+                times["bare actor"], times["direct"]))
+    lines = []
+    for label, a, b in out:
+        ratio, low, high = compare(a, b)
+        lines.append(f"{name}, batch {batch}: {label}: {ratio:.2f} "
+                     f"(per-call IQR {low:.2f}-{high:.2f}, {len(a)} pairs)")
+        print("  noise floor, " + lines[-1], flush=True)
+    return lines
 
 
 def main() -> int:
@@ -94,26 +222,29 @@ def main() -> int:
     rng = np.random.default_rng(0)
     frames = rng.integers(0, 256, (args.frames, args.size, args.size, 3), dtype=np.uint8)
     lines = ["| model | batch | service frames/s | direct frames/s | service / direct | "
-             "1 frame per call | batched / 1-per-call |", "|---|---|---|---|---|---|---|"]
+             "per-call ratio IQR | service's own cost, ms/call | 1 frame per call | "
+             "batched / 1-per-call |", "|---|---|---|---|---|---|---|---|---|"]
+    floors = []
     tmp = tempfile.mkdtemp()
     for name in args.models:
         spec = spec_for(name, args.device, tmp)
         served = RewardClient(spec, request_rows=max(args.batches))
         direct = RewardClient(spec, use_service=False)
         flops = flops_per_frame(direct.local_model, frames) if name != "stub" else 0.0
-        one = rate(served.score, frames[: min(len(frames), 128)], 1)
-        print(f"{name}: {flops / 1e9:.3f} GFLOP/frame, one frame per service call "
-              f"{one:.1f} frames/s", flush=True)
+        print(f"{name}: {flops / 1e9:.3f} GFLOP/frame", flush=True)
+        floor_batch = 64 if 64 in args.batches else max(args.batches)
+        if name != "stub":
+            floors.extend(noise_floors(name, spec, direct, frames, floor_batch, args))
         for batch in args.batches:
-            # Alternate the two paths and keep each one's best round: on a shared 2-core machine
-            # a neighbour's burst then slows one round, not one side of the comparison.
-            s = d = 0.0
-            for _ in range(args.rounds):
-                s = max(s, rate(served.score, frames, batch))
-                d = max(d, rate(direct.score, frames, batch))
+            cell = measure_cell(served, direct, frames, batch, args)
+            ratio, low, high = cell["ratio"]
+            s, d, one = cell["service"], cell["direct"], cell["one"]
             print(f"  batch {batch:4d}: service {s:9.1f}  direct {d:9.1f}  service/direct "
-                  f"{s / d:5.2f}  batched/1-per-call {s / one:6.1f}x", flush=True)
-            lines.append(f"| {name} | {batch} | {s:.1f} | {d:.1f} | {s / d:.2f} | {one:.1f} | "
+                  f"{ratio:5.2f} (IQR {low:.2f}-{high:.2f}, {cell['pairs']} pairs)  "
+                  f"service's own cost {cell['own_ms']:.1f} ms/call  1 frame per call "
+                  f"{one:.1f}  batched/1-per-call {s / one:6.1f}x", flush=True)
+            lines.append(f"| {name} | {batch} | {s:.1f} | {d:.1f} | {ratio:.2f} | "
+                         f"{low:.2f}-{high:.2f} | {cell['own_ms']:.1f} | {one:.1f} | "
                          f"{s / one:.1f}x |")
         stats = served.service_stats()[0]
         print(f"  service: mean batch {stats['mean_batch']:.1f} rows, busy "
@@ -130,8 +261,12 @@ def main() -> int:
     if args.out:
         from tadpol.io import write_text
 
+        floor_lines = "\n".join(f"- {line}" for line in floors)
         write_text(args.out, f"command: {' '.join(sys.argv)}\n\ntorch threads: {args.threads}, "
-                   f"{args.size}x{args.size} frames, {args.frames} per cell\n\n{table}\n")
+                   f"{args.size}x{args.size} frames; per cell {args.rounds} rounds over up to "
+                   f"{args.frames} frames ({args.max_calls} calls at most), the two paths called "
+                   f"in turn, call by call; rates from median call times\n\n{table}\n\n"
+                   f"Noise floor (the same pairing, one path against itself):\n{floor_lines}\n")
     return 0
 
 

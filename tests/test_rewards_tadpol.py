@@ -69,6 +69,20 @@ def test_epsilon_reward_equals_hand_formula(backbone, noise_level, kappa):
     assert model.score(f, ep, st).dtype == np.float32
 
 
+def test_read_only_frames_score_the_same_without_a_warning(backbone):
+    # Ray hands the service its frames as read-only views of the object store.
+    import warnings
+
+    model = build(RewardSpec("tadpol", "a dog walking", model=backbone.key[1]), backbone)
+    f = frames(4)
+    locked = f.copy()
+    locked.setflags(write=False)
+    ep, st = np.zeros(4, np.int64), np.arange(4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        np.testing.assert_array_equal(model.score(locked, ep, st), model.score(f, ep, st))
+
+
 def test_v_prediction_compares_velocity(tiny_v):
     model = build(RewardSpec("tadpol", "a dog walking", model=str(tiny_v), kappa=2.0))
     bb = model.backbone

@@ -35,7 +35,13 @@ def check_frames(frames) -> np.ndarray:
 
 def to_unit_tensor(frames: np.ndarray, device: str | torch.device) -> torch.Tensor:
     """uint8 [B, H, W, 3] -> float32 [B, 3, H, W] in [0, 1] on `device` (converted there: 4x less to copy)."""
-    t = torch.from_numpy(np.ascontiguousarray(frames)).to(device)
+    frames = np.ascontiguousarray(frames)
+    if not frames.flags.writeable:
+        # Frames from Ray's object store arrive as read-only views; torch wraps only writable
+        # memory (else a warning of undefined behaviour in every service's log). The uint8 copy
+        # is small next to any model.
+        frames = frames.copy()
+    t = torch.from_numpy(frames).to(device)
     return t.permute(0, 3, 1, 2).float().div_(255.0)
 
 
