@@ -10,8 +10,10 @@ called in turn, call by call, on the same chunks, and rates come from median cal
 (`paired_call_times`). Beside them: the service's own cost per call (the caller's wait minus the
 actor's compute), and two noise floors paired the same way, the direct path against itself and
 against the same model in a bare actor (what a second process alone costs on this machine), so a
-ratio can be read against what the machine does without any service. Ratios are what carry across
-machines. On a CPU the model is compute-bound, so batching gains little for a real model; what the
+ratio can be read against what the machine does without any service. All of it is repeated
+with fresh service actors (`--processes`, 3): on this VM a process keeps its speed for its whole
+life, so one actor is one draw, and the table gives the median and range over draws. Ratios are
+what carry across machines. On a CPU the model is compute-bound, so batching gains little for a real model; what the
 CPU run shows is the service's own cost (service / direct) and, with the stub, the per-call cost.
 
     python benchmarks/reward_service.py [--models stub tiny] [--frames 512] [--size 64]
@@ -38,7 +40,9 @@ def _parse():
     p.add_argument("--batches", type=int, nargs="+", default=[1, 8, 64, 256])
     p.add_argument("--frames", type=int, default=512, help="frames scored per cell")
     p.add_argument("--size", type=int, default=64, help="frame side in pixels")
-    p.add_argument("--rounds", type=int, default=5, help="passes over the frames per cell")
+    p.add_argument("--rounds", type=int, default=3, help="passes over the frames per cell")
+    p.add_argument("--processes", type=int, default=3,
+                   help="fresh service actors per model (each a draw of the VM's process speed)")
     p.add_argument("--max-calls", type=int, default=32,
                    help="calls per path and pass at most (bounds the batch-1 cells)")
     p.add_argument("--device", default="auto")
@@ -177,14 +181,15 @@ def measure_cell(served, direct, frames, batch: int, args) -> dict:
             "pairs": len(times["service"]), "own_ms": 1000 * float(np.median(own_seconds))}
 
 
-def noise_floors(name: str, spec, direct, frames, batch: int, args) -> list[str]:
+def noise_floors(spec, direct, frames, batch: int, args) -> dict:
     """What the machine alone does to a ratio, paired the same way as the table's cells: the
-    direct path against itself (same process), and against the same model in a bare actor."""
+    direct path against itself (same process), and against the same model in a fresh bare actor.
+    Returns each floor's ratio."""
     import ray
 
     times = paired_call_times({"a": direct.score, "b": direct.score}, frames, batch,
                               args.rounds, args.max_calls)
-    out = [("direct against itself (same process)", times["a"], times["b"])]
+    floors = {"same process": compare(times["a"], times["b"])[0]}
     bare = ray.remote(num_cpus=0)(BareActor).remote(spec.to_dict(), frames, args.threads)
 
     def bare_path(chunk, episode_ids, steps) -> float:
@@ -195,15 +200,17 @@ def noise_floors(name: str, spec, direct, frames, batch: int, args) -> list[str]
     warm_up(paths, frames, batch)
     times = paired_call_times(paths, frames, batch, args.rounds, args.max_calls)
     ray.kill(bare)
-    out.append(("the same model in a bare actor, its compute only, against direct",
-                times["bare actor"], times["direct"]))
-    lines = []
-    for label, a, b in out:
-        ratio, low, high = compare(a, b)
-        lines.append(f"{name}, batch {batch}: {label}: {ratio:.2f} "
-                     f"(per-call IQR {low:.2f}-{high:.2f}, {len(a)} pairs)")
-        print("  noise floor, " + lines[-1], flush=True)
-    return lines
+    floors["bare actor"] = compare(times["bare actor"], times["direct"])[0]
+    return floors
+
+
+def spread(values, digits: int = 2) -> str:
+    """Per-process values, as the table shows them: '0.91 (0.87-0.96)', median and range."""
+    values = np.asarray(values, dtype=float)
+    if len(values) == 1:
+        return f"{values[0]:.{digits}f}"
+    return (f"{np.median(values):.{digits}f} "
+            f"({values.min():.{digits}f}-{values.max():.{digits}f})")
 
 
 def main() -> int:
@@ -222,51 +229,73 @@ def main() -> int:
     rng = np.random.default_rng(0)
     frames = rng.integers(0, 256, (args.frames, args.size, args.size, 3), dtype=np.uint8)
     lines = ["| model | batch | service frames/s | direct frames/s | service / direct | "
-             "per-call ratio IQR | service's own cost, ms/call | 1 frame per call | "
-             "batched / 1-per-call |", "|---|---|---|---|---|---|---|---|---|"]
-    floors = []
+             "service's own cost, ms/call | 1 frame per call | batched / 1-per-call |",
+             "|---|---|---|---|---|---|---|---|"]
+    floor_lines = []
     tmp = tempfile.mkdtemp()
+    floor_batch = 64 if 64 in args.batches else max(args.batches)
     for name in args.models:
         spec = spec_for(name, args.device, tmp)
-        served = RewardClient(spec, request_rows=max(args.batches))
         direct = RewardClient(spec, use_service=False)
         flops = flops_per_frame(direct.local_model, frames) if name != "stub" else 0.0
         print(f"{name}: {flops / 1e9:.3f} GFLOP/frame", flush=True)
-        floor_batch = 64 if 64 in args.batches else max(args.batches)
-        if name != "stub":
-            floors.extend(noise_floors(name, spec, direct, frames, floor_batch, args))
-        for batch in args.batches:
-            cell = measure_cell(served, direct, frames, batch, args)
-            ratio, low, high = cell["ratio"]
-            s, d, one = cell["service"], cell["direct"], cell["one"]
-            print(f"  batch {batch:4d}: service {s:9.1f}  direct {d:9.1f}  service/direct "
-                  f"{ratio:5.2f} (IQR {low:.2f}-{high:.2f}, {cell['pairs']} pairs)  "
-                  f"service's own cost {cell['own_ms']:.1f} ms/call  1 frame per call "
-                  f"{one:.1f}  batched/1-per-call {s / one:6.1f}x", flush=True)
-            lines.append(f"| {name} | {batch} | {s:.1f} | {d:.1f} | {ratio:.2f} | "
-                         f"{low:.2f}-{high:.2f} | {cell['own_ms']:.1f} | {one:.1f} | "
-                         f"{s / one:.1f}x |")
-        stats = served.service_stats()[0]
-        print(f"  service: mean batch {stats['mean_batch']:.1f} rows, busy "
-              f"{stats['frames_per_s_busy']:.1f} frames/s while computing", flush=True)
+        cells = {batch: [] for batch in args.batches}
+        floors = []
+        # Each pass scores through a fresh service actor: on this VM a process keeps its speed
+        # for its whole life (two identical processes differ by up to ~15%), so one actor is one
+        # draw; the table reports the median and range over the draws.
+        for process in range(args.processes):
+            served = RewardClient(spec, request_rows=max(args.batches))
+            if name != "stub":
+                floors.append(noise_floors(spec, direct, frames, floor_batch, args))
+                print(f"  process {process}: noise floors at batch {floor_batch}: "
+                      + ", ".join(f"{k} {v:.2f}" for k, v in floors[-1].items()), flush=True)
+            for batch in args.batches:
+                cell = measure_cell(served, direct, frames, batch, args)
+                cells[batch].append(cell)
+                ratio, low, high = cell["ratio"]
+                print(f"  process {process} batch {batch:4d}: service {cell['service']:9.1f}  "
+                      f"direct {cell['direct']:9.1f}  service/direct {ratio:5.2f} (per-call IQR "
+                      f"{low:.2f}-{high:.2f}, {cell['pairs']} pairs)  own cost "
+                      f"{cell['own_ms']:.1f} ms/call  1 frame per call {cell['one']:.1f}",
+                      flush=True)
+            stats = served.service_stats()[0]
+            print(f"  process {process} service: mean batch {stats['mean_batch']:.1f} rows, busy "
+                  f"{stats['frames_per_s_busy']:.1f} frames/s while computing", flush=True)
+            shutdown_services()  # the next pass gets a fresh actor
+        for batch, draws in cells.items():
+            s = float(np.median([c["service"] for c in draws]))
+            d = float(np.median([c["direct"] for c in draws]))
+            one = float(np.median([c["one"] for c in draws]))
+            lines.append(
+                f"| {name} | {batch} | {s:.1f} | {d:.1f} | {spread([c['ratio'][0] for c in draws])} | "
+                f"{spread([c['own_ms'] for c in draws], 1)} | {one:.1f} | "
+                f"{spread([c['service'] / c['one'] for c in draws], 1)}x |")
+        if floors:
+            for key, label in (("same process", "the direct path against itself"),
+                               ("bare actor", "the same model in a bare Ray actor, its compute "
+                                              "only, against the direct path")):
+                floor_lines.append(f"{name}, batch {floor_batch}: {label}: "
+                                   f"{spread([f[key] for f in floors])}")
         if torch.cuda.is_available() and name != "stub":
             peak = matmul_peak_tflops()
             achieved = flops * max(s, d) / 1e12
             print(f"  GPU: {achieved:.1f} TFLOP/s achieved, matmul peak {peak:.1f} TFLOP/s "
                   f"({100 * achieved / peak:.0f}%)", flush=True)
-    shutdown_services()
     ray.shutdown()
     table = "\n".join(lines)
     print("\n" + table)
     if args.out:
         from tadpol.io import write_text
 
-        floor_lines = "\n".join(f"- {line}" for line in floors)
+        floor_text = "\n".join(f"- {line}" for line in floor_lines)
         write_text(args.out, f"command: {' '.join(sys.argv)}\n\ntorch threads: {args.threads}, "
-                   f"{args.size}x{args.size} frames; per cell {args.rounds} rounds over up to "
-                   f"{args.frames} frames ({args.max_calls} calls at most), the two paths called "
-                   f"in turn, call by call; rates from median call times\n\n{table}\n\n"
-                   f"Noise floor (the same pairing, one path against itself):\n{floor_lines}\n")
+                   f"{args.size}x{args.size} frames; {args.processes} fresh service actor(s) per "
+                   f"model, each cell {args.rounds} rounds over up to {args.frames} frames "
+                   f"({args.max_calls} calls at most), the paths called in turn, call by call; "
+                   f"rates are medians (of call times, then over actors); a ratio reads "
+                   f"'median (range over actors)'\n\n{table}\n\n"
+                   f"Noise floors (the same pairing, no service):\n{floor_text}\n")
     return 0
 
 
