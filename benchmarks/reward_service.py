@@ -17,7 +17,7 @@ what carry across machines. On a CPU the model is compute-bound, so batching gai
 CPU run shows is the service's own cost (service / direct) and, with the stub, the per-call cost.
 
     python benchmarks/reward_service.py [--models stub tiny] [--frames 512] [--size 64]
-    python benchmarks/reward_service.py --models sd21-random --device cuda --size 512   # on a GPU
+    python benchmarks/reward_service.py --models sd21-random --device cuda --size 512 --processes 1  # GPU
 
 `sd21-random` is the Stable Diffusion 2.1 base architecture (UNet 866M, VAE, OpenCLIP-H text
 encoder dims) with random weights, fp16 on a GPU: the paper's compute without its weights.
@@ -234,6 +234,7 @@ def main() -> int:
     floor_lines = []
     tmp = tempfile.mkdtemp()
     floor_batch = 64 if 64 in args.batches else max(args.batches)
+    on_gpu = torch.cuda.is_available() and args.device != "cpu"
     for name in args.models:
         spec = spec_for(name, args.device, tmp)
         direct = RewardClient(spec, use_service=False)
@@ -246,7 +247,9 @@ def main() -> int:
         # draw; the table reports the median and range over the draws.
         for process in range(args.processes):
             served = RewardClient(spec, request_rows=max(args.batches))
-            if name != "stub":
+            # The floors measure CPU processes; on a GPU the service actor holds the card, and a
+            # bare actor would wait for it (or run an 866M UNet on the CPU).
+            if name != "stub" and not on_gpu:
                 floors.append(noise_floors(spec, direct, frames, floor_batch, args))
                 print(f"  process {process}: noise floors at batch {floor_batch}: "
                       + ", ".join(f"{k} {v:.2f}" for k, v in floors[-1].items()), flush=True)
