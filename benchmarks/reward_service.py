@@ -13,8 +13,9 @@ against the same model in a bare actor (what a second process alone costs on thi
 ratio can be read against what the machine does without any service. All of it is repeated
 with fresh service actors (`--processes`, 3): on this VM a process keeps its speed for its whole
 life, so one actor is one draw, and the table gives the median and range over draws. Ratios are
-what carry across machines. On a CPU the model is compute-bound, so batching gains little for a real model; what the
-CPU run shows is the service's own cost (service / direct) and, with the stub, the per-call cost.
+what carry across machines. On a CPU the model is compute-bound, so batching gains little for a
+real model; what the CPU run shows is the service's own cost (service / direct) and, with the
+stub, the per-call cost.
 
     python benchmarks/reward_service.py [--models stub tiny] [--frames 512] [--size 64]
     python benchmarks/reward_service.py --models sd21-random --device cuda --size 512 --processes 1  # GPU
@@ -118,7 +119,7 @@ class BareActor:
     """The direct path in another process: the same model, called on frames the actor already
     holds, timed inside. Paired with the driver's direct path it measures what running in a
     second process alone does to the compute (on this VM two identical processes differ by up
-    to ~5%, for their whole life), which no service can do better than."""
+    to ~15%, for their whole life), which no service can do better than."""
 
     def __init__(self, spec_dict: dict, frames, threads: int):
         import torch
