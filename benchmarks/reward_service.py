@@ -40,7 +40,10 @@ def _parse():
                    help="stub, tiny (the local profile's tiny SD), sd21-random")
     p.add_argument("--batches", type=int, nargs="+", default=[1, 8, 64, 256])
     p.add_argument("--frames", type=int, default=512, help="frames scored per cell")
-    p.add_argument("--size", type=int, default=64, help="frame side in pixels")
+    p.add_argument("--size", type=int, nargs="+", default=[64], help="frame sides in pixels")
+    p.add_argument("--direct-only", action="store_true",
+                   help="no Ray: the in-process model batched against one frame per call, and the "
+                        "UNet's share of the matmul peak (for a GPU machine without Ray)")
     p.add_argument("--rounds", type=int, default=3, help="passes over the frames per cell")
     p.add_argument("--processes", type=int, default=3,
                    help="fresh service actors per model (each a draw of the VM's process speed)")
@@ -52,7 +55,7 @@ def _parse():
     return p.parse_args()
 
 
-def spec_for(name: str, device: str, tmp: str):
+def spec_for(name: str, device: str, tmp: str, size: int):
     from tadpol.rewards import RewardSpec
 
     if name == "stub":
@@ -63,21 +66,26 @@ def spec_for(name: str, device: str, tmp: str):
     if name == "sd21-random":
         from tadpol.rewards.architectures import write_sd21_base_random
 
+        # Written once per run (a second call finds it); scored at the frames' size, so 256^2
+        # frames are 256^2 of compute, not 512^2 after an upsampling.
         folder = write_sd21_base_random(os.path.join(tmp, "sd21-random"))
         return RewardSpec(family="tadpol", prompt="a stick figure walking", model=str(folder),
-                          device=device)
+                          device=device, resolution=size)
     raise SystemExit(f"unknown model {name!r}; choose stub, tiny or sd21-random")
 
 
 def flops_per_frame(model, frames) -> float:
-    """FLOPs of scoring one frame (counted on a batch of 2, divided by 2)."""
+    """FLOPs of scoring one frame, counted on one full fixed-shape batch (`at_fixed_batch` pads
+    every call to the backbone's max_batch rows, so counting two frames would count 32)."""
     try:
         from torch.utils.flop_counter import FlopCounterMode
     except ImportError:
         return float("nan")
+    rows = getattr(model.backbone, "max_batch", 2)
+    batch = frames[np.arange(rows) % len(frames)]
     with FlopCounterMode(display=False) as counter:
-        model.score(frames[:2], np.zeros(2, np.int64), np.arange(2))
-    return counter.get_total_flops() / 2
+        model.score(batch, np.zeros(rows, np.int64), np.arange(rows))
+    return counter.get_total_flops() / rows
 
 
 def warm_up(paths: dict, frames, batch: int) -> None:
@@ -145,6 +153,21 @@ def compare(times_a, times_b) -> tuple[float, float, float]:
             float(np.percentile(pair, 75)))
 
 
+def one_frame_per_call(score):
+    """A path scoring a chunk the authors' way, one frame per call: timed on the chunk's first
+    two frames (a model padded to a fixed batch makes each call cost a batch) and scaled to what
+    the whole chunk would take."""
+
+    def path(chunk, episode_ids, steps) -> float:
+        rows = min(len(chunk), 2)
+        start = time.perf_counter()
+        for j in range(rows):
+            score(chunk[j:j + 1], episode_ids[j:j + 1], steps[j:j + 1])
+        return (time.perf_counter() - start) / rows * len(chunk)
+
+    return path
+
+
 def measure_cell(served, direct, frames, batch: int, args) -> dict:
     """One table cell: the service batched, the direct path, and the service one frame per
     call, paired call by call (`paired_call_times`) on the same chunks."""
@@ -164,16 +187,7 @@ def measure_cell(served, direct, frames, batch: int, args) -> dict:
         own_seconds.append(wall - (busy_s() - before))
         return wall
 
-    def one_per_call(chunk, episode_ids, steps) -> float:
-        # The authors' pattern on the chunk's first frames (two, to bound the cost of a model
-        # padded to a fixed batch), scaled to what scoring the whole chunk that way would take.
-        rows = min(len(chunk), 2)
-        start = time.perf_counter()
-        for j in range(rows):
-            served.score(chunk[j:j + 1], episode_ids[j:j + 1], steps[j:j + 1])
-        return (time.perf_counter() - start) / rows * len(chunk)
-
-    paths = {"service": service, "direct": direct.score, "one": one_per_call}
+    paths = {"service": service, "direct": direct.score, "one": one_frame_per_call(served.score)}
     warm_up(paths, frames, batch)
     own_seconds.clear()
     times = paired_call_times(paths, frames, batch, args.rounds, args.max_calls)
@@ -214,6 +228,47 @@ def spread(values, digits: int = 2) -> str:
             f"({values.min():.{digits}f}-{values.max():.{digits}f})")
 
 
+def unet_share(backbone, batch: int, resolution: int, peak_tflops: float | None) -> str:
+    """The UNet alone at the backbone's fixed batch: its FLOPs per frame, frames/s and the
+    fraction of the matmul peak it reaches (the issue's GPU target is on the UNet, not on the
+    VAE and the bookkeeping around it)."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    device, dtype = backbone.device, backbone.dtype
+    channels, side, _ = backbone.latent_shape(resolution)
+    latents = torch.randn(batch, channels, side, side, device=device, dtype=dtype)
+    t = torch.full((batch,), 450, device=device, dtype=torch.long)
+    text = backbone.embed_prompt("a stick figure walking").unsqueeze(0).expand(batch, -1, -1)
+
+    def forward():
+        with torch.no_grad():
+            backbone.denoise(latents, t, text)
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+
+    with FlopCounterMode(display=False) as counter:
+        forward()
+    flops = counter.get_total_flops() / batch
+    seconds = _median_seconds(forward, repeats=10)
+    tflops = flops * batch / seconds / 1e12
+    share = f", {100 * tflops / peak_tflops:.0f}% of the measured matmul peak " \
+            f"{peak_tflops:.1f} TFLOP/s" if peak_tflops else ""
+    return (f"UNet alone at {resolution}x{resolution} (latent {side}x{side}), batch {batch}: "
+            f"{flops / 1e9:.3g} GFLOP/frame, {batch / seconds:.1f} frames/s, "
+            f"{tflops:.2f} TFLOP/s{share}")
+
+
+def _median_seconds(fn, repeats: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
 def main() -> int:
     args = _parse()
     import tempfile
@@ -221,86 +276,143 @@ def main() -> int:
     import torch
 
     torch.set_num_threads(args.threads)
+    on_gpu = torch.cuda.is_available() and args.device != "cpu"
+    peak = matmul_peak_tflops() if on_gpu else None
+    if peak:
+        print(f"GPU: {torch.cuda.get_device_name()}, fp16 matmul peak {peak:.1f} TFLOP/s "
+              f"(measured)", flush=True)
+    tmp = tempfile.mkdtemp()
+    if args.direct_only:
+        body, notes = direct_rows(args, tmp, peak)
+        what = ("no Ray: the in-process model batched against one frame per call, called in turn, "
+                "call by call; rates from median call times")
+    else:
+        body, notes = service_rows(args, tmp, on_gpu, peak)
+        what = (f"{args.processes} fresh service actor(s) per model, each cell {args.rounds} rounds "
+                f"over up to {args.frames} frames ({args.max_calls} calls at most), the paths called "
+                f"in turn, call by call; rates are medians (of call times, then over actors); a "
+                f"ratio reads 'median (range over actors)'")
+    table = "\n".join(body)
+    print("\n" + table + "\n" + "\n".join(f"- {line}" for line in notes))
+    if args.out:
+        from tadpol.io import write_text
+
+        device = torch.cuda.get_device_name() if on_gpu else "CPU"
+        note_text = "\n".join(f"- {line}" for line in notes)
+        write_text(args.out, f"command: {' '.join(sys.argv)}\n\n{device}, torch threads: "
+                   f"{args.threads}; {what}\n\n{table}\n\n{note_text}\n")
+    return 0
+
+
+def direct_rows(args, tmp: str, peak: float | None) -> tuple[list[str], list[str]]:
+    """The in-process rows: what a GPU machine without Ray can measure of the issue's targets
+    (batched against one frame per call; service / direct needs the service rows)."""
+    from tadpol.rewards import build, load_backbone
+    from tadpol.service import RewardClient
+
+    lines = ["| model | frames | batch | frames/s batched | 1 frame per call | batched / 1-per-call "
+             "| TFLOP/s (scoring) |", "|---|---|---|---|---|---|---|"]
+    notes = []
+    for size in args.size:
+        frames = _frames(args.frames, size)
+        for name in args.models:
+            spec = spec_for(name, args.device, tmp, size)
+            direct = RewardClient(spec, use_service=False)
+            # The authors' pattern without our fixed-shape padding: a backbone of max_batch 1,
+            # so a one-frame call computes one frame (through `direct` it would compute 32).
+            single = build(spec, load_backbone(spec, max_batch=1))
+            flops = flops_per_frame(direct.local_model, frames) if name != "stub" else 0.0
+            print(f"{name} at {size}x{size}: {flops / 1e9:.3g} GFLOP/frame (scoring)", flush=True)
+            for batch in args.batches:
+                paths = {"batched": direct.score, "one": one_frame_per_call(single.score)}
+                warm_up(paths, frames, batch)
+                times = paired_call_times(paths, frames, batch, args.rounds, args.max_calls)
+                rate = batch / float(np.median(times["batched"]))
+                one = batch / float(np.median(times["one"]))
+                print(f"  batch {batch:4d}: {rate:9.1f} frames/s batched, {one:9.1f} one per call, "
+                      f"{rate / one:6.1f}x", flush=True)
+                lines.append(f"| {name} | {size}x{size} | {batch} | {rate:.1f} | {one:.1f} | "
+                             f"{rate / one:.1f}x | {flops * rate / 1e12:.2f} |")
+            if name != "stub":
+                model = direct.local_model
+                notes.append(f"{name}: " + unet_share(model.backbone, model.backbone.max_batch,
+                                                      model.resolution, peak))
+                print("  " + notes[-1], flush=True)
+    return lines, notes
+
+
+def _frames(n: int, size: int) -> np.ndarray:
+    return np.random.default_rng(0).integers(0, 256, (n, size, size, 3), dtype=np.uint8)
+
+
+def service_rows(args, tmp: str, on_gpu: bool, peak: float | None) -> tuple[list[str], list[str]]:
+    """The service rows: the shared Ray actor against the same model in-process."""
     import ray
 
     from tadpol.service import RewardClient, shutdown_services
 
     ray.init(include_dashboard=False, log_to_driver=False,
              runtime_env={"env_vars": {"OMP_NUM_THREADS": str(args.threads)}})
-    rng = np.random.default_rng(0)
-    frames = rng.integers(0, 256, (args.frames, args.size, args.size, 3), dtype=np.uint8)
-    lines = ["| model | batch | service frames/s | direct frames/s | service / direct | "
+    lines = ["| model | frames | batch | service frames/s | direct frames/s | service / direct | "
              "service's own cost, ms/call | 1 frame per call | batched / 1-per-call |",
-             "|---|---|---|---|---|---|---|---|"]
-    floor_lines = []
-    tmp = tempfile.mkdtemp()
+             "|---|---|---|---|---|---|---|---|---|"]
+    notes = []
     floor_batch = 64 if 64 in args.batches else max(args.batches)
-    on_gpu = torch.cuda.is_available() and args.device != "cpu"
-    for name in args.models:
-        spec = spec_for(name, args.device, tmp)
-        direct = RewardClient(spec, use_service=False)
-        flops = flops_per_frame(direct.local_model, frames) if name != "stub" else 0.0
-        print(f"{name}: {flops / 1e9:.3f} GFLOP/frame", flush=True)
-        cells = {batch: [] for batch in args.batches}
-        floors = []
-        # Each pass scores through a fresh service actor: on this VM a process keeps its speed
-        # for its whole life (two identical processes differ by up to ~15%), so one actor is one
-        # draw; the table reports the median and range over the draws.
-        for process in range(args.processes):
-            served = RewardClient(spec, request_rows=max(args.batches))
-            # The floors measure CPU processes; on a GPU the service actor holds the card, and a
-            # bare actor would wait for it (or run an 866M UNet on the CPU).
-            if name != "stub" and not on_gpu:
-                floors.append(noise_floors(spec, direct, frames, floor_batch, args))
-                print(f"  process {process}: noise floors at batch {floor_batch}: "
-                      + ", ".join(f"{k} {v:.2f}" for k, v in floors[-1].items()), flush=True)
-            for batch in args.batches:
-                cell = measure_cell(served, direct, frames, batch, args)
-                cells[batch].append(cell)
-                ratio, low, high = cell["ratio"]
-                print(f"  process {process} batch {batch:4d}: service {cell['service']:9.1f}  "
-                      f"direct {cell['direct']:9.1f}  service/direct {ratio:5.2f} (per-call IQR "
-                      f"{low:.2f}-{high:.2f}, {cell['pairs']} pairs)  own cost "
-                      f"{cell['own_ms']:.1f} ms/call  1 frame per call {cell['one']:.1f}",
-                      flush=True)
-            stats = served.service_stats()[0]
-            print(f"  process {process} service: mean batch {stats['mean_batch']:.1f} rows, busy "
-                  f"{stats['frames_per_s_busy']:.1f} frames/s while computing", flush=True)
-            shutdown_services()  # the next pass gets a fresh actor
-        for batch, draws in cells.items():
-            s = float(np.median([c["service"] for c in draws]))
-            d = float(np.median([c["direct"] for c in draws]))
-            one = float(np.median([c["one"] for c in draws]))
-            lines.append(
-                f"| {name} | {batch} | {s:.1f} | {d:.1f} | {spread([c['ratio'][0] for c in draws])} | "
-                f"{spread([c['own_ms'] for c in draws], 1)} | {one:.1f} | "
-                f"{spread([c['service'] / c['one'] for c in draws], 1)}x |")
-        if floors:
-            for key, label in (("same process", "the direct path against itself"),
-                               ("bare actor", "the same model in a bare Ray actor, its compute "
-                                              "only, against the direct path")):
-                floor_lines.append(f"{name}, batch {floor_batch}: {label}: "
-                                   f"{spread([f[key] for f in floors])}")
-        if torch.cuda.is_available() and name != "stub":
-            peak = matmul_peak_tflops()
-            achieved = flops * max(s, d) / 1e12
-            print(f"  GPU: {achieved:.1f} TFLOP/s achieved, matmul peak {peak:.1f} TFLOP/s "
-                  f"({100 * achieved / peak:.0f}%)", flush=True)
+    for size in args.size:
+        frames = _frames(args.frames, size)
+        for name in args.models:
+            spec = spec_for(name, args.device, tmp, size)
+            direct = RewardClient(spec, use_service=False)
+            flops = flops_per_frame(direct.local_model, frames) if name != "stub" else 0.0
+            print(f"{name} at {size}x{size}: {flops / 1e9:.3g} GFLOP/frame", flush=True)
+            cells = {batch: [] for batch in args.batches}
+            floors = []
+            # Each pass scores through a fresh service actor: on this VM a process keeps its
+            # speed for its whole life (two identical processes differ by up to ~15%), so one
+            # actor is one draw; the table reports the median and range over the draws.
+            for process in range(args.processes):
+                served = RewardClient(spec, request_rows=max(args.batches))
+                # The floors measure CPU processes; on a GPU the service actor holds the card,
+                # and a bare actor would wait for it (or run an 866M UNet on the CPU).
+                if name != "stub" and not on_gpu:
+                    floors.append(noise_floors(spec, direct, frames, floor_batch, args))
+                    print(f"  process {process}: noise floors at batch {floor_batch}: "
+                          + ", ".join(f"{k} {v:.2f}" for k, v in floors[-1].items()), flush=True)
+                for batch in args.batches:
+                    cell = measure_cell(served, direct, frames, batch, args)
+                    cells[batch].append(cell)
+                    ratio, low, high = cell["ratio"]
+                    print(f"  process {process} batch {batch:4d}: service {cell['service']:9.1f}  "
+                          f"direct {cell['direct']:9.1f}  service/direct {ratio:5.2f} (per-call "
+                          f"IQR {low:.2f}-{high:.2f}, {cell['pairs']} pairs)  own cost "
+                          f"{cell['own_ms']:.1f} ms/call  1 frame per call {cell['one']:.1f}",
+                          flush=True)
+                stats = served.service_stats()[0]
+                print(f"  process {process} service: mean batch {stats['mean_batch']:.1f} rows, "
+                      f"busy {stats['frames_per_s_busy']:.1f} frames/s while computing", flush=True)
+                shutdown_services()  # the next pass gets a fresh actor
+            for batch, draws in cells.items():
+                s = float(np.median([c["service"] for c in draws]))
+                d = float(np.median([c["direct"] for c in draws]))
+                one = float(np.median([c["one"] for c in draws]))
+                lines.append(
+                    f"| {name} | {size}x{size} | {batch} | {s:.1f} | {d:.1f} | "
+                    f"{spread([c['ratio'][0] for c in draws])} | "
+                    f"{spread([c['own_ms'] for c in draws], 1)} | {one:.1f} | "
+                    f"{spread([c['service'] / c['one'] for c in draws], 1)}x |")
+            if floors:
+                for key, label in (("same process", "the direct path against itself"),
+                                   ("bare actor", "the same model in a bare Ray actor, its "
+                                                  "compute only, against the direct path")):
+                    notes.append(f"noise floor, {name} at {size}x{size}, batch {floor_batch}: "
+                                 f"{label}: {spread([f[key] for f in floors])}")
+            if on_gpu and name != "stub":
+                model = direct.local_model
+                notes.append(f"{name}: " + unet_share(model.backbone, model.backbone.max_batch,
+                                                      model.resolution, peak))
+                print("  " + notes[-1], flush=True)
     ray.shutdown()
-    table = "\n".join(lines)
-    print("\n" + table)
-    if args.out:
-        from tadpol.io import write_text
-
-        floor_text = "\n".join(f"- {line}" for line in floor_lines)
-        write_text(args.out, f"command: {' '.join(sys.argv)}\n\ntorch threads: {args.threads}, "
-                   f"{args.size}x{args.size} frames; {args.processes} fresh service actor(s) per "
-                   f"model, each cell {args.rounds} rounds over up to {args.frames} frames "
-                   f"({args.max_calls} calls at most), the paths called in turn, call by call; "
-                   f"rates are medians (of call times, then over actors); a ratio reads "
-                   f"'median (range over actors)'\n\n{table}\n\n"
-                   f"Noise floors (the same pairing, no service):\n{floor_text}\n")
-    return 0
+    return lines, notes
 
 
 def matmul_peak_tflops(n: int = 8192) -> float:
