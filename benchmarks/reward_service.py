@@ -88,6 +88,10 @@ def flops_per_frame(model, frames) -> float:
     return counter.get_total_flops() / rows
 
 
+def flops_note(name: str, size: int, flops: float) -> str:
+    return f"{name} at {size}x{size}: {flops / 1e9:.3g} GFLOP per frame scored (torch's FlopCounterMode)"
+
+
 def warm_up(paths: dict, frames, batch: int) -> None:
     """One call of each path (prompt cache, allocations), untimed."""
     ids, steps = np.zeros(batch, np.int64), np.arange(batch)
@@ -323,6 +327,8 @@ def direct_rows(args, tmp: str, peak: float | None) -> tuple[list[str], list[str
             single = build(spec, load_backbone(spec, max_batch=1))
             flops = flops_per_frame(direct.local_model, frames) if name != "stub" else 0.0
             print(f"{name} at {size}x{size}: {flops / 1e9:.3g} GFLOP/frame (scoring)", flush=True)
+            if name != "stub":
+                notes.append(flops_note(name, size, flops))
             for batch in args.batches:
                 paths = {"batched": direct.score, "one": one_frame_per_call(single.score)}
                 warm_up(paths, frames, batch)
@@ -365,6 +371,8 @@ def service_rows(args, tmp: str, on_gpu: bool, peak: float | None) -> tuple[list
             direct = RewardClient(spec, use_service=False)
             flops = flops_per_frame(direct.local_model, frames) if name != "stub" else 0.0
             print(f"{name} at {size}x{size}: {flops / 1e9:.3g} GFLOP/frame", flush=True)
+            if name != "stub":
+                notes.append(flops_note(name, size, flops))
             cells = {batch: [] for batch in args.batches}
             floors = []
             # Each pass scores through a fresh service actor: on this VM a process keeps its
