@@ -408,6 +408,12 @@ def service_rows(args, tmp: str, on_gpu: bool, peak: float | None) -> tuple[list
                     f"{spread([c['ratio'][0] for c in draws])} | "
                     f"{spread([c['own_ms'] for c in draws], 1)} | {one:.1f} | "
                     f"{spread([c['service'] / c['one'] for c in draws], 1)}x |")
+            if name != "stub":
+                notes.append(f"{name}: one frame per call through the service computes the "
+                             f"backbone's fixed batch ({direct.local_model.backbone.max_batch} rows, "
+                             f"the price of scores that do not depend on the batching), so its "
+                             f"batched / 1-per-call mostly counts that padding; `--direct-only` "
+                             f"compares against an unpadded one-frame backbone")
             if floors:
                 for key, label in (("same process", "the direct path against itself"),
                                    ("bare actor", "the same model in a bare Ray actor, its "
