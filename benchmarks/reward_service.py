@@ -88,8 +88,15 @@ def flops_per_frame(model, frames) -> float:
     return counter.get_total_flops() / rows
 
 
-def flops_note(name: str, size: int, flops: float) -> str:
-    return f"{name} at {size}x{size}: {flops / 1e9:.3g} GFLOP per frame scored (torch's FlopCounterMode)"
+def model_flops(name: str, size: int, model, frames, notes: list) -> float:
+    """The FLOPs per frame scored (0 for the stub, which has no network), printed and noted."""
+    if name == "stub":
+        return 0.0
+    flops = flops_per_frame(model, frames)
+    notes.append(f"{name} at {size}x{size}: {flops / 1e9:.3g} GFLOP per frame scored "
+                 f"(torch's FlopCounterMode)")
+    print(notes[-1], flush=True)
+    return flops
 
 
 def warm_up(paths: dict, frames, batch: int) -> None:
@@ -232,13 +239,14 @@ def spread(values, digits: int = 2) -> str:
             f"({values.min():.{digits}f}-{values.max():.{digits}f})")
 
 
-def unet_share(backbone, batch: int, resolution: int, peak_tflops: float | None) -> str:
-    """The UNet alone at the backbone's fixed batch: its FLOPs per frame, frames/s and the
-    fraction of the matmul peak it reaches (the issue's GPU target is on the UNet, not on the
-    VAE and the bookkeeping around it)."""
+def unet_share(model, peak_tflops: float | None) -> str:
+    """The model's UNet alone, at its backbone's fixed batch and its resolution: FLOPs per frame,
+    frames/s and the fraction of the matmul peak it reaches (the issue's GPU target is on the
+    UNet, not on the VAE and the bookkeeping around it)."""
     import torch
     from torch.utils.flop_counter import FlopCounterMode
 
+    backbone, batch, resolution = model.backbone, model.backbone.max_batch, model.resolution
     device, dtype = backbone.device, backbone.dtype
     channels, side, _ = backbone.latent_shape(resolution)
     latents = torch.randn(batch, channels, side, side, device=device, dtype=dtype)
@@ -325,10 +333,7 @@ def direct_rows(args, tmp: str, peak: float | None) -> tuple[list[str], list[str
             # The authors' pattern without our fixed-shape padding: a backbone of max_batch 1,
             # so a one-frame call computes one frame (through `direct` it would compute 32).
             single = build(spec, load_backbone(spec, max_batch=1))
-            flops = flops_per_frame(direct.local_model, frames) if name != "stub" else 0.0
-            print(f"{name} at {size}x{size}: {flops / 1e9:.3g} GFLOP/frame (scoring)", flush=True)
-            if name != "stub":
-                notes.append(flops_note(name, size, flops))
+            flops = model_flops(name, size, direct.local_model, frames, notes)
             for batch in args.batches:
                 paths = {"batched": direct.score, "one": one_frame_per_call(single.score)}
                 warm_up(paths, frames, batch)
@@ -340,9 +345,7 @@ def direct_rows(args, tmp: str, peak: float | None) -> tuple[list[str], list[str
                 lines.append(f"| {name} | {size}x{size} | {batch} | {rate:.1f} | {one:.1f} | "
                              f"{rate / one:.1f}x | {flops * rate / 1e12:.2f} |")
             if name != "stub":
-                model = direct.local_model
-                notes.append(f"{name}: " + unet_share(model.backbone, model.backbone.max_batch,
-                                                      model.resolution, peak))
+                notes.append(f"{name}: " + unet_share(direct.local_model, peak))
                 print("  " + notes[-1], flush=True)
     return lines, notes
 
@@ -369,10 +372,7 @@ def service_rows(args, tmp: str, on_gpu: bool, peak: float | None) -> tuple[list
         for name in args.models:
             spec = spec_for(name, args.device, tmp, size)
             direct = RewardClient(spec, use_service=False)
-            flops = flops_per_frame(direct.local_model, frames) if name != "stub" else 0.0
-            print(f"{name} at {size}x{size}: {flops / 1e9:.3g} GFLOP/frame", flush=True)
-            if name != "stub":
-                notes.append(flops_note(name, size, flops))
+            model_flops(name, size, direct.local_model, frames, notes)
             cells = {batch: [] for batch in args.batches}
             floors = []
             # Each pass scores through a fresh service actor: on this VM a process keeps its
@@ -421,9 +421,7 @@ def service_rows(args, tmp: str, on_gpu: bool, peak: float | None) -> tuple[list
                     notes.append(f"noise floor, {name} at {size}x{size}, batch {floor_batch}: "
                                  f"{label}: {spread([f[key] for f in floors])}")
             if on_gpu and name != "stub":
-                model = direct.local_model
-                notes.append(f"{name}: " + unet_share(model.backbone, model.backbone.max_batch,
-                                                      model.resolution, peak))
+                notes.append(f"{name}: " + unet_share(direct.local_model, peak))
                 print("  " + notes[-1], flush=True)
     ray.shutdown()
     return lines, notes

@@ -384,10 +384,10 @@ def pocket_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[
         for m in sweep.methods:
             if not m.takes_prompt or forward is None:
                 continue
-            f_disp, b_disp = mean("displacement", m.label, forward), mean("displacement", m.label, backward)
             f_eval = mean("eval", m.label, forward)
             checks = []
-            if f_disp is not None and b_disp is not None:
+            # The direction is judged once every seed of both prompts has finished.
+            if all(mean("displacement", m.label, p) is not None for p in (forward, backward)):
                 def seeds(prompt, column):
                     sel = trials[(trials.env == env) & (trials.method == m.label) & (trials.prompt == prompt)]
                     return sel.sort_values("seed")[column].to_numpy(float)
