@@ -25,6 +25,7 @@ from study.run import is_finished, reward_spec_for, trial_run_dir
 from study.sweep import SWEEPS_DIR, load_sweep, profile_named
 
 SWEEP = "table2"
+# The paper's columns the figure compares; the sweep names the methods compared with them.
 CLIP_METHOD, TADPOL_METHOD = "CLIP-SimPol", "TADPol"
 
 
@@ -51,8 +52,10 @@ def figure3(profile_name: str, results: Path, steps: int = 200, noise_seeds=(0, 
     if len(set(noise_seeds)) < 2:
         raise TadpolError("give at least two distinct --noise-seeds: the figure compares noise draws")
     profile = profile_named(profile_name)
-    trials = load_sweep(SWEEPS_DIR / f"{SWEEP}.yaml").trials(profile)
-    clip_trial, tadpol_trial = _trial(trials, CLIP_METHOD), _trial(trials, TADPOL_METHOD)
+    sweep = load_sweep(SWEEPS_DIR / f"{SWEEP}.yaml")
+    trials = sweep.trials(profile)
+    clip_trial, tadpol_trial = (_trial(trials, getattr(sweep.paper_method(column), "label", column))
+                                for column in (CLIP_METHOD, TADPOL_METHOD))
     clip_spec = reward_spec_for(clip_trial, profile)
     tadpol_specs = [dataclasses.replace(reward_spec_for(tadpol_trial, profile), seed=int(s))
                     for s in noise_seeds]

@@ -74,8 +74,8 @@ def settings_for(trial: Trial, profile: Profile):
             env=trial.env, reward=trial.reward, prompt=trial.prompt, steps=trial.steps,
             seed=trial.seed, preset=profile.tdmpc_preset,
             reward_spec=reward_spec_for(trial, profile), shaping=ShapingSpec(**trial.shaping),
-            render={"size": profile.frame_size}, eval_every=profile.eval_every,
-            eval_episodes=profile.eval_episodes)
+            render={"size": profile.frame_size}, env_options=trial.env_options,
+            eval_every=profile.eval_every, eval_episodes=profile.eval_episodes)
         # TD-MPC acts at random for its first seed_steps agent steps: a budget inside them
         # trains on nothing, and every method's training columns would be one random policy's.
         from tadpol.agents.tdmpc.train import seed_steps_problem
@@ -90,7 +90,7 @@ def settings_for(trial: Trial, profile: Profile):
     return RunSettings.create(
         env=trial.env, reward=trial.reward, prompt=trial.prompt, steps=trial.steps,
         seed=trial.seed, agent=trial.agent, reward_spec=reward_spec_for(trial, profile),
-        shaping=ShapingSpec(**trial.shaping), render={"size": profile.frame_size},
+        shaping=ShapingSpec(**trial.shaping), render={"size": profile.frame_size, **trial.env_options},
         eval_every=profile.eval_every, eval_episodes=profile.eval_episodes)
 
 

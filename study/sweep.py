@@ -48,6 +48,9 @@ TABLES = ("table1", "table2", "table3", "prompts", "ablation", "pocket", "refere
 METHOD_REWARD_KEYS = ("model", "noise_level", "schedule", "kappa", "resolution", "dtype",
                       "contrastive", "options")
 METHOD_SHAPING_KEYS = ("c1", "c2", "velocity_weight")
+# Keys that place a method in a table rather than define its reward: where it runs and which of
+# the paper's published columns it is compared with.
+METHOD_PLACEMENT_KEYS = ("envs", "profiles", "pocket_variant", "paper_column")
 
 
 class SweepError(TadpolError):
@@ -285,10 +288,21 @@ class Method:
     reward: str
     reward_options: dict
     shaping: dict
+    envs: tuple[str, ...] | None = None      # run on these of the sweep's envs only (None: all)
+    profiles: tuple[str, ...] | None = None  # run under these profiles only (a variant that needs
+                                             # a local pocket model has no paper-profile twin)
+    pocket_variant: str | None = None        # which committed pocket model (frame, pair) a
+                                             # pocket-using profile gives it (None: the default)
+    paper_column: str | None = None          # the paper's published column it is compared with
 
     @property
     def takes_prompt(self) -> bool:
         return self.reward not in (GT, SHAPING_ONLY)
+
+    def runs_on(self, env: str, profile: "Profile") -> bool:
+        # A rehearsal runs the rehearsed profile's grid.
+        name = profile.rehearses or profile.name
+        return (self.envs is None or env in self.envs) and (self.profiles is None or name in self.profiles)
 
 
 @dataclass(frozen=True)
@@ -305,6 +319,7 @@ class Trial:
     agent: str
     reward_options: dict
     shaping: dict
+    env_options: dict = field(default_factory=dict)  # tadpol.envs.make options (e.g. version)
 
     @property
     def trial_id(self) -> str:
@@ -313,6 +328,8 @@ class Trial:
         the folder is remade in place (`make pocket`), and new weights are a new trial, never a
         finished one (nor a checkpoint to resume)."""
         data = dataclasses.asdict(self)
+        if not self.env_options:
+            del data["env_options"]  # the ids of trials made before the field existed stay theirs
         model = self.reward_options.get("model")
         from tadpol.rewards.pocket import is_pocket_name
 
@@ -339,6 +356,7 @@ class Sweep:
     methods: tuple[Method, ...]
     prompts: dict
     budgets: dict   # profile -> {"steps", "seeds", "eval_every", "eval_episodes"} as written
+    env_options: dict = field(default_factory=dict)  # for every trial's env (e.g. {version: v4})
 
     def profile_for(self, profile: Profile) -> Profile:
         """The profile as this sweep runs it: its evaluation cadence may be set per sweep (a
@@ -364,26 +382,41 @@ class Sweep:
         out = []
         for env in self.envs:
             for method in self.methods:
+                if not method.runs_on(env, profile):
+                    continue
                 prompts = self.prompts[env] if method.takes_prompt else [None]
                 reward = method.reward if not method.takes_prompt else profile.family_substitutes.get(
                     method.reward, method.reward)
                 options = dict(method.reward_options)
                 if profile.pocket and reward == "tadpol" and "model" not in options:
-                    from tadpol.rewards.pocket import POCKET, knows
+                    from tadpol.rewards.pocket import DEFAULT_VARIANT, POCKET, knows
 
+                    variant = method.pocket_variant or DEFAULT_VARIANT
                     # All of a method's prompts on one model, or the prompts' comparison (section
                     # 4.4, the variance penalty's aligned vs unaligned) would compare models too.
-                    if all(knows(env, p) for p in prompts):
-                        options["model"] = POCKET
+                    if all(knows(env, p, variant) for p in prompts):
+                        options["model"] = POCKET if method.pocket_variant is None else f"{POCKET}:{variant}"
                 for prompt in prompts:
                     for seed in seeds:
                         out.append(Trial(self.name, env, method.label, reward, prompt, seed,
-                                         steps, self.agent, dict(options), dict(method.shaping)))
+                                         steps, self.agent, dict(options), dict(method.shaping),
+                                         dict(self.env_options)))
         return out
+
+    def method_named(self, label: str) -> Method:
+        return next(m for m in self.methods if m.label == label)
+
+    def paper_method(self, column: str) -> Method | None:
+        """The method compared with the paper's published `column` (its label when none says)."""
+        named = [m for m in self.methods if m.paper_column == column]
+        if named:
+            return named[0]
+        plain = [m for m in self.methods if m.label == column and m.paper_column is None]
+        return plain[0] if plain else None
 
 
 EVAL_OVERRIDES = ("eval_every", "eval_episodes")
-SWEEP_KEYS = ("name", "title", "table", "agent", "envs", "methods", "prompts", "profiles")
+SWEEP_KEYS = ("name", "title", "table", "agent", "envs", "env_options", "methods", "prompts", "profiles")
 
 
 def load_sweep(path: str | Path) -> Sweep:
@@ -404,8 +437,8 @@ def load_sweep(path: str | Path) -> Sweep:
     methods, labels = [], set()
     for i, located in enumerate(methods_located.value):
         r = _Reader(path, located, f"methods[{i}]")
-        r.check_keys(("label", "reward") + METHOD_REWARD_KEYS + METHOD_SHAPING_KEYS,
-                     required=("label", "reward"))
+        r.check_keys(("label", "reward") + METHOD_REWARD_KEYS + METHOD_SHAPING_KEYS
+                     + METHOD_PLACEMENT_KEYS, required=("label", "reward"))
         label = r.get("label", str)
         if label in labels:
             r.fail("label", f"label {label!r} is used twice")
@@ -421,7 +454,17 @@ def load_sweep(path: str | Path) -> Sweep:
             if not shaping_only_is_valid(shaping.get("velocity_weight"), shaping.get("c1")):
                 r.fail("reward", "a 'none' method trains on the velocity bonus alone: give velocity_weight > 0 "
                        "and no c1")
-        methods.append(Method(label, reward, options, shaping))
+        method_envs = r.list_of("envs", str, None, allowed=envs)
+        method_profiles = r.list_of("profiles", str, None, allowed=tuple(load_profiles()))
+        from tadpol.rewards.pocket import VARIANTS
+
+        variant = r.get("pocket_variant", str, None, allowed=tuple(VARIANTS))
+        if variant is not None and reward != "tadpol":
+            r.fail("pocket_variant", "only a TADPol method scores with a pocket model")
+        methods.append(Method(label, reward, options, shaping,
+                              envs=tuple(method_envs) if method_envs else None,
+                              profiles=tuple(method_profiles) if method_profiles else None,
+                              pocket_variant=variant, paper_column=r.get("paper_column", str, None)))
 
     prompts: dict[str, list[str]] = {}
     needs_prompts = any(m.takes_prompt for m in methods)
@@ -457,10 +500,21 @@ def load_sweep(path: str | Path) -> Sweep:
             if "seeds" in b.items:
                 budget["seeds"] = b.list_of("seeds", int)
             budgets[profile_name] = budget
+    env_options = _plain(root.items["env_options"]) if "env_options" in root.items else {}
+    if not isinstance(env_options, dict):
+        root.fail("env_options", "must be a mapping of tadpol.envs.make options, e.g. {version: v4}")
+    if env_options:
+        from tadpol.envs import make
+
+        for env in envs:  # an option an env does not take is refused here, before anything runs
+            try:
+                make(env, **env_options).close()
+            except TadpolError as error:
+                root.fail("env_options", f"{env}: {error}")
     return Sweep(path=path, name=name, title=root.get("title", str, name),
                  table=root.get("table", str, allowed=TABLES),
                  agent=root.get("agent", str, "rpo", allowed=AGENTS), envs=envs,
-                 methods=tuple(methods), prompts=prompts, budgets=budgets)
+                 methods=tuple(methods), prompts=prompts, budgets=budgets, env_options=env_options)
 
 
 def profile_named(name: str) -> Profile:

@@ -10,7 +10,9 @@ bookkeeping, so a table equals what its trials logged. Per trial:
   like the same measure, so the paper's columns are compared with ours here.
 - `final`: the mean ground-truth return of the training episodes in the last 10% of the budget.
 - `eval`:  the final deterministic evaluation's mean ground-truth return.
-- `distance`, `velocity`: the final evaluation's mean |x_T - x_0| and sum_t v_x (Table 2).
+- `distance`, `displacement`: the final evaluation's mean |x_T - x_0| and x_T - x_0 (signed);
+  `speed_sum`, `velocity`: its mean sum_t |v_x| and sum_t v_x (Table 2; `table2` says which one
+  the paper's "total velocity" is compared with, and why).
 
 Across seeds: mean +- std (sample std; 0 for one seed) and the number of seeds. A cell whose
 trials are not all finished says which are missing instead of averaging what is there.
@@ -39,6 +41,7 @@ METRICS = {
     "eval": "final deterministic evaluation, mean gt return",
     "distance": "final evaluation, mean distance abs(x_T - x_0)",
     "velocity": "final evaluation, mean sum_t v_x",
+    "speed_sum": "final evaluation, mean sum_t abs(v_x)",
     "displacement": "final evaluation, mean x_T - x_0 (signed)",
     "train_displacement": "training episodes, mean x_T - x_0 (signed), last 10% of training",
     "length": "final evaluation, mean episode length",
@@ -74,6 +77,7 @@ def trial_metrics(run_dir: Path) -> dict:
         "eval": evaluation.get("eval/gt_return_mean"),
         "distance": evaluation.get("eval/distance_mean"),
         "velocity": evaluation.get("eval/total_velocity_mean"),
+        "speed_sum": evaluation.get("eval/speed_sum_mean"),
         "displacement": evaluation.get("eval/displacement_mean"),
         "train_displacement": train_displacement,
         "length": evaluation.get("eval/episode_length_mean"),
@@ -229,27 +233,135 @@ def _header(sweep: Sweep, profile: Profile, prov: dict, models: RewardModels) ->
     return lines
 
 
+def _paper_value(value) -> str:
+    """A published number as the paper prints it (paper.py keeps its digits)."""
+    return "-" if value is None else repr(value)
+
+
+def _stat_mean(stats: pd.DataFrame, metric: str, **keys) -> float | None:
+    """A cell's mean, or None when the cell is missing, unfinished or n/a."""
+    sel = stats[stats["metric"] == metric]
+    for k, v in keys.items():
+        sel = sel[sel[k].isna()] if v is None else sel[sel[k] == v]
+    if sel.empty or sel.iloc[0]["missing_seeds"] or pd.isna(sel.iloc[0]["mean"]):
+        return None
+    return float(sel.iloc[0]["mean"])
+
+
+def env_id(sweep: Sweep, env: str) -> str:
+    """The task our trials ran, as its suite names it (e.g. Hopper-v4)."""
+    from tadpol.envs.gym_mujoco import GYM_TASKS
+
+    if env in GYM_TASKS:
+        return f"{GYM_TASKS[env].gym_name}-{sweep.env_options.get('version', 'v5')}"
+    return env
+
+
+def env_version_note(sweep: Sweep, envs) -> str | None:
+    """Which task versions ran beside the paper's, and why they differ where they do."""
+    pairs = [(env_id(sweep, e), paper.TABLE1[e]["env_version"]) for e in envs if e in paper.TABLE1]
+    if not pairs:
+        return None
+    text = "Tasks: ours " + ", ".join(ours + ("" if ours == theirs else f" (paper: {theirs})")
+                                     for ours, theirs in pairs) + "."
+    if any(theirs.endswith("-v3") and ours != theirs for ours, theirs in pairs):
+        text += (" Gymnasium's v3 tasks need mujoco-py, which no longer installs beside current "
+                 "Gymnasium; v4 keeps v3's model, reward and termination on the new mujoco bindings.")
+    return text
+
+
+def method_notes(sweep: Sweep, profile: Profile) -> list[str]:
+    """What each text-reward method scores with beyond its model: its form and kappa, from the
+    specs (tadpol.rewards.profiles.describe_reward_form)."""
+    from study.run import reward_spec_for
+    from tadpol.rewards.profiles import describe_reward_form
+
+    forms: dict[str, set] = {}
+    for trial in sweep.trials(profile):
+        spec = reward_spec_for(trial, profile)
+        form = describe_reward_form(spec)
+        if form:
+            forms.setdefault(trial.method, set()).add(form)
+    return [f"**{m}**: " + "; ".join(sorted(f)) for m, f in forms.items()]
+
+
+def survival_notes(sweep: Sweep, profile: Profile, stats: pd.DataFrame) -> list[str]:
+    """How much of each text reward's ground-truth return staying alive explains: the constant
+    reward's `best` beside every text method's, per env (computed from the cells)."""
+    from tadpol.rewards.spec import CONSTANT
+
+    survival = [m for m in sweep.methods if m.reward == CONSTANT]
+    if not survival:
+        return []
+    base = survival[0]
+    lines = [f"**{base.label}** (1 per step, no frames): on these tasks an episode ends when the "
+             "agent falls, so any positive reward per step teaches it to stay alive, and staying "
+             "alive earns ground-truth return. A text reward's return beyond this row's is what "
+             "its text adds."]
+    for env in sweep.envs:
+        alive = _stat_mean(stats, "best", env=env, method=base.label)
+        if alive is None:
+            continue
+        parts = []
+        for m in sweep.methods:
+            value = _stat_mean(stats, "best", env=env, method=m.label)
+            if m.takes_prompt and m.runs_on(env, profile) and value:
+                parts.append(f"{m.label} {value:.1f} ({alive / value:.0%} of it from survival alone)")
+        if parts:
+            lines.append(f"{env_id(sweep, env)}: best return of survival alone {alive:.1f}; " + "; ".join(parts))
+    return lines
+
+
+def stood_still_notes(sweep: Sweep, profile: Profile, stats: pd.DataFrame) -> list[str]:
+    """Text methods whose agents ended where they started, named with the variants that moved."""
+    lines = []
+    for env in sweep.envs:
+        if env not in ("hopper", "walker2d"):
+            continue
+        still, moved = [], []
+        for m in sweep.methods:
+            shift = _stat_mean(stats, "displacement", env=env, method=m.label)
+            if not m.takes_prompt or shift is None:
+                continue
+            (still if abs(shift) < STILL_M else moved).append(f"{m.label} ({shift:+.2f} m)")
+        if still:
+            lines.append(f"{env_id(sweep, env)}: the final evaluation of " + ", ".join(still)
+                         + f" ended within {STILL_M} m of its start (standing still, or falling in place)"
+                         + ("; moved: " + ", ".join(moved) if moved else "; no text method moved"))
+    return lines
+
+
+def _notes(title: str, items: list[str]) -> list[str]:
+    return [f"**{title}**", "", *[f"- {item}" for item in items], ""] if items else []
+
+
 def table1(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, pd.DataFrame]:
     stats = aggregate(trials, ["env", "method"])
-    methods = [m.label for m in sweep.methods]
-    header = ["Environment"]
-    for method in methods:
-        header += [f"{method}: best", f"{method}: final", f"{method}: eval"]
-    header += [f"{m} (paper)" for m in methods if m in ("Environment Reward", "TADPol")]
+    metrics = ["best", "final", "eval", "displacement", "length"]
+    header = ["Environment", "Method", *[METRICS[m] for m in metrics], "paper's Table 1"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for env in sweep.envs:
-        cells = [paper.TABLE1.get(env, {}).get("env_version", env) + f" (ours: {env})"]
-        for method in methods:
-            cells += [_cell(stats, metric, env=env, method=method) for metric in ("best", "final", "eval")]
-        cells += [f"{paper.TABLE1[env][m]:.2f}" for m in methods
-                  if m in ("Environment Reward", "TADPol") and env in paper.TABLE1]
-        lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "The paper's columns are compared with our `best` (the best ground-truth episode "
-              "return during training; see study/tables.py). `final` is the mean over the last "
-              f"{int(FINAL_FRACTION * 100)}% of training, `eval` the final deterministic "
-              "evaluation. Ours run Gymnasium v5 tasks unless the sweep says v4; the paper's "
-              "versions are named in the first column."]
-    return "\n".join(lines), stats
+        published = paper.TABLE1.get(env, {})
+        for m in sweep.methods:
+            if not m.runs_on(env, profile):
+                continue
+            column = m.paper_column or m.label
+            paper_cell = (f"{_paper_value(published[column])} ({column})"
+                          if column in published and sweep.paper_method(column) is m else "-")
+            cells = [env_id(sweep, env), m.label] + [_cell(stats, metric, env=env, method=m.label)
+                                                     for metric in metrics] + [paper_cell]
+            lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", *_notes("Notes", [
+        "The paper's numbers are compared with our `best` (the best ground-truth episode return "
+        "during training): the paper does not say which statistic its Table 1 reports, and its "
+        "section 4.4 reports this one (study/paper.py). `final` is the mean over the last "
+        f"{int(FINAL_FRACTION * 100)}% of training, `eval` the final deterministic evaluation, "
+        "displacement its signed x_T - x_0.",
+        *filter(None, [env_version_note(sweep, sweep.envs)]),
+        *stood_still_notes(sweep, profile, stats),
+        *survival_notes(sweep, profile, stats)]),
+        *_notes("Reward forms", method_notes(sweep, profile))]
+    return "\n".join(lines).rstrip(), stats
 
 
 def _grid(rows: list[tuple[str, dict]], metrics: list[str], stats: pd.DataFrame,
@@ -261,35 +373,82 @@ def _grid(rows: list[tuple[str, dict]], metrics: list[str], stats: pd.DataFrame,
     for label, keys in rows:
         cells = [label] + [_cell(stats, m, **keys) for m in metrics]
         for _, values in paper_columns:
-            value = values.get(label)
-            cells.append(f"{value:.2f}" if value is not None else "-")
+            cells.append(_paper_value(values.get(label)))
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
 
+def _by_method(sweep: Sweep, published: dict) -> dict:
+    """{our method's label: the paper's value} for the methods compared with a paper column."""
+    out = {}
+    for column, value in published.items():
+        method = sweep.paper_method(column)
+        if method is not None:
+            out[method.label] = value
+    return out
+
+
+def velocity_definition(dt: float) -> str:
+    """Why Table 2's "total velocity" is compared with sum_t |v_x|, from the paper's own numbers."""
+    ratios = {k: v["total_velocity"] / v["final_distance"] for k, v in paper.TABLE2.items()}
+    listed = ", ".join(f"{k} {r:.1f}" for k, r in ratios.items())
+    return (f"Total velocity: the paper does not define it. Its velocity / distance ratios are {listed} "
+            f"(computed from its Table 2). They are not one constant, so its velocity is no rescaled "
+            f"distance: the signed sum sum_t v_x is exactly the displacement / dt, a ratio of 1/dt = "
+            f"{1 / dt:.0f} for Walker2d (dt = {dt:g} s) in every row, and negative for a walker going "
+            f"backward. Every ratio is above {1 / dt:.0f}, which a sum of speeds always is (sum_t |v_x| "
+            ">= |sum_t v_x|) and a signed sum never is. We therefore compare it with sum_t |v_x| over "
+            "every step of the evaluation episodes, the simplest sum of speeds along the x axis of the "
+            "paper's distance column; the signed displacement and sum_t v_x stand beside it. A speed "
+            "that also counts the vertical bob would fit as well: three numbers cannot tell the two apart.")
+
+
 def table2(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, pd.DataFrame]:
+    from tadpol.envs import make
+
     stats = aggregate(trials, ["env", "method"])
     env = sweep.envs[0]
-    rows = [(m.label, {"env": env, "method": m.label}) for m in sweep.methods]
-    lines = _grid(rows, ["distance", "velocity", "eval", "best"], stats, paper_columns=(
-        ("final x distance (paper, Walker2d-v4)",
-         {k: v["final_distance"] for k, v in paper.TABLE2.items()}),
-        ("total velocity (paper)", {k: v["total_velocity"] for k, v in paper.TABLE2.items()})))
-    lines += ["", "Distance and velocity are the final deterministic evaluation's means; the paper "
-        "does not say over which episodes its numbers are taken."]
-    return "\n".join(lines), stats
+    methods = [m for m in sweep.methods if m.runs_on(env, profile)]
+    rows = [(m.label, {"env": env, "method": m.label}) for m in methods]
+    metrics = ["distance", "displacement", "speed_sum", "velocity", "eval", "best"]
+    distance = _by_method(sweep, {k: v["final_distance"] for k, v in paper.TABLE2.items()})
+    velocity = _by_method(sweep, {k: v["total_velocity"] for k, v in paper.TABLE2.items()})
+    lines = _grid(rows, metrics, stats, paper_columns=(
+        ("final x distance (paper, Walker2d-v4)", distance), ("total velocity (paper)", velocity)))
+    # The ratio of the two, ours beside the paper's: the measure the definition is chosen by.
+    lines[0] = lines[0][:-2] + " | sum abs(v_x) / distance: ours | paper |"
+    lines[1] += "---|---|"
+    for i, (label, keys) in enumerate(rows):
+        speed, dist = _stat_mean(stats, "speed_sum", **keys), _stat_mean(stats, "distance", **keys)
+        ours = f"{speed / dist:.1f}" if speed is not None and dist else "-"
+        theirs = f"{velocity[label] / distance[label]:.1f}" if label in velocity else "-"
+        lines[2 + i] += f" {ours} | {theirs} |"
+    e = make(env, **sweep.env_options)
+    dt = e.physics.dt
+    e.close()
+    lines += ["", *_notes("Notes", [
+        "Distance, displacement and velocities are the final deterministic evaluation's means; the "
+        "paper does not say over which episodes its numbers are taken.",
+        velocity_definition(dt),
+        *filter(None, [env_version_note(sweep, [env])]),
+        *stood_still_notes(sweep, profile, stats),
+        *survival_notes(sweep, profile, stats)]),
+        *_notes("Reward forms", method_notes(sweep, profile))]
+    return "\n".join(lines).rstrip(), stats
 
 
 def table3(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, pd.DataFrame]:
     stats = aggregate(trials, ["env", "method"])
     env = sweep.envs[0]
-    rows = [(m.label, {"env": env, "method": m.label}) for m in sweep.methods]
+    rows = [(m.label, {"env": env, "method": m.label}) for m in sweep.methods if m.runs_on(env, profile)]
     lines = _grid(rows, ["dog_run", "dog_walk", "dog_stand", "best"], stats, paper_columns=(
-        ("gt dog-run return (paper)", paper.TABLE3),))
-    lines += ["", "The paper's Table 3 metric is the ground-truth dog-run reward of the policy "
-              "trained on \"a dog walking\"; ours is the final deterministic evaluation's "
-              "mean return under dog-run's reward (dog-walk and dog-stand beside it)."]
-    return "\n".join(lines), stats
+        ("gt dog-run return (paper)", _by_method(sweep, paper.TABLE3)),))
+    lines += ["", *_notes("Notes", [
+        "The paper's Table 3 metric is the ground-truth dog-run reward of the policy trained on "
+        "\"a dog walking\"; ours is the final deterministic evaluation's mean return under "
+        "dog-run's reward (dog-walk and dog-stand beside it)."]),
+        *_notes("Reward forms", method_notes(sweep, profile))]
+    return "\n".join(lines).rstrip(), stats
 
 
 def prompts_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, pd.DataFrame]:

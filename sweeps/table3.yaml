@@ -8,7 +8,11 @@ methods:
   - {label: CLIP-SimPol, reward: clip}
   - {label: LIV, reward: liv}
   - {label: Text2Reward, reward: text2reward}
-  - {label: TADPol, reward: tadpol, noise_level: 450, schedule: per-episode}
+  - {label: "TADPol (paper): one frame, raw", reward: tadpol, noise_level: 450, schedule: per-episode,
+     paper_column: TADPol}
+  # The authors' released code: t ~ U[400, 500) per episode, fresh source noise every step, the
+  # symlog sum of the prompt's effect on the prediction and on the error.
+  - {label: "TADPol (authors' code)", reward: tadpol, reward_preset: authors}
 prompts:
   dog-run: "a dog walking"
 profiles:

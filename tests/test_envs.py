@@ -74,13 +74,16 @@ def test_x_position_and_velocity_agree_with_mujoco(name):
 
 
 def test_episode_metrics_on_the_last_step():
-    env = tenvs.make("hopper", max_episode_steps=30)
+    env = tenvs.make("hopper", max_episode_steps=30, gym_kwargs={"terminate_when_unhealthy": False})
     _, info = env.reset(seed=1)
     x0 = info["x_position"]
-    total_velocity, gt_return, steps = 0.0, 0.0, 0
+    total_velocity, speed_sum, gt_return, steps = 0.0, 0.0, 0.0, 0
+    # Random actions jerk the hopper back and forth: v_x changes sign within the episode.
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(30, 3))
     while True:
-        _, reward, terminated, truncated, info = env.step(np.zeros(3))
+        _, reward, terminated, truncated, info = env.step(actions[steps])
         total_velocity += info["x_velocity"]
+        speed_sum += abs(info["x_velocity"])
         gt_return += reward
         steps += 1
         if terminated or truncated:
@@ -91,6 +94,10 @@ def test_episode_metrics_on_the_last_step():
     assert info["episode_return_gt"] == pytest.approx(gt_return)
     assert info["episode_distance"] == pytest.approx(abs(info["x_position"] - x0))
     assert info["episode_total_velocity"] == pytest.approx(total_velocity)
+    # The signed sum is the displacement / dt exactly; the sum of speeds is more once v_x turns.
+    assert info["episode_total_velocity"] == pytest.approx(info["episode_displacement"] / env.physics.dt)
+    assert info["episode_speed_sum"] == pytest.approx(speed_sum)
+    assert info["episode_speed_sum"] > abs(info["episode_total_velocity"]) + 1e-3
 
 
 @pytest.mark.parametrize("name", GYM_ENVS)

@@ -334,8 +334,13 @@ def test_pocket_model_name_resolves_per_env_and_sweeps_use_it_where_it_knows_the
 
     local = profile_named("local")
     table1 = {(t.env, t.method): t for t in load_sweep(SWEEPS_DIR / "table1.yaml").trials(local)}
-    assert table1[("hopper", "TADPol")].reward_options.get("model") == "pocket"
-    assert "model" not in table1[("inverted-double-pendulum", "TADPol")].reward_options
+    paper_form = "TADPol (paper): one frame, raw"
+    assert table1[("hopper", paper_form)].reward_options.get("model") == "pocket:frame"
+    assert table1[("hopper", "TADPol variant: two frames, contrastive sigmoid")].reward_options.get("model") \
+        == "pocket:pair"
+    assert "model" not in table1[("inverted-double-pendulum", paper_form)].reward_options
+    # A variant restricted to envs with a pocket model has no trial elsewhere.
+    assert ("inverted-double-pendulum", "TADPol variant: two frames, contrastive sigmoid") not in table1
     # A method whose prompts the pocket model does not all know keeps one model for all of them.
     prompts = {t.prompt: t for t in load_sweep(SWEEPS_DIR / "prompts.yaml").trials(local)}
     assert "model" not in prompts["hopping forward"].reward_options
@@ -344,7 +349,9 @@ def test_pocket_model_name_resolves_per_env_and_sweeps_use_it_where_it_knows_the
     assert all(t.reward_options.get("model") == "pocket" for (m, _), t in pocket.items() if m != "Environment Reward")
     # The paper profile never substitutes.
     paper = {(t.env, t.method): t for t in load_sweep(SWEEPS_DIR / "table1.yaml").trials(profile_named("paper"))}
-    assert "model" not in paper[("hopper", "TADPol")].reward_options
+    assert "model" not in paper[("hopper", paper_form)].reward_options
+    # ... and a local-only variant has no paper-profile trial.
+    assert not any("two frames" in method for _, method in paper)
 
 
 def test_a_remade_pocket_model_makes_its_trials_new(tmp_path, monkeypatch):

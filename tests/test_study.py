@@ -64,6 +64,38 @@ def test_every_checked_in_sweep_and_profile_loads():
     assert reward_spec_for(aux[0], profiles["local"]) is None and aux[0].shaping == {"velocity_weight": 1.0}
 
 
+@pytest.mark.parametrize("name", ["pocket", "pocket-2x", "pocket-walker2d", "hopper-1m", "noise-level",
+                                  "resampling", "aux-velocity"])
+def test_committed_trials_keep_their_ids(name):
+    """A trial's id is its run folder: the ids in a committed table's trials csv are the ones the
+    sweep computes today (new sweep keys must not rename finished trials)."""
+    committed = set(pd.read_csv(ROOT / "results" / "local" / f"{name}_trials.csv")["trial_id"])
+    sweep = load_sweep(ROOT / "sweeps" / f"{name}.yaml")
+    assert {t.trial_id for t in sweep.trials(load_profiles()["local"])} == committed
+
+
+def test_methods_run_where_they_say_and_env_options_reach_every_trial():
+    from study.run import settings_for
+
+    profiles = load_profiles()
+    sweep = load_sweep(ROOT / "sweeps" / "table1.yaml")
+    local = sweep.trials(profiles["local"])
+    paper = sweep.trials(profiles["paper"])
+    variant = "TADPol variant: two frames, contrastive sigmoid"
+    assert {t.env for t in local if t.method == variant} == {"hopper", "walker2d"}
+    assert not [t for t in paper if t.method == variant]  # local (pocket) only
+    # A rehearsal runs the grid of the profile it rehearses.
+    assert {t.method for t in sweep.trials(profiles["rehearsal"])} == {t.method for t in paper}
+    for trial in local + paper:
+        assert trial.env_options == {"version": "v4"}
+    settings = settings_for(next(t for t in local if t.reward == "gt"), profiles["local"])
+    assert settings.env_options["version"] == "v4"
+    # The paper's TADPol column is the method that says so.
+    assert sweep.paper_method("TADPol").label == "TADPol (paper): one frame, raw"
+    assert sweep.paper_method("Environment Reward").label == "Environment Reward"
+    assert sweep.paper_method("CLIP-SimPol") is None
+
+
 def test_a_sweep_sets_its_own_evaluation_cadence_without_changing_trial_identity():
     from study.run import settings_for
     from study.tables import reference_table
@@ -112,6 +144,18 @@ def test_a_sweep_sets_its_own_evaluation_cadence_without_changing_trial_identity
      ":5: methods[0].reward: a 'none' method trains on the velocity bonus alone"),
     ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: none, velocity_weight: 1, kappa: 2}\n",
      "methods[0].kappa: a 'none' (shaping-only) method has no reward model"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nenv_options: {versio: v4}\nmethods:\n  - {label: a, reward: gt}\n",
+     ":4: sweep.env_options: hopper: unknown option 'versio'"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nenv_options: {version: v3}\nmethods:\n  - {label: a, reward: gt}\n",
+     ":4: sweep.env_options: hopper: unknown gymnasium version 'v3'"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: gt, envs: [walker2d]}\n",
+     ":5: methods[0].envs: unknown value 'walker2d'"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: gt, profiles: [laptop]}\n",
+     ":5: methods[0].profiles: unknown value 'laptop'"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: gt, pocket_variant: frame}\n",
+     ":5: methods[0].pocket_variant: only a TADPol method"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: tadpol, pocket_variant: triple}\n"
+     "prompts: {hopper: hop}\n", ":5: methods[0].pocket_variant: unknown value 'triple'"),
 ])
 def test_malformed_sweeps_are_refused_with_file_line_and_key(tmp_path, text, message):
     path = tmp_path / "bad.yaml"
@@ -311,3 +355,12 @@ def test_figure3_scores_one_trajectory_with_table2s_rewards(tmp_path, env):
     assert "tests the pipeline, not the paper" in md and "random actions" in md
     bad = study("figure3", "--results", str(tmp_path), "--noise-seeds", "3", env=env)
     assert bad.returncode == 2 and "at least two distinct --noise-seeds" in bad.stderr
+
+
+def test_table2_velocity_definition_is_derived_from_the_papers_numbers():
+    from study.tables import velocity_definition
+
+    text = velocity_definition(0.008)  # Walker2d-v4: frame_skip 4 x timestep 0.002 s
+    # By hand from the paper's Table 2: 854.324 / 6.259, 1083.69 / 8.167, 1060.71 / 8.096.
+    assert "CLIP-SimPol 136.5, TADPol 132.7, Vid-TADPol 131.0" in text
+    assert "1/dt = 125" in text and "sum_t |v_x|" in text

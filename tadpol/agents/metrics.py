@@ -45,6 +45,8 @@ def episode_summary(episodes: list[dict], prefix: str = "charts/") -> dict:
                                                if "episode_total_velocity" in e]),
         f"{prefix}displacement_mean": _mean([e["episode_displacement"] for e in episodes
                                              if "episode_displacement" in e]),
+        f"{prefix}speed_sum_mean": _mean([e["episode_speed_sum"] for e in episodes
+                                          if "episode_speed_sum" in e]),
     }
     text = [e["episode_return_text"] for e in episodes if "episode_return_text" in e]
     if text:

@@ -32,7 +32,7 @@ from tadpol.rewards.shaping import EpisodeHistory, ShapingSpec
 from tadpol.rewards.spec import RewardSpec
 
 EPISODE_METRICS = ("episode_return_gt", "episode_length", "episode_distance",
-                   "episode_total_velocity", "episode_displacement")
+                   "episode_total_velocity", "episode_displacement", "episode_speed_sum")
 
 
 def write_rewards(episode, rewards) -> None:

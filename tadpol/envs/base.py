@@ -14,8 +14,10 @@ identically for all of them:
   quantities (tadpol.rewards.text2reward.read_state), what a state-based text reward
   (Text2Reward) scores instead of pixels.
 - on the last step of an episode (terminated or truncated): `episode_return_gt`,
-  `episode_length`, `episode_distance` = |x_T - x_0| and `episode_total_velocity` = sum_t v_x
-  (the paper's Table 2 metrics), and `episode_displacement` = x_T - x_0 (signed: forward or back).
+  `episode_length`, `episode_distance` = |x_T - x_0|, `episode_displacement` = x_T - x_0
+  (signed: forward or back), `episode_total_velocity` = sum_t v_x (= displacement / dt exactly)
+  and `episode_speed_sum` = sum_t |v_x|, the sum of speeds along x: the definition of the
+  paper's Table 2 "total velocity" that fits its numbers (study/tables.py's table2 says why).
 """
 
 from __future__ import annotations
@@ -93,7 +95,13 @@ class TadpolEnv(gym.Wrapper):
         self._x_start = 0.0
         self._return_gt = 0.0
         self._total_velocity = 0.0
+        self._speed_sum = 0.0
         self._length = 0
+
+    @property
+    def physics(self):
+        """The core's Physics view (dt, x_position, the MuJoCo model and data)."""
+        return self._physics
 
     def render_frame(self) -> np.ndarray:
         """The current state rendered as `uint8 [H, W, 3]`."""
@@ -110,7 +118,7 @@ class TadpolEnv(gym.Wrapper):
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
         self._x_start = self._x_prev = float(self._physics.x_position())
-        self._return_gt = self._total_velocity = 0.0
+        self._return_gt = self._total_velocity = self._speed_sum = 0.0
         self._length = 0
         info = dict(info, x_position=self._x_prev, x_velocity=0.0)
         if self.options.render:
@@ -124,6 +132,7 @@ class TadpolEnv(gym.Wrapper):
         self._x_prev = x
         self._return_gt += float(reward)
         self._total_velocity += velocity
+        self._speed_sum += abs(velocity)
         self._length += 1
         info = dict(info, gt_reward=float(reward), x_position=x, x_velocity=velocity)
         if self.options.render:
@@ -139,6 +148,7 @@ class TadpolEnv(gym.Wrapper):
                 episode_distance=abs(x - self._x_start),
                 episode_displacement=x - self._x_start,
                 episode_total_velocity=self._total_velocity,
+                episode_speed_sum=self._speed_sum,
             )
         return obs, reward, terminated, truncated, info
 

@@ -136,3 +136,36 @@ def describe_model(spec: RewardSpec | None) -> str:
     if kind == "stand-in":
         return f"stand-in at {name} ({read_marker(spec.resolved_model)['architecture']}, untrained)"
     return str(name)
+
+
+def describe_reward_form(spec: RewardSpec | None) -> str | None:
+    """For a diffusion reward, the form it pays and where its constant comes from: the paper's
+    exp(-kappa * mse) with the kappa that ran (the spec's, the model's card or marker, or the
+    default reasoned in tadpol.rewards.tadpol_reward), or a contrastive form; None otherwise."""
+    from tadpol.rewards.spec import DIFFUSION_FAMILIES
+
+    if spec is None or spec.family not in DIFFUSION_FAMILIES:
+        return None
+    if spec.contrastive:
+        form = spec.options.get("contrastive_form", "symlog")
+        return f"contrastive ({form}: how much the prompt lowers the error beyond the empty prompt), no kappa"
+    if spec.kappa is not None:
+        return f"exp(-kappa * mse), kappa {spec.kappa:g} (set by the sweep)"
+    kind = model_kind(spec)
+    if kind == "pocket":
+        from tadpol.rewards.pocket.model import read_info
+
+        kappa = read_info(spec.resolved_model).default_kappa
+        return (f"exp(-kappa * mse), kappa {kappa:g} (the pocket model's card: 1 / its median "
+                "denoising error on its training frames at t = 450)")
+    from tadpol.rewards.tadpol_reward import DEFAULT_KAPPA
+
+    marker = read_marker(spec.resolved_model) if spec.resolved_model else None
+    if marker is not None and "default_kappa" in marker:
+        return (f"exp(-kappa * mse), kappa {marker['default_kappa']:g} (the {kind} model's marker: an "
+                "untrained UNet's error is ~1)")
+
+    return (f"exp(-kappa * mse), kappa {DEFAULT_KAPPA:g}: the paper gives none; reasoned, not "
+            "measured, as 1 / the typical error of Stable Diffusion at t = 450 "
+            "(tadpol/rewards/tadpol_reward.py); `tadpol score --reward tadpol` on real frames prints "
+            "the median error and the kappa it implies")
