@@ -358,9 +358,8 @@ def service_rows(args, tmp: str, on_gpu: bool, peak: float | None) -> tuple[list
     """The service rows: the shared Ray actor against the same model in-process."""
     import ray
 
-    from tadpol.service import RewardClient, shutdown_services
-
     from tadpol.cluster import init_ray
+    from tadpol.service import RewardClient, shutdown_services
 
     init_ray(include_dashboard=False, log_to_driver=False,
              runtime_env={"env_vars": {"OMP_NUM_THREADS": str(args.threads)}})

@@ -35,7 +35,6 @@ def _time(fn, repeats: int, warmup: int = 2) -> float:
 
 
 def bench_preset(name: str, device: str, plan_steps: int, updates: int, threads: int) -> dict:
-    import ray
     import torch
 
     import tadpol.envs as tenvs

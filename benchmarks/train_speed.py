@@ -218,16 +218,18 @@ def main() -> int:
     import torch
     from ray.tune.registry import register_env
 
+    from tadpol.cluster import init_ray
     from tadpol.rewards.spec import RewardSpec
     from tadpol.service import RewardClient, ServiceOptions, get_or_create, shutdown_services
-
-    from tadpol.cluster import init_ray
 
     init_ray(include_dashboard=False, log_to_driver=False, configure_logging=False)
     tenvs.register_rllib()
     env = ARGS.env
     frame_options = {"size": ARGS.size}
-    wanted = (lambda name: ARGS.only is None or name in ARGS.only)
+
+    def wanted(name: str) -> bool:
+        return ARGS.only is None or name in ARGS.only
+
     print(f"train speed, env {env}, {os.cpu_count()} CPUs, torch threads {torch.get_num_threads()}")
     rows = []
     for name, threads in [("cleanrl-rpo", None), ("cleanrl-rpo-1thread", 1)]:

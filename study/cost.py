@@ -25,7 +25,7 @@ import re
 import statistics
 import weakref
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import torch
@@ -103,7 +103,7 @@ class Cluster:
     cpus: int
 
     @classmethod
-    def create(cls, card: str = DEFAULT_CARD, gpus: int = DEFAULT_GPUS, cpus: int | None = None) -> "Cluster":
+    def create(cls, card: str = DEFAULT_CARD, gpus: int = DEFAULT_GPUS, cpus: int | None = None) -> Cluster:
         card_named(card)
         if isinstance(gpus, bool) or not isinstance(gpus, int) or gpus < 0:
             raise TadpolError(f"--gpus must be 0 or more, got {gpus!r}")
@@ -303,7 +303,7 @@ def _dtype_bytes(dtype: str) -> int:
     return {"float16": 2, "bfloat16": 2, "float32": 4}[dtype]
 
 
-@lru_cache(maxsize=None)
+@cache
 def model_cost(family: str, resolution: int | None = None, clip_length: int | None = None,
                dtype: str = "float16") -> ModelCost:
     """The cost of the paper model of `family` (tadpol.rewards.architectures) at a frame

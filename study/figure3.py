@@ -39,12 +39,12 @@ def _trial(trials, method):
 
 def figure3(profile_name: str, results: Path, steps: int = 200, noise_seeds=(0, 1, 2),
             seed: int = 0) -> Path:
+    from study.tables import git_commit, this_command, utc_now
     from tadpol.errors import TadpolError
     from tadpol.io import write_text
     from tadpol.rewards.commands import rollout_frames
     from tadpol.rewards.profiles import describe_model, stand_in_note
     from tadpol.service import RewardClient
-    from study.tables import git_commit, this_command, utc_now
 
     if steps <= 1:
         raise TadpolError(f"--steps must be at least 2, got {steps}")

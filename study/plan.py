@@ -20,8 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from study.cost import NOTES, Cluster, CostPlan, card_lines, cost_plan, total_lines
-from study.run import (is_finished, reward_spec_for, service_specs, settings_for, trial_run_dir,
-                       uses_service)
+from study.run import is_finished, reward_spec_for, service_specs, settings_for, trial_run_dir, uses_service
 from study.sweep import PROFILES_FILE, Profile, Trial, load_sweep, profile_named
 
 

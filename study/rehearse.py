@@ -76,7 +76,7 @@ class LoopbackCluster:
         self.gpu_node_ids: set[str] = set()
         self.node_ids: dict[str, str] = {}   # node id -> "head", "gpu-1", "cpu-1", ...
 
-    def __enter__(self) -> "LoopbackCluster":
+    def __enter__(self) -> LoopbackCluster:
         from tadpol.cluster import LOOPBACK, keep_loopback
 
         keep_loopback()
@@ -194,11 +194,17 @@ def rehearse(sweeps=PAPER_SWEEPS, results: Path | None = None, shape: ClusterSha
              seeds: list[int] | None = None, figure3: bool = True, log=print) -> Path:
     """Run the rehearsal; returns the README it wrote. Raises SweepError when a check fails
     (after writing the README, which says which)."""
-    from study.run import DEFAULT_RESULTS, is_finished, runs_dir, trial_run_dir
+    from study.run import (
+        DEFAULT_RESULTS,
+        is_finished,
+        runs_dir,
+        select_seeds,
+        service_specs,
+        settings_for,
+        trial_run_dir,
+    )
     from tadpol.io import write_text
     from tadpol.rewards.stand_ins import write_stand_in_cache
-
-    from study.run import select_seeds, service_specs, settings_for
 
     results = Path(results or DEFAULT_RESULTS).resolve()
     profile = profile_named(PROFILE)

@@ -193,7 +193,7 @@ class Profile:
     rehearses: str | None = None  # a rehearsal of this profile: its code path and trial grid
                                   # (every sweep's seeds for it), with the keys set here changed
 
-    def rehearsal_changes(self, base: "Profile") -> list[str]:
+    def rehearsal_changes(self, base: Profile) -> list[str]:
         """'key: base value -> this value' for every setting a rehearsal changes (its header)."""
         skip = ("name", "description", "rehearses")
 

@@ -375,7 +375,7 @@ def pocket_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[
         lines += [f"## {env}", "", *grid, ""]
 
         def mean(metric, method, prompt):
-            sel = stats[(stats.metric == metric) & (stats.env == env) & (stats.method == method)
+            sel = stats[(stats.metric == metric) & (stats.env == env) & (stats.method == method)  # noqa: B023 - called in this iteration
                         & (stats.prompt == prompt)]
             return None if sel.empty or sel.iloc[0]["missing_seeds"] or pd.isna(sel.iloc[0]["mean"]) \
                 else float(sel.iloc[0]["mean"])
@@ -391,10 +391,12 @@ def pocket_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[
             # The direction is judged once every seed of both prompts has finished.
             if all(mean("displacement", m.label, p) is not None for p in (forward, backward)):
                 def seeds(prompt, column):
-                    sel = trials[(trials.env == env) & (trials.method == m.label) & (trials.prompt == prompt)]
+                    sel = trials[(trials.env == env) & (trials.method == m.label) & (trials.prompt == prompt)]  # noqa: B023 - called in this iteration
                     return sel.sort_values("seed")[column].to_numpy(float)
 
-                listed = lambda v: ", ".join(f"{x:+.2f}" for x in v)
+                def listed(values) -> str:
+                    return ", ".join(f"{x:+.2f}" for x in values)
+
                 for column, where in (("displacement", "final evaluation"),
                                       ("train_displacement", "training episodes, last 10%")):
                     f_seeds, b_seeds = seeds(forward, column), seeds(backward, column)
@@ -424,7 +426,10 @@ def reference_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tup
     metrics = ("best", "final", "eval")
     header = ["run", *[METRICS[m] for m in metrics], "env steps"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    fmt = lambda v: "-" if v is None or pd.isna(v) else f"{v:.1f}"
+
+    def fmt(value) -> str:
+        return "-" if value is None or pd.isna(value) else f"{value:.1f}"
+
     ours = trials[(trials.env == env) & (trials.method == method)].sort_values("seed")
     for row in ours.itertuples():
         cells = [fmt(getattr(row, m)) if row.finished else "not finished" for m in metrics]

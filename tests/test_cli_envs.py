@@ -6,7 +6,6 @@ import subprocess
 import sys
 
 import imageio.v2 as imageio
-import numpy as np
 import pytest
 
 

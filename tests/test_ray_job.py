@@ -82,7 +82,7 @@ def test_sweep_runs_as_a_ray_job(tmp_path, ray_head):
                                                               "__pycache__", "*.egg-info"))
     (work / "sweeps" / "jobsweep.yaml").write_text(SWEEP)
     results = tmp_path / "results"
-    for attempt in range(12):
+    for _attempt in range(12):
         submit = _submit(work, tmp_path, results, ray_head)
         # A fresh head's dashboard agent takes a few seconds to accept jobs.
         if "No available agent" not in submit.stdout + submit.stderr:

@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from study.rehearse import PAPER_SWEEPS
-from study.sweep import SWEEPS_DIR, SweepError, load_sweep, profile_named, rehearsal_note
+from study.sweep import SWEEPS_DIR, load_sweep, profile_named, rehearsal_note
 
 
 def test_the_rehearsal_changes_only_its_budget_frames_preset_and_weights():

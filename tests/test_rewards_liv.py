@@ -163,7 +163,7 @@ def test_fp16_bare_state_dict_and_openai_extras_are_accepted(liv, tiny, tmp_path
     other = build(RewardSpec("liv", PROMPT, model=str(_copy(tiny, tmp_path, bare_fp16))))
     # The model it builds is ours with every weight rounded to fp16, nothing else changed.
     rounded = copy.deepcopy(liv.backbone.model)
-    for name, value in rounded.state_dict().items():
+    for _name, value in rounded.state_dict().items():
         if value.is_floating_point():
             value.copy_(value.half().float())
     for name, value in other.backbone.model.state_dict().items():

@@ -19,8 +19,8 @@ import pytest
 from tadpol.errors import TadpolError
 from tadpol.rewards import RewardSpec, build, is_stand_in, stand_in_note
 from tadpol.rewards.text2reward import GENERATED, STATE_FIELDS, generated_index, read_state
-from tadpol.rewards.text2reward.descriptions import check_state
 from tadpol.rewards.text2reward.client import Endpoint, extract_code, generate_reward_code
+from tadpol.rewards.text2reward.descriptions import check_state
 from tadpol.rewards.text2reward.prompt_template import messages
 from tadpol.rewards.text2reward.sandbox import SandboxError, State, compile_reward
 
@@ -127,7 +127,7 @@ class _FakeLLM(BaseHTTPRequestHandler):
     requests: list = []
     reply = ""
 
-    def do_POST(self):  # noqa: N802 - http.server's name
+    def do_POST(self):  # the name http.server calls
         body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
         type(self).requests.append({"path": self.path, "auth": self.headers.get("Authorization"), "body": body})
         data = json.dumps({"choices": [{"message": {"role": "assistant", "content": type(self).reply}}]}).encode()

@@ -9,7 +9,6 @@ import pytest
 import ray
 
 from tadpol.cluster import init_ray
-
 from tadpol.rewards import RewardSpec, build, load_backbone
 from tadpol.service import RewardClient, get_or_create, service_name, shutdown_services
 

@@ -6,8 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from tadpol.agents.tdmpc.planner import (PlannerSettings, estimate_value, linear_schedule, plan,
-                                         policy_rollout, shift_mean)
+from tadpol.agents.tdmpc.planner import (
+    PlannerSettings,
+    estimate_value,
+    linear_schedule,
+    plan,
+    policy_rollout,
+    shift_mean,
+)
 from tadpol.agents.tdmpc.replay import SequenceReplay
 from tadpol.agents.tdmpc.world_model import WorldModel
 
@@ -142,8 +148,8 @@ def test_replay_overwrites_the_oldest_data_and_round_trips_its_state():
 
 
 def test_losses_are_finite_and_the_policy_loss_leaves_q_alone():
-    from ray.rllib.core.columns import Columns
     import gymnasium as gym
+    from ray.rllib.core.columns import Columns
 
     from tadpol.agents.tdmpc.config import SMALL
     from tadpol.agents.tdmpc.learner import tdmpc_losses

@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 import tadpol.envs  # noqa: F401  (GL backend first)
+
+# isort: split
 from ray.rllib.callbacks.callbacks import RLlibCallback
 from ray.rllib.core.columns import Columns
 
@@ -254,7 +256,7 @@ def test_resume_continues_steps_optimizer_and_normalizers(tmp_path):
     assert sorted(seen) == [768, 1024] and summary["env_steps"] == 1024
     assert seen[768]["adam_step"] == 24
     assert seen[768]["obs"]["count"] > at_checkpoint["obs"]["count"]
-    rows = [json.loads(l) for l in (run / "metrics.jsonl").read_text().splitlines()]
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert [r["env_steps"] for r in rows if "iteration" in r and "charts/episodes" in r] == [256, 512, 768, 1024]
     assert [r["iteration"] for r in rows if "charts/episodes" in r] == [1, 2, 3, 4]
     config = json.loads((run / "config.json").read_text())
@@ -272,7 +274,7 @@ def test_train_and_video_commands_end_to_end(tmp_path, capsys):
     config = json.loads((run / "config.json").read_text())
     assert config["note"] == "stub/tiny models: tests the pipeline, not the paper"
     assert config["settings"]["hyperparameters"]["rollout_steps"] == 150
-    rows = [json.loads(l) for l in (run / "metrics.jsonl").read_text().splitlines()]
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert all(r["note"] == config["note"] for r in rows)
     assert any("charts/text_return_mean" in r and "charts/gt_return_mean" in r for r in rows)
     assert latest_checkpoint(run) is not None

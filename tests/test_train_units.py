@@ -100,7 +100,7 @@ def test_module_is_cleanrl_shaped_and_act_logp_is_the_learners_logp():
     torch.manual_seed(0)
     module = _module(0.0)
     linears = [m for m in module.actor_mean if isinstance(m, torch.nn.Linear)]
-    assert [tuple(l.weight.shape) for l in linears] == [(64, 5), (64, 64), (3, 64)]
+    assert [tuple(layer.weight.shape) for layer in linears] == [(64, 5), (64, 64), (3, 64)]
     assert all(isinstance(m, (torch.nn.Linear, torch.nn.Tanh)) for m in module.actor_mean)
     # Orthogonal rows (gain sqrt 2), small actor output layer, separate critic.
     w = linears[0].weight.detach()

@@ -15,7 +15,6 @@ from pathlib import Path
 
 from tadpol.errors import TadpolError
 
-
 # --- shaping flags ----------------------------------------------------------------------------------
 
 def add_shaping_flags(parser: argparse.ArgumentParser) -> None:

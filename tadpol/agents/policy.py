@@ -15,8 +15,7 @@ from tadpol.errors import TadpolError
 def trained_policy(run_dir: Path):
     """Yield (settings, act) for RUN_DIR's newest checkpoint; `act(obs) -> action` is the
     deterministic policy (observation normaliser applied, actions clipped to the env's bounds)."""
-    from tadpol.agents.train import (build_algorithm, ensure_ray, latest_checkpoint, read_settings,
-                                     restore_checkpoint)
+    from tadpol.agents.train import build_algorithm, ensure_ray, latest_checkpoint, read_settings, restore_checkpoint
 
     run_dir = Path(run_dir)
     settings = read_settings(run_dir)

@@ -25,7 +25,6 @@ import uuid
 from dataclasses import dataclass, field
 
 import numpy as np
-
 from ray.rllib.callbacks.callbacks import RLlibCallback
 
 from tadpol.rewards.shaping import EpisodeHistory, ShapingSpec
@@ -94,7 +93,7 @@ class SampleStats:
     score_calls: int = 0
     episodes: list = field(default_factory=list)  # one dict per finished episode
 
-    def drain(self) -> "SampleStats":
+    def drain(self) -> SampleStats:
         out = SampleStats(self.steps, self.gt_reward_sum, self.text_reward_sum, self.frames_scored,
                           self.score_seconds, self.score_calls, self.episodes)
         self.__init__()

@@ -80,7 +80,7 @@ class RunSettings:
     @classmethod
     def create(cls, *, env: str, reward: str, prompt: str | None, steps: int, seed: int = 0,
                agent: str = "rpo", preset: str = "cleanrl", overrides: dict | None = None,
-               reward_spec=None, shaping=None, render: dict | None = None, **kwargs) -> "RunSettings":
+               reward_spec=None, shaping=None, render: dict | None = None, **kwargs) -> RunSettings:
         """Validate and resolve: the preset with `overrides` applied, the reward spec (built by
         the caller for text rewards), rendering switched on exactly when a text reward needs it."""
         from tadpol.agents.rpo.config import RPOPreset
@@ -101,7 +101,7 @@ class RunSettings:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "RunSettings":
+    def from_dict(cls, data: dict) -> RunSettings:
         names = {f.name for f in dataclasses.fields(cls)}
         return cls(**{k: v for k, v in data.items() if k in names})
 

@@ -52,7 +52,6 @@ material, which `apply_floor` repaints in place.
 
 from __future__ import annotations
 
-
 import gymnasium as gym
 import numpy as np
 

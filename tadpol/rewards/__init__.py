@@ -19,10 +19,23 @@ from __future__ import annotations
 
 from tadpol.errors import TadpolError
 from tadpol.rewards.base import Backbone, RewardModel
-from tadpol.rewards.options import (ClipOptions, LivOptions, StubOptions, TadpolOptions, Text2RewardOptions,
-                                    VidTadpolOptions)
-from tadpol.rewards.profiles import (PAPER_MODELS, STAND_IN_NOTE, cache_dir, default_model, is_stand_in,
-                                     model_kind, stand_in_note)
+from tadpol.rewards.options import (
+    ClipOptions,
+    LivOptions,
+    StubOptions,
+    TadpolOptions,
+    Text2RewardOptions,
+    VidTadpolOptions,
+)
+from tadpol.rewards.profiles import (
+    PAPER_MODELS,
+    STAND_IN_NOTE,
+    cache_dir,
+    default_model,
+    is_stand_in,
+    model_kind,
+    stand_in_note,
+)
 from tadpol.rewards.shaping import EpisodeHistory, ShapingSpec
 from tadpol.rewards.spec import FAMILIES, SCHEDULES, STATE_FAMILIES, RewardSpec
 from tadpol.rewards.tadpol_reward import DEFAULT_KAPPA

@@ -27,7 +27,7 @@ from tadpol.rewards.spec import RewardSpec
 class Request:
     """One checked request: frames uint8 [B, H, W, 3] with one episode id and step per frame."""
 
-    model: "RewardModel"
+    model: RewardModel
     frames: np.ndarray
     episode_ids: np.ndarray
     steps: np.ndarray
@@ -40,7 +40,7 @@ class Request:
 class RewardModel(ABC):
     """A reward stream: `score(frames, episode_ids, steps) -> float32 [B]`."""
 
-    def __init__(self, spec: RewardSpec, backbone: "Backbone"):
+    def __init__(self, spec: RewardSpec, backbone: Backbone):
         if spec.backbone_key != backbone.key:
             raise TadpolError(
                 f"reward spec needs backbone {spec.backbone_key} but was given {backbone.key}")

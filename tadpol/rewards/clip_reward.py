@@ -94,7 +94,7 @@ def _center_pad(x: torch.Tensor, size: tuple[int, int], fill: float) -> torch.Te
 
 
 class ClipReward(RewardModel):
-    def __init__(self, spec: RewardSpec, backbone: "ClipBackbone"):
+    def __init__(self, spec: RewardSpec, backbone: ClipBackbone):
         super().__init__(spec, backbone)
         self.options: ClipOptions = parse_options("clip", spec.options)
         backbone.check_resolution(spec.resolution)
@@ -117,7 +117,7 @@ class ClipBackbone(Backbone):
         self.image_size = (size, size) if isinstance(size, int) else tuple(size)  # (h, w)
 
     @classmethod
-    def load(cls, spec: RewardSpec, model: str, max_batch: int = 64) -> "ClipBackbone":
+    def load(cls, spec: RewardSpec, model: str, max_batch: int = 64) -> ClipBackbone:
         import open_clip
 
         device, dtype = spec.resolved_device, hub.torch_dtype(spec.resolved_dtype)
@@ -189,7 +189,7 @@ def resolve_offline(model: str) -> tuple[str, str | None, bool]:
         from huggingface_hub import snapshot_download
         try:
             return "local-dir:" + snapshot_download(model[len(hub.HF_HUB_PREFIX):], local_files_only=True), None, False
-        except Exception as e:  # huggingface_hub raises several unrelated types for "not cached"
+        except Exception as e:  # noqa: BLE001 - huggingface_hub raises several unrelated types for "not cached"
             raise hub.missing("CLIP", model, type(e).__name__) from None
     arch, _, tag = model.partition("/")
     if arch not in open_clip.list_models():
@@ -212,7 +212,7 @@ def _cached_weights(model: str, cfg: dict) -> str:
         for name in names:
             try:
                 return hf_hub_download(repo, name, local_files_only=True)
-            except Exception:  # not cached under this name: try the next
+            except Exception:  # noqa: BLE001 - not cached under this name: try the next
                 continue
     if cfg.get("url"):
         path = os.path.join(os.path.expanduser("~/.cache/clip"), os.path.basename(cfg["url"]))

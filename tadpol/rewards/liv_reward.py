@@ -98,7 +98,7 @@ def map_liv_keys(checkpoint: dict, expected: dict, source: str) -> dict:
 
 
 class LivReward(RewardModel):
-    def __init__(self, spec: RewardSpec, backbone: "LivBackbone"):
+    def __init__(self, spec: RewardSpec, backbone: LivBackbone):
         super().__init__(spec, backbone)
         self.options: LivOptions = parse_options("liv", spec.options)
         backbone.check_resolution(spec.resolution)
@@ -116,7 +116,7 @@ class LivBackbone(ClipBackbone):
     """LIV's CLIP (open_clip architecture, LIV's weights) and its preprocessing."""
 
     @classmethod
-    def load(cls, spec: RewardSpec, model: str, max_batch: int = 64) -> "LivBackbone":
+    def load(cls, spec: RewardSpec, model: str, max_batch: int = 64) -> LivBackbone:
         import open_clip
 
         device, dtype = spec.resolved_device, hub.torch_dtype(spec.resolved_dtype)
@@ -132,7 +132,7 @@ class LivBackbone(ClipBackbone):
             raise TadpolError(f"cannot build LIV's CLIP architecture: {type(e).__name__}: {str(e).splitlines()[0][:200]}") from None
         try:
             checkpoint = torch.load(checkpoint_path, map_location="cpu", weights_only=True)
-        except Exception as e:  # unpickling raises many types
+        except Exception as e:  # noqa: BLE001 - unpickling raises many types
             raise hub.missing("LIV", model, f"{LIV_CHECKPOINT} unreadable: {type(e).__name__}") from None
         state = map_liv_keys(checkpoint, clip_model.state_dict(), checkpoint_path)
         clip_model.load_state_dict(state, strict=True)
@@ -160,11 +160,11 @@ def locate_offline(model: str) -> tuple[str | None, str]:
     from huggingface_hub import hf_hub_download
     try:
         path = hf_hub_download(model, LIV_CHECKPOINT, local_files_only=True)
-    except Exception as e:  # huggingface_hub raises several unrelated types for "not cached"
+    except Exception as e:  # noqa: BLE001 - huggingface_hub raises several unrelated types for "not cached"
         raise hub.missing("LIV", model, type(e).__name__) from None
     try:
         hf_hub_download(model, LIV_CONFIG, local_files_only=True)
-    except Exception:  # config.yaml is optional here: the architecture is LIV's RN50 either way
+    except Exception:  # noqa: BLE001 - config.yaml is optional here: the architecture is LIV's RN50 either way
         pass
     return os.path.dirname(path), path
 

@@ -11,9 +11,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Iterator
+from typing import Any
 
 from tadpol.errors import TadpolError, choices_error
 
@@ -203,7 +203,7 @@ class RewardSpec:
         return json.dumps(self.to_dict(), sort_keys=True)
 
     @classmethod
-    def from_dict(cls, data: Mapping) -> "RewardSpec":
+    def from_dict(cls, data: Mapping) -> RewardSpec:
         if not isinstance(data, Mapping):
             raise TadpolError(f"a reward spec must be a mapping, got {type(data).__name__}")
         names = [f.name for f in dataclasses.fields(cls)]
@@ -215,7 +215,7 @@ class RewardSpec:
             raise TadpolError(f"reward spec is missing {', '.join(missing)}")
         return cls(**dict(data))
 
-    def replace(self, **changes: Any) -> "RewardSpec":
+    def replace(self, **changes: Any) -> RewardSpec:
         return dataclasses.replace(self, **changes)
 
     # --- identity of the weights ---------------------------------------------------------------

@@ -45,7 +45,7 @@ def stub_reward(frames: np.ndarray, projection: np.ndarray) -> np.ndarray:
 
 
 class StubReward(RewardModel):
-    def __init__(self, spec: RewardSpec, backbone: "StubBackbone"):
+    def __init__(self, spec: RewardSpec, backbone: StubBackbone):
         super().__init__(spec, backbone)
         self.projection = prompt_projection(spec.prompt)  # the stub's "prompt embedding"
 

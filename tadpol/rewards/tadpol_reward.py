@@ -25,8 +25,7 @@ import torch
 
 from tadpol.errors import TadpolError
 from tadpol.rewards import hub
-from tadpol.rewards.base import (Backbone, Request, RewardModel, at_fixed_batch, conditional_and_unconditional,
-                                  slices)
+from tadpol.rewards.base import Backbone, Request, RewardModel, at_fixed_batch, conditional_and_unconditional, slices
 from tadpol.rewards.frames import resize, to_unit_tensor
 from tadpol.rewards.noise import source_noise
 from tadpol.rewards.options import TadpolOptions, parse_options
@@ -116,7 +115,7 @@ class ErrorRows:
 
 
 class TadpolReward(RewardModel):
-    def __init__(self, spec: RewardSpec, backbone: "StableDiffusionBackbone"):
+    def __init__(self, spec: RewardSpec, backbone: StableDiffusionBackbone):
         super().__init__(spec, backbone)
         self.options: TadpolOptions = parse_options(spec.family, spec.options)  # vid-tadpol: a subclass
         self.kappa = float(spec.kappa) if spec.kappa is not None else backbone.default_kappa
@@ -170,7 +169,7 @@ class StableDiffusionBackbone(Backbone):
         self._embeddings: dict[str, torch.Tensor] = {}
 
     @classmethod
-    def load(cls, spec: RewardSpec, model: str, max_batch: int = 32) -> "StableDiffusionBackbone":
+    def load(cls, spec: RewardSpec, model: str, max_batch: int = 32) -> StableDiffusionBackbone:
         import diffusers
         from diffusers import AutoencoderKL, DDIMScheduler
         from transformers import CLIPTextModel, CLIPTokenizer
@@ -190,7 +189,7 @@ class StableDiffusionBackbone(Backbone):
             text_encoder = CLIPTextModel.from_pretrained(model, subfolder="text_encoder", dtype=dtype, **kw)
             vae = AutoencoderKL.from_pretrained(model, subfolder="vae", torch_dtype=dtype, **mkw)
             unet = unet_class.from_pretrained(model, subfolder="unet", torch_dtype=dtype, **mkw)
-        except (OSError, ValueError, EnvironmentError) as e:
+        except (OSError, ValueError) as e:
             raise hub.missing(cls.WHAT, model, _first_line(e)) from None
         for m in (text_encoder, vae, unet):
             m.to(device).eval().requires_grad_(False)

@@ -44,7 +44,7 @@ from tadpol.rewards.base import Request, at_fixed_batch, conditional_and_uncondi
 from tadpol.rewards.noise import draw, source_noise
 from tadpol.rewards.options import VidTadpolOptions, parse_options
 from tadpol.rewards.spec import RewardSpec
-from tadpol.rewards.tadpol_reward import (DenoisingErrors, StableDiffusionBackbone, TadpolReward, _mean_sq)
+from tadpol.rewards.tadpol_reward import DenoisingErrors, StableDiffusionBackbone, TadpolReward, _mean_sq
 
 # ModelScope's pipeline generates 16 frames per clip; the UNet itself takes any number.
 DEFAULT_CLIP_LENGTH = 16
@@ -86,7 +86,7 @@ def episode_windows(episode_ids: np.ndarray, steps: np.ndarray, clip_length: int
 class VidTadpolReward(TadpolReward):
     """TADPol's reward model (prompt embedding, kappa, contrastive forms) with video windows."""
 
-    def __init__(self, spec: RewardSpec, backbone: "VideoDiffusionBackbone"):
+    def __init__(self, spec: RewardSpec, backbone: VideoDiffusionBackbone):
         super().__init__(spec, backbone)
         self.options: VidTadpolOptions = parse_options("vid-tadpol", spec.options)
         self.clip_length = self.options.clip_length or backbone.default_clip_length

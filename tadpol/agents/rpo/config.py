@@ -11,8 +11,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from ray.rllib.algorithms.ppo import PPO, PPOConfig
 from ray.rllib.algorithms.algorithm_config import NotProvided
+from ray.rllib.algorithms.ppo import PPO, PPOConfig
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
 from tadpol.errors import TadpolError, choices_error
@@ -78,7 +78,7 @@ class RPOPreset:
     def batch_size(self) -> int:
         return self.num_envs * self.rollout_steps
 
-    def replace(self, **changes) -> "RPOPreset":
+    def replace(self, **changes) -> RPOPreset:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:
@@ -87,7 +87,7 @@ class RPOPreset:
         return out
 
     @classmethod
-    def from_dict(cls, data: dict) -> "RPOPreset":
+    def from_dict(cls, data: dict) -> RPOPreset:
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - names)
         if unknown:
@@ -137,7 +137,7 @@ class RPOConfig(PPOConfig):
         return RPOTorchLearner
 
     def normalization(self, *, observations=NotProvided, observation_clip=NotProvided,
-                      rewards=NotProvided, reward_clip=NotProvided) -> "RPOConfig":
+                      rewards=NotProvided, reward_clip=NotProvided) -> RPOConfig:
         """CleanRL's normalisation wrappers, applied by the env runner (see runner.py)."""
         if observations is not NotProvided:
             self.normalize_observations = bool(observations)

@@ -18,11 +18,8 @@ last observation, where CleanRL treats a time-limit truncation as a termination.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import torch
-
 from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
 from ray.rllib.connectors.connector_v2 import ConnectorV2
 from ray.rllib.core.columns import Columns

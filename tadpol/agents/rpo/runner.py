@@ -26,7 +26,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-
 from ray.rllib.core.columns import Columns
 from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
 from ray.rllib.env.single_agent_episode import SingleAgentEpisode
@@ -54,7 +53,7 @@ class _Chunk:
     def __len__(self) -> int:
         return len(self.actions)
 
-    def continuation(self) -> "_Chunk":
+    def continuation(self) -> _Chunk:
         return _Chunk(self.id_, self.t_started + len(self), [self.obs[-1]], [self.infos[-1]])
 
 

@@ -135,14 +135,14 @@ class TDMPCPreset:
             temperature=self.temperature, momentum=self.momentum, min_std=self.min_std,
             max_std=self.max_std, discount=self.discount)
 
-    def replace(self, **changes) -> "TDMPCPreset":
+    def replace(self, **changes) -> TDMPCPreset:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "TDMPCPreset":
+    def from_dict(cls, data: dict) -> TDMPCPreset:
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - names)
         if unknown:
@@ -195,7 +195,7 @@ class TDMPCConfig(AlgorithmConfig):
 
         self.env_runner_cls = TDMPCEnvRunner
 
-    def training(self, **kwargs) -> "TDMPCConfig":
+    def training(self, **kwargs) -> TDMPCConfig:
         """RLlib's training() plus every TDMPCPreset field by name."""
         own = {k: kwargs.pop(k) for k in list(kwargs) if k in PRESET_FIELDS}
         store = kwargs.pop("store_buffer_in_checkpoints", NotProvided)

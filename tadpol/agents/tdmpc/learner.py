@@ -23,7 +23,6 @@ the losses are otherwise v1's.
 from __future__ import annotations
 
 import torch
-
 from ray.rllib.core.columns import Columns
 from ray.rllib.core.learner.torch.torch_learner import TorchLearner
 from ray.rllib.policy.sample_batch import MultiAgentBatch, SampleBatch

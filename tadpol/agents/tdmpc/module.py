@@ -22,12 +22,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-
 from ray.rllib.core.columns import Columns
 from ray.rllib.core.rl_module.apis import InferenceOnlyAPI
 from ray.rllib.core.rl_module.torch import TorchRLModule
 
-from tadpol.agents.tdmpc.config import TDMPC_V1, TDMPCPreset, PRESET_FIELDS
+from tadpol.agents.tdmpc.config import PRESET_FIELDS, TDMPC_V1, TDMPCPreset
 from tadpol.agents.tdmpc.planner import PlanResult, linear_schedule, plan, shift_mean
 from tadpol.agents.tdmpc.world_model import WorldModel
 

@@ -12,6 +12,8 @@ is part of the runner's state, so of every checkpoint.
 """
 
 import tadpol.envs  # noqa: F401  (triton before GL: must precede every ray.rllib import)
+
+# isort: split
 from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
 from ray.rllib.env.single_agent_episode import SingleAgentEpisode
 

@@ -86,7 +86,7 @@ def seed_steps_problem(settings) -> str | None:
 
 def parse_overrides(pairs: list[str]) -> dict:
     """`--hp NAME=VALUE` pairs -> TDMPCPreset overrides (names and types checked)."""
-    from tadpol.agents.tdmpc.config import TDMPC_V1, PRESET_FIELDS
+    from tadpol.agents.tdmpc.config import PRESET_FIELDS, TDMPC_V1
 
     out = {}
     for pair in pairs:
@@ -136,9 +136,15 @@ def train_tdmpc(settings, run_dir: Path, resume: bool = False, progress: bool = 
 
     from tadpol.agents.metrics import RunLog, truncate_rows
     from tadpol.agents.relabel import SampleStats
-    from tadpol.agents.train import (check_reward_model, check_run_dir, ensure_ray,
-                                     latest_checkpoint, restore_checkpoint, save_checkpoint,
-                                     write_config)
+    from tadpol.agents.train import (
+        check_reward_model,
+        check_run_dir,
+        ensure_ray,
+        latest_checkpoint,
+        restore_checkpoint,
+        save_checkpoint,
+        write_config,
+    )
     from tadpol.io import write_json
 
     if settings.agent != AGENT:

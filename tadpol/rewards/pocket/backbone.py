@@ -56,7 +56,7 @@ class PocketBackbone(Backbone):
         self._labels: dict[str, int] = {}
 
     @classmethod
-    def load(cls, spec: RewardSpec, model: str, max_batch: int = 64) -> "PocketBackbone":
+    def load(cls, spec: RewardSpec, model: str, max_batch: int = 64) -> PocketBackbone:
         from tadpol.rewards.pocket.model import build_scheduler, load_unet
 
         device, dtype = spec.resolved_device, hub.torch_dtype(spec.resolved_dtype)

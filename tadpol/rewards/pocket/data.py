@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tadpol.errors import TadpolError
-from tadpol.rewards.pocket.captions import rules_for, root_state
+from tadpol.rewards.pocket.captions import root_state, rules_for
 
 SOURCES = ("random", "quiet", "guided", "kicked")
 SOURCE_WEIGHTS = (0.15, 0.15, 0.55, 0.15)
@@ -65,12 +65,15 @@ class FrameSet:
         return np.maximum(prev, start)
 
     @staticmethod
-    def concat(parts: list["FrameSet"]) -> "FrameSet":
+    def concat(parts: list[FrameSet]) -> FrameSet:
         offset, episodes = 0, []
         for p in parts:
             episodes.append(p.episode + offset)
             offset += int(p.episode.max()) + 1 if len(p) else 0
-        cat = lambda name: np.concatenate([getattr(p, name) for p in parts])
+
+        def cat(name: str) -> np.ndarray:
+            return np.concatenate([getattr(p, name) for p in parts])
+
         return FrameSet(cat("frames"), np.concatenate(episodes), cat("step"), cat("height"), cat("angle"),
                         cat("vx"), cat("label"), cat("source"), parts[0].captions)
 

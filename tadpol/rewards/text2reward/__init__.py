@@ -35,8 +35,14 @@ from tadpol.rewards.base import Backbone, Request, RewardModel
 from tadpol.rewards.noise import as_keys
 from tadpol.rewards.options import Text2RewardOptions, parse_options
 from tadpol.rewards.spec import RewardSpec
-from tadpol.rewards.text2reward.descriptions import (DESCRIPTIONS, ENV_KINDS, STATE_FIELDS, check_state, env_kind,
-                                                     read_state)
+from tadpol.rewards.text2reward.descriptions import (
+    DESCRIPTIONS,
+    ENV_KINDS,
+    STATE_FIELDS,
+    check_state,
+    env_kind,
+    read_state,
+)
 from tadpol.rewards.text2reward.sandbox import SandboxError, State, compile_reward
 
 GENERATED = Path(__file__).parent / "generated"
@@ -103,7 +109,7 @@ class Text2RewardReward(RewardModel):
 
     needs = "state"
 
-    def __init__(self, spec: RewardSpec, backbone: "Text2RewardBackbone"):
+    def __init__(self, spec: RewardSpec, backbone: Text2RewardBackbone):
         super().__init__(spec, backbone)
         self.options: Text2RewardOptions = parse_options("text2reward", spec.options)
         self.code_file, self.env = resolve_code(spec)

@@ -44,7 +44,7 @@ class Endpoint:
     model: str
 
     @classmethod
-    def from_env(cls) -> "Endpoint":
+    def from_env(cls) -> Endpoint:
         base = os.environ.get(ENV_BASE_URL, "").strip()
         model = os.environ.get(ENV_MODEL, "").strip()
         if not base:

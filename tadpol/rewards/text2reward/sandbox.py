@@ -330,7 +330,7 @@ class SandboxedReward:
         program = compile(tree, filename, "exec")
         self._globals = {"__builtins__": dict(SAFE_BUILTINS), "np": NP, "numpy": NP, "math": MATH,
                          "__sb_binop": _binop, "range": _range, "__name__": "reward_code"}
-        self._run(lambda: exec(program, self._globals), "while defining the functions")  # noqa: S102
+        self._run(lambda: exec(program, self._globals), "while defining the functions")
         self._entry = self._globals[ENTRY_POINT]
 
     def __call__(self, state) -> float:
