@@ -1,4 +1,5 @@
-"""Plots next to the tables: ground-truth learning curves per method (seaborn, PNG)."""
+"""Plots next to the tables: ground-truth learning curves per method (seaborn, PNG), and the
+numbers they draw (csv)."""
 
 from __future__ import annotations
 
@@ -18,19 +19,11 @@ def _steps_label(value, _position) -> str:
 CURVES = {"gt return": "charts/gt_return_mean", "displacement x_T - x_0": "charts/displacement_mean"}
 
 
-def learning_curves(sweep: Sweep, profile: Profile, results: Path, out: Path,
-                    note: str | None = None, curves: tuple[str, ...] = ("gt return",)) -> Path | None:
-    """One panel per env and curve (CURVES): training episodes' mean (over seeds; band = spread)
-    vs env steps, one line per method, or per method and prompt where an env has several prompts."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import matplotlib.ticker
-    import seaborn as sns
-
+def curve_rows(sweep: Sweep, profile: Profile, results: Path, curves: tuple[str, ...] = ("gt return",)) -> pd.DataFrame:
+    """The learning curves' data in long form, one row per training iteration of every trial:
+    env, method, prompt, line (the legend's label: the method, and its prompt where an env has
+    several), seed, env_steps, and one column per curve (CURVES). Empty when no trial has run."""
     from tadpol.agents.metrics import read_rows
-    from tadpol.io import atomic_path
 
     rows = []
     for trial in sweep.trials(profile):
@@ -39,11 +32,22 @@ def learning_curves(sweep: Sweep, profile: Profile, results: Path, out: Path,
         line = f"{trial.method} / \"{trial.prompt}\"" if several else trial.method
         for r in read_rows(run_dir):
             if r.get("charts/gt_return_mean") is not None:
-                rows.append({"env": trial.env, "method": line, "seed": trial.seed, "env_steps": r["env_steps"],
+                rows.append({"env": trial.env, "method": trial.method, "prompt": trial.prompt, "line": line,
+                             "seed": trial.seed, "env_steps": r["env_steps"],
                              **{name: r.get(CURVES[name]) for name in curves}})
-    if not rows:
-        return None
-    data = pd.DataFrame(rows)
+    return pd.DataFrame(rows, columns=["env", "method", "prompt", "line", "seed", "env_steps", *curves])
+
+
+def draw_curves(data: pd.DataFrame, curves: tuple[str, ...], title: str, note: str | None = None):
+    """One panel per env and curve: training episodes' mean (over seeds; band = spread) vs env
+    steps, one line per `line` label (curve_rows' columns). Returns the matplotlib figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import matplotlib.ticker
+    import seaborn as sns
+
     sns.set_theme(style="whitegrid", context="notebook")
     envs = list(dict.fromkeys(data["env"]))
     fig, axes = plt.subplots(len(curves), len(envs), figsize=(5.6 * len(envs), 3.8 * len(curves)),
@@ -51,18 +55,38 @@ def learning_curves(sweep: Sweep, profile: Profile, results: Path, out: Path,
     for i, curve in enumerate(curves):
         for ax, env in zip(axes[i], envs):
             sns.lineplot(data=data[data["env"] == env].dropna(subset=[curve]), x="env_steps", y=curve,
-                         hue="method", errorbar=("pi", 100), ax=ax, linewidth=1.6)
+                         hue="line", errorbar=("pi", 100), ax=ax, linewidth=1.6)
             ax.set_title(env)
             ax.set_xlabel("env steps")
             ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(_steps_label))
             ax.legend(fontsize=7)
     width = int(11 * fig.get_figwidth())  # characters that fit across the figure at this font size
-    title = textwrap.fill(f"{sweep.title} ({profile.name} profile)", width)
+    title = textwrap.fill(title, width)
     if note:
         title += "\n" + textwrap.fill(note.upper(), width)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
+    return fig
+
+
+def learning_curves(sweep: Sweep, profile: Profile, results: Path, out: Path,
+                    note: str | None = None, curves: tuple[str, ...] = ("gt return",)) -> Path | None:
+    """The learning curves (draw_curves) as `out` (png) and the data they draw beside it
+    (curve_rows, as `out` with .csv: a reader can replot them without rerunning). A note (stand-in
+    models, a rehearsal) goes in the title and in the csv's first column."""
+    from tadpol.io import atomic_path
+
+    data = curve_rows(sweep, profile, results, curves)
+    if data.empty:
+        return None
+    fig = draw_curves(data, curves, f"{sweep.title} ({profile.name} profile)", note)
+    import matplotlib.pyplot as plt  # after draw_curves has chosen the Agg backend
+
     with atomic_path(out) as tmp:
         fig.savefig(tmp, dpi=120)
     plt.close(fig)
+    if note:
+        data.insert(0, "note", note)
+    with atomic_path(Path(out).with_suffix(".csv")) as tmp:
+        data.to_csv(tmp, index=False)
     return out

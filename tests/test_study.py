@@ -311,3 +311,72 @@ def test_figure3_scores_one_trajectory_with_table2s_rewards(tmp_path, env):
     assert "tests the pipeline, not the paper" in md and "random actions" in md
     bad = study("figure3", "--results", str(tmp_path), "--noise-seeds", "3", env=env)
     assert bad.returncode == 2 and "at least two distinct --noise-seeds" in bad.stderr
+
+
+CURVES_SWEEP = """\
+name: curvesweep
+title: "curves sweep"
+table: pocket
+envs: [hopper, walker2d]
+methods:
+  - {label: Environment Reward, reward: gt}
+  - {label: TADPol, reward: stub}
+prompts:
+  hopper: ["hopping forward", "hopping backward"]
+  walker2d: "walking"
+profiles:
+  local: {steps: 2048, seeds: [0, 1]}
+"""
+
+
+def test_the_curves_csv_holds_what_the_curves_png_draws(tmp_path):
+    from study.plots import CURVES, draw_curves, learning_curves
+    from study.run import trial_run_dir
+
+    sweep_file = tmp_path / "curvesweep.yaml"
+    sweep_file.write_text(CURVES_SWEEP)
+    sweep = load_sweep(sweep_file)
+    profile = sweep.profile_for(load_profiles()["local"])
+    rng = np.random.default_rng(0)
+    written = []  # what each trial logged, as the csv should hold it
+    for trial in sweep.trials(profile):
+        rows = [{"env_steps": 1024 * (i + 1), "charts/gt_return_mean": float(rng.normal(10, 3)),
+                 "charts/displacement_mean": float(rng.normal())} for i in range(3)]
+        rows.insert(1, {"env_steps": 1500, "eval/gt_return_mean": 1.0})  # an evaluation row: not a curve point
+        folder = trial_run_dir(tmp_path, profile, trial)
+        folder.mkdir(parents=True)
+        (folder / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+        line = f"{trial.method} / \"{trial.prompt}\"" if trial.env == "hopper" and trial.prompt else trial.method
+        written += [(trial.env, trial.method, trial.prompt, line, trial.seed, r["env_steps"],
+                     r[CURVES["gt return"]], r[CURVES["displacement x_T - x_0"]])
+                    for r in rows if "charts/gt_return_mean" in r]
+
+    curves = ("gt return", "displacement x_T - x_0")
+    png = tmp_path / "local" / "curvesweep_curves.png"
+    assert learning_curves(sweep, profile, tmp_path, png, note="stub models", curves=curves) == png
+    assert png.stat().st_size > 0
+    data = pd.read_csv(png.with_suffix(".csv"))
+    assert list(data.columns) == ["note", "env", "method", "prompt", "line", "seed", "env_steps", *curves]
+    assert set(data["note"]) == {"stub models"}
+    read = [(env, method, None if pd.isna(prompt) else prompt, *rest)
+            for env, method, prompt, *rest in data.drop(columns="note").itertuples(index=False, name=None)]
+    assert sorted(read, key=str) == sorted(written, key=str)
+
+    # Replotted from the csv, every panel's line is the mean over seeds of what the trials logged.
+    fig = draw_curves(data, curves, "replot")
+    for i, (curve, column) in enumerate(zip(curves, (6, 7))):
+        for ax, env in zip(fig.axes[2 * i:2 * i + 2], ("hopper", "walker2d")):
+            assert (ax.get_title(), ax.get_ylabel()) == (env, curve)
+            labels = sorted({w[3] for w in written if w[0] == env})
+            # Each drawn line is named by the legend entry of its colour.
+            legend = ax.get_legend()
+            label_of = {handle.get_color(): text.get_text()
+                        for handle, text in zip(legend.legend_handles, legend.get_texts())}
+            drawn = {label_of[line.get_color()]: line.get_xydata() for line in ax.get_lines()
+                     if len(line.get_xydata())}
+            assert sorted(drawn) == labels
+            for label, xy in drawn.items():
+                steps = sorted({w[5] for w in written if w[0] == env and w[3] == label})
+                means = [np.mean([w[column] for w in written if w[0] == env and w[3] == label and w[5] == s])
+                         for s in steps]
+                np.testing.assert_allclose(xy, np.column_stack([steps, means]))
