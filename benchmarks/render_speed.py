@@ -20,23 +20,17 @@ import os
 import sys
 import time
 
+import numpy as np
 
-def _parse():
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[64, 256])
     parser.add_argument("--frames", type=int, default=60, help="frames timed per cell")
     parser.add_argument("--envs", nargs="+", default=None, help="default: every env")
     parser.add_argument("--threads", default="0", help="LP_NUM_THREADS for Mesa llvmpipe")
     parser.add_argument("--out", default=None, help="also write the table as markdown here")
-    return parser.parse_args()
-
-
-ARGS = _parse()
-os.environ.setdefault("LP_NUM_THREADS", ARGS.threads)
-
-import numpy as np  # noqa: E402
-
-import tadpol.envs as tenvs  # noqa: E402  (chooses the GL backend before mujoco is imported)
+    return parser.parse_args(argv)
 
 
 def _states(env, n: int, seed: int = 0):
@@ -65,6 +59,8 @@ def _time(render, env, n):
 
 def stock_renderer(name: str, size: int):
     """The suite's own env and its own render call, as shipped."""
+    import tadpol.envs as tenvs
+
     entry = tenvs.entry(name)
     if entry.suite == "gymnasium":
         import gymnasium as gym
@@ -81,20 +77,25 @@ def stock_renderer(name: str, size: int):
     return env, lambda: physics.render(height=size, width=size, camera_id=0)
 
 
-def main() -> int:
-    names = ARGS.envs or list(tenvs.ENV_NAMES)
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    # Read when the GL backend is chosen, which importing tadpol.envs does: set it first.
+    os.environ.setdefault("LP_NUM_THREADS", args.threads)
+    import tadpol.envs as tenvs
+
+    names = args.envs or list(tenvs.ENV_NAMES)
     rows = []
     print(f"GL backend: {tenvs.GL_BACKEND}, LP_NUM_THREADS={os.environ['LP_NUM_THREADS']}, "
-          f"{ARGS.frames} frames per cell", flush=True)
+          f"{args.frames} frames per cell", flush=True)
     for name in names:
-        for size in ARGS.sizes:
+        for size in args.sizes:
             cells = {}
             env, render = stock_renderer(name, size)
-            cells["stock"] = _time(render, env, ARGS.frames)
+            cells["stock"] = _time(render, env, args.frames)
             env.close()
             for quality in ("full", "smooth", "fast"):
                 env = tenvs.make(name, size=size, quality=quality)
-                cells[quality] = _time(env.render_frame, env, ARGS.frames)
+                cells[quality] = _time(env.render_frame, env, args.frames)
                 env.close()
             ratio = cells["fast"] / cells["stock"]
             rows.append((name, size, cells["stock"], cells["full"], cells["smooth"], cells["fast"],
@@ -114,10 +115,10 @@ def main() -> int:
         print(f"\ntargets, hopper 64^2: fast/stock {ratio:.1f}x (target >= 10x), "
               f"fast {fast:.0f} frames/s on LP_NUM_THREADS={os.environ['LP_NUM_THREADS']} "
               f"(target >= 100)")
-    if ARGS.out:
+    if args.out:
         from tadpol.io import write_text
 
-        write_text(ARGS.out, f"command: {' '.join(sys.argv)}\n\n{table}\n")
+        write_text(args.out, f"command: {' '.join(sys.argv)}\n\n{table}\n")
     return 0
 
 

@@ -43,10 +43,14 @@ import os
 import sys
 import time
 
+import numpy as np
+
+import tadpol.envs as tenvs  # chooses the GL backend before anything imports mujoco
+
 ROWS_HELP = __doc__
 
 
-def _parse():
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--env", default="hopper")
     parser.add_argument("--steps", type=int, default=6144, help="measured env steps per row")
@@ -63,14 +67,7 @@ def _parse():
     parser.add_argument("--cleanrl-deps", default=".cleanrl-deps",
                         help="folder with gymnasium 0.29 for CleanRL's script (make cleanrl-deps)")
     parser.add_argument("--out", default=None, help="also write the table as markdown here")
-    return parser.parse_args()
-
-
-ARGS = _parse()
-
-import numpy as np  # noqa: E402
-
-import tadpol.envs as tenvs  # noqa: E402  (GL backend before mujoco)
+    return parser.parse_args(argv)
 
 
 def rss_mb(pid: int | None = None) -> float:
@@ -108,13 +105,14 @@ CLEANRL_ENV_IDS = {"hopper": "Hopper-v4", "walker2d": "Walker2d-v4",
 CLEANRL_BATCH = 2048  # its num_steps x num_envs
 
 
-def cleanrl(name: str, env: str, steps: int, threads: int | None = None) -> dict | None:
-    """CleanRL's script as shipped, in a subprocess: one warm-up iteration, then `steps` steps."""
+def cleanrl(name: str, env: str, steps: int, script: str | None, deps: str, threads: int | None = None) -> dict | None:
+    """CleanRL's script as shipped, in a subprocess: one warm-up iteration, then `steps` steps;
+    `deps` is the folder with its gymnasium 0.29."""
     import re
     import subprocess
     import tempfile
 
-    script, deps = ARGS.cleanrl_script, os.path.abspath(ARGS.cleanrl_deps)
+    deps = os.path.abspath(deps)
     if script is None:
         print(f"  {name:24s} not measured: pass --cleanrl-script PATH (CleanRL's rpo_continuous_action.py)")
         return None
@@ -213,53 +211,62 @@ def ours(env_name: str, reward: str, render: bool, spec=None, env_id=None, optio
                       seed=0, callbacks=relabel_callback(spec)).build_algo()
 
 
-def main() -> int:
-    import ray
+def wanted(args: argparse.Namespace, name: str) -> bool:
+    return args.only is None or name in args.only
+
+
+def cleanrl_rows(args: argparse.Namespace) -> list[dict]:
+    """CleanRL's script as shipped, with its own thread count and with one thread."""
+    rows = []
+    for name, threads in [("cleanrl-rpo", None), ("cleanrl-rpo-1thread", 1)]:
+        if wanted(args, name) and args.env in CLEANRL_ENV_IDS:
+            row = cleanrl(name, args.env, args.steps, args.cleanrl_script, args.cleanrl_deps, threads)
+            rows += [row] if row else []
+    return rows
+
+
+def ground_truth_rows(args: argparse.Namespace) -> list[dict]:
+    """RLlib's PPO as shipped (the process's threads, then one), and ours on the env's reward
+    (one thread, as tadpol's runs), without and with rendering. Leaves torch on one thread."""
     import torch
+
+    env, rows = args.env, []
+    if wanted(args, "rllib-shipped"):
+        rows.append(measure("rllib-shipped", shipped_ppo(env), args.steps))
+    torch.set_num_threads(1)
+    if wanted(args, "rllib-shipped-1thread"):
+        rows.append(measure("rllib-shipped-1thread", shipped_ppo(env), args.steps))
+    if wanted(args, "tadpol-gt"):
+        rows.append(measure("tadpol-gt", ours(env, "gt", False), args.steps))
+    if wanted(args, "tadpol-gt-render"):
+        rows.append(measure("tadpol-gt-render", ours(env, "gt", True, options={"size": args.size}),
+                            args.text_steps))
+    return rows
+
+
+def text_reward_rows(args: argparse.Namespace) -> list[dict]:
+    """The stub (and the tiny TADPol model) scored through the service: batched per sample()
+    against one call per env step."""
+    import ray
     from ray.tune.registry import register_env
 
-    from tadpol.cluster import init_ray
     from tadpol.rewards.spec import RewardSpec
     from tadpol.service import RewardClient, ServiceOptions, get_or_create, shutdown_services
 
-    init_ray(include_dashboard=False, log_to_driver=False, configure_logging=False)
-    tenvs.register_rllib()
-    env = ARGS.env
-    frame_options = {"size": ARGS.size}
-
-    def wanted(name: str) -> bool:
-        return ARGS.only is None or name in ARGS.only
-
-    print(f"train speed, env {env}, {os.cpu_count()} CPUs, torch threads {torch.get_num_threads()}")
-    rows = []
-    for name, threads in [("cleanrl-rpo", None), ("cleanrl-rpo-1thread", 1)]:
-        if wanted(name) and env in CLEANRL_ENV_IDS:
-            row = cleanrl(name, env, ARGS.steps, threads)
-            rows += [row] if row else []
-    if wanted("rllib-shipped"):
-        rows.append(measure("rllib-shipped", shipped_ppo(env), ARGS.steps))
-    threads_before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    if wanted("rllib-shipped-1thread"):
-        rows.append(measure("rllib-shipped-1thread", shipped_ppo(env), ARGS.steps))
-    if wanted("tadpol-gt"):
-        rows.append(measure("tadpol-gt", ours(env, "gt", False), ARGS.steps))
-    if wanted("tadpol-gt-render"):
-        rows.append(measure("tadpol-gt-render", ours(env, "gt", True, options=frame_options),
-                            ARGS.text_steps))
+    env, frame_options, rows = args.env, {"size": args.size}, []
     families = [("stub", RewardSpec(family="stub", prompt="a person hopping", profile="local"))]
-    if ARGS.tiny:
+    if args.tiny:
         families.append(("tiny", RewardSpec(family="tadpol", prompt="a person hopping",
                                             profile="local", device="cpu")))
     for label, spec in families:
-        steps = ARGS.tiny_steps if label == "tiny" else ARGS.text_steps
+        steps = args.tiny_steps if label == "tiny" else args.text_steps
         client = RewardClient(spec)
         service_pid = ray.get(client.handles[0].ping.remote())  # starts (and loads) it first
-        if wanted(f"{label}-batched"):
+        if wanted(args, f"{label}-batched"):
             rows.append(measure(f"{label}-batched", ours(env, label, True, spec=spec,
                                                           options=frame_options),
                                 steps, service_pid))
-        if wanted(f"{label}-per-step"):
+        if wanted(args, f"{label}-per-step"):
             # The per-step pattern scores batches of one: its service runs the networks at batch
             # one too. The default one pads every call to its fixed chunk (32 rows for the
             # diffusion model; rewards do not depend on how requests were batched), which would
@@ -274,9 +281,11 @@ def main() -> int:
                                                            options=frame_options),
                                 steps, service_pid))
     shutdown_services()
-    ray.shutdown()
-    torch.set_num_threads(threads_before)
+    return rows
 
+
+def report(rows: list[dict], env: str) -> str:
+    """The rows as a markdown table, then each ratio beside its target."""
     by = {r["row"]: r["steps_per_s"] for r in rows}
 
     def ratio(a, b):
@@ -316,13 +325,30 @@ def main() -> int:
     if "cleanrl-rpo" not in by:
         lines.append("- CleanRL not measured in this run (--cleanrl-script); the issue quotes "
                      "840-1500 steps/s on this kind of machine")
-    table = "\n".join(lines)
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    import ray
+    import torch
+
+    from tadpol.cluster import init_ray
+
+    init_ray(include_dashboard=False, log_to_driver=False, configure_logging=False)
+    tenvs.register_rllib()
+    print(f"train speed, env {args.env}, {os.cpu_count()} CPUs, torch threads {torch.get_num_threads()}")
+    threads_before = torch.get_num_threads()
+    rows = cleanrl_rows(args) + ground_truth_rows(args) + text_reward_rows(args)
+    ray.shutdown()
+    torch.set_num_threads(threads_before)
+    table = report(rows, args.env)
     print("\n" + table)
-    if ARGS.out:
+    if args.out:
         from tadpol.io import write_text
 
         command = "python benchmarks/train_speed.py " + " ".join(sys.argv[1:])
-        write_text(ARGS.out, f"# benchmarks/train_speed.py ({env})\n\ncommand: `{command}`\n\n{table}\n")
+        write_text(args.out, f"# benchmarks/train_speed.py ({args.env})\n\ncommand: `{command}`\n\n{table}\n")
     return 0
 
 
