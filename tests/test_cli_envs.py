@@ -8,6 +8,8 @@ import sys
 import imageio.v2 as imageio
 import pytest
 
+pytestmark = pytest.mark.slow  # starts Ray, trains or runs the CLI end to end: `make test`, not `make check`
+
 
 def tadpol(*args, cwd=None):
     return subprocess.run([sys.executable, "-m", "tadpol.cli", *args], capture_output=True,

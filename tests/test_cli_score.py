@@ -11,6 +11,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+pytestmark = pytest.mark.slow  # starts Ray, trains or runs the CLI end to end: `make test`, not `make check`
+
 
 def tadpol(*args, env=None):
     return subprocess.run([sys.executable, "-m", "tadpol.cli", *args], capture_output=True,

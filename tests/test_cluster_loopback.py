@@ -15,6 +15,7 @@ from tadpol.cluster import is_loopback_address, is_loopback_ip
 PROBE = """
 import json, os, ray
 from tadpol.cluster import init_ray, listening_addresses, ray_process_ids
+
 init_ray(num_cpus=1, include_dashboard=False, log_to_driver=False)
 @ray.remote
 def where():
@@ -28,6 +29,7 @@ ray.shutdown()
 """
 
 
+@pytest.mark.slow
 def test_a_local_ray_instance_binds_to_the_loopback_only(tmp_path):
     import json
 

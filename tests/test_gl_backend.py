@@ -25,6 +25,7 @@ def gl_environment(monkeypatch):
     return monkeypatch
 
 
+@pytest.mark.slow
 def test_no_working_backend_is_one_line_naming_each_backend_tried(gl_environment):
     probed = []
     gl_environment.setattr(gl, "_backend_works", lambda backend: probed.append(backend) or False)
@@ -47,6 +48,7 @@ def test_no_working_backend_is_one_line_naming_each_backend_tried(gl_environment
     assert str(child.value) == message
 
 
+@pytest.mark.slow
 def test_opengl_switched_off_by_the_user_says_so_in_one_line(gl_environment):
     gl_environment.setenv("MUJOCO_GL", "off")
     gl_environment.setattr(gl, "_backend_works", lambda backend: pytest.fail("probed"))
@@ -57,6 +59,7 @@ def test_opengl_switched_off_by_the_user_says_so_in_one_line(gl_environment):
         gl.require_gl()
 
 
+@pytest.mark.slow
 def test_render_without_a_backend_exits_with_the_hint_in_one_line(tmp_path):
     # A machine without EGL or OSMesa, as the user meets it: glvnd finds no EGL driver in an
     # empty vendor folder, and OSMesa is absent unless installed.

@@ -132,6 +132,7 @@ def pocket_dir(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_trained_folder_reloads_by_path_and_matches_its_card(pocket_dir):
     info = read_info(pocket_dir)
     assert info.kind == "pocket" and info.variant == "pair" and info.env == "hopper"
@@ -157,6 +158,7 @@ def test_trained_folder_reloads_by_path_and_matches_its_card(pocket_dir):
     assert "exponential moving average of the trained ones (decay 0.99)" in card
 
 
+@pytest.mark.slow
 def test_runs_scored_by_a_pocket_model_render_from_its_camera_at_its_resolution(pocket_dir):
     from tadpol.agents.train import reward_env_options
 
@@ -177,6 +179,7 @@ def _frames(n, seed=0, size=48):
     return np.random.default_rng(seed).integers(0, 256, (n, size, size, 3), dtype=np.uint8)
 
 
+@pytest.mark.slow
 def test_reward_equals_the_formula_computed_by_hand(pocket_dir):
     from diffusers import DDPMScheduler, UNet2DModel
 
@@ -240,6 +243,7 @@ def test_contrastive_uses_the_empty_caption():
             assert not np.allclose(errors.mse_uncond, mse, rtol=1e-4), f"label {label} is not the empty caption"
 
 
+@pytest.mark.slow
 def test_sigmoid_contrastive_scale_comes_from_the_card_unless_given(pocket_dir):
     info = read_info(pocket_dir)
     assert info.default_contrastive_scale > 0
@@ -253,12 +257,14 @@ def test_sigmoid_contrastive_scale_comes_from_the_card_unless_given(pocket_dir):
         np.testing.assert_allclose(model.score(frames, *keys), 1 / (1 + np.exp(-scale * d)), rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_unknown_prompt_is_one_line_listing_the_captions(pocket_dir):
     with pytest.raises(TadpolError) as e:
         build(RewardSpec(family="tadpol", prompt="a dog walking", model=str(pocket_dir)))
     assert "'hopping forward'" in str(e.value) and "\n" not in str(e.value)
 
 
+@pytest.mark.slow
 def test_service_scores_exactly_like_the_in_process_model(pocket_dir, tmp_path):
     import ray
 

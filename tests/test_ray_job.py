@@ -14,6 +14,8 @@ import pytest
 
 from tadpol.cluster import LOOPBACK_ENV, is_loopback_ip, listening_addresses, ray_process_ids
 
+pytestmark = pytest.mark.slow  # starts Ray, trains or runs the CLI end to end: `make test`, not `make check`
+
 ROOT = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 SWEEP = """\

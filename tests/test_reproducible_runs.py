@@ -51,7 +51,7 @@ TDMPC_WALL_CLOCK = RPO_WALL_CLOCK | {
 WALL_CLOCK_FIELDS = TDMPC_WALL_CLOCK
 
 
-pytestmark = pytest.mark.usefixtures("local_ray")  # one local Ray for the module (conftest)
+pytestmark = [pytest.mark.usefixtures("local_ray"), pytest.mark.slow]  # one local Ray for the module (conftest)
 
 
 # --- comparing runs ------------------------------------------------------------------------------

@@ -206,6 +206,7 @@ def test_absent_models(tmp_path):
         RewardSpec("liv", PROMPT, options={"alpha": 1})
 
 
+@pytest.mark.slow
 def test_tadpol_score_runs_liv(tmp_path):
     env = dict(os.environ, TADPOL_CACHE=str(tmp_path / "cache"))
     out = tmp_path / "liv.csv"

@@ -116,6 +116,7 @@ print(json.dumps(out))
 """
 
 
+@pytest.mark.slow
 def test_same_keys_same_noise_and_rewards_in_another_process(tmp_path_factory):
     tiny = write_tiny_model("tiny-sd", tmp_path_factory.getbasetemp() / "tiny-models")
     proc = subprocess.run([sys.executable, "-c", SCRIPT, str(tiny)], capture_output=True, text=True, timeout=120)

@@ -227,6 +227,7 @@ def test_read_state_gives_every_described_field():
         np.testing.assert_allclose(state["action"], action)
 
 
+@pytest.mark.slow
 def test_tadpol_score_runs_text2reward_and_refuses_videos_and_bad_code(tmp_path):
     env = dict(os.environ, TADPOL_CACHE=str(tmp_path / "cache"))
     out = tmp_path / "t.csv"

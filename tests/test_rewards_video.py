@@ -190,6 +190,7 @@ def test_mixed_specs_share_batches_and_match_alone(backbone):
     assert np.all(np.isfinite(b.errors(*reqs[1][1:]).mse_uncond))  # the contrastive rows ran unconditionally too
 
 
+@pytest.mark.slow
 def test_tadpol_score_runs_vid_tadpol(tmp_path):
     env = dict(os.environ, TADPOL_CACHE=str(tmp_path / "cache"))
     out = tmp_path / "v.csv"

@@ -12,6 +12,8 @@ from tadpol.cluster import init_ray
 from tadpol.rewards import RewardSpec, build, load_backbone
 from tadpol.service import RewardClient, get_or_create, service_name, shutdown_services
 
+pytestmark = pytest.mark.slow  # starts Ray, trains or runs the CLI end to end: `make test`, not `make check`
+
 
 @pytest.fixture(scope="module")
 def ray_cluster(tmp_path_factory):

@@ -121,6 +121,7 @@ def test_malformed_sweeps_are_refused_with_file_line_and_key(tmp_path, text, mes
     assert message in str(error.value) and str(path) in str(error.value)
 
 
+@pytest.mark.slow
 def test_malformed_sweep_on_the_cli_leaves_no_results(tmp_path, env):
     path = tmp_path / "bad.yaml"
     path.write_text("name: x\ntable: table1\nenvs: [hopper]\nmethods: [{label: a, reward: gt, kappa: 2}]\n")
@@ -132,6 +133,7 @@ def test_malformed_sweep_on_the_cli_leaves_no_results(tmp_path, env):
     assert not results.exists()
 
 
+@pytest.mark.slow
 def test_a_sweep_whose_services_need_absent_gpus_is_refused_before_any_trial(tmp_path, env):
     # The paper profile reserves a GPU per reward service; here there is none. Without the check
     # the ground-truth trials would run and every text-reward trial wait forever on a pending actor.
@@ -145,6 +147,7 @@ def test_a_sweep_whose_services_need_absent_gpus_is_refused_before_any_trial(tmp
     assert not (results / "paper").exists()
 
 
+@pytest.mark.slow
 def test_wait_for_gpus_lets_a_sweep_start_on_a_cluster_with_fewer_gpus_than_it_reserves():
     # An autoscaling cluster adds GPU nodes when the services ask for them: the check stands aside.
     import ray
@@ -165,6 +168,7 @@ def test_wait_for_gpus_lets_a_sweep_start_on_a_cluster_with_fewer_gpus_than_it_r
         ray.shutdown()
 
 
+@pytest.mark.slow
 def test_tiny_sweep_end_to_end_and_table_equals_the_trials(tmp_path, env):
     sweep_file = tmp_path / "tiny.yaml"
     sweep_file.write_text(TINY)
@@ -209,6 +213,7 @@ def test_tiny_sweep_end_to_end_and_table_equals_the_trials(tmp_path, env):
     assert done.returncode == 0 and "4 finished before, 0 to run" in done.stdout
 
 
+@pytest.mark.slow
 def test_killed_driver_resumes_without_redoing_finished_trials(tmp_path, env):
     sweep_file = tmp_path / "tiny.yaml"
     sweep_file.write_text(TINY.replace("name: tinysweep", "name: killsweep"))
@@ -247,6 +252,7 @@ def test_direction_verdict_needs_every_seed_not_just_the_means():
     assert direction_verdict([0.5, 0.4], [0.1, 0.2]) == "NOT opposite signs"
 
 
+@pytest.mark.slow
 def test_plan_lists_the_paper_sweep_and_reserves_gpus_only_for_frame_rewards(tmp_path, env):
     """`study plan` on the paper's Table 3: what a cluster run would ask for, with nothing run."""
     done = study("plan", "sweeps/table3.yaml", "--profile", "paper", "--results", str(tmp_path), env=env)
@@ -273,6 +279,7 @@ def test_the_driver_makes_no_service_for_a_state_reward():
     assert by_method == {"CLIP-SimPol": True, "LIV": True, "Text2Reward": False, "TADPol": True}
 
 
+@pytest.mark.slow
 def test_a_tdmpc_budget_inside_the_seed_steps_is_refused(tmp_path, env):
     # The local profile's TD-MPC preset ('small') acts at random for 1000 agent steps, i.e. 2000
     # env steps on the dog (action repeat 2): a 2000-step trial would learn nothing.
@@ -289,6 +296,7 @@ def test_a_tdmpc_budget_inside_the_seed_steps_is_refused(tmp_path, env):
     assert study("plan", str(path), "--results", str(results), env=env).returncode == 0
 
 
+@pytest.mark.slow
 def test_figure3_scores_one_trajectory_with_table2s_rewards(tmp_path, env):
     """Figure 3: every curve covers the same frames; CLIP's scores do not depend on the noise
     seed, TADPol's do; the md's top frames are the csv's argmaxes; the stand-in notes are there."""

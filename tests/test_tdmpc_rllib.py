@@ -15,6 +15,8 @@ import tadpol.envs  # noqa: F401  (GL backend first)
 from tadpol.agents.tdmpc import TDMPCConfig, preset
 from tadpol.agents.tdmpc.evaluate import rollout
 
+pytestmark = pytest.mark.slow  # starts Ray, trains or runs the CLI end to end: `make test`, not `make check`
+
 PENDULUM = "Pendulum-v1"
 
 
@@ -53,7 +55,6 @@ LEARN_HP = dict(seed_steps=500, pretrain_updates=250, batch_size=64, std_steps=2
 LEARN_STEPS = 4000
 
 
-@pytest.mark.slow
 def test_tdmpc_learns_pendulum_swing_up_from_the_env_reward():
     random_return = _random_return()
     algo = _config(preset("small").replace(**LEARN_HP)).build_algo()
@@ -149,7 +150,6 @@ def test_remote_env_runners_act_with_the_synced_planner():
         algo.stop()
 
 
-@pytest.mark.slow
 def test_dog_run_with_a_stub_text_reward_end_to_end(tmp_path):
     from tadpol.agents.metrics import read_rows
     from tadpol.agents.tdmpc.train import tdmpc_settings, train_tdmpc

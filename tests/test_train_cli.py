@@ -10,6 +10,8 @@ import pytest
 
 from tadpol.cli import main
 
+pytestmark = pytest.mark.slow  # starts Ray, trains or runs the CLI end to end: `make test`, not `make check`
+
 
 def _train(out, *extra):
     return ["train", "--env", "hopper", "--reward", "gt", "--steps", "1000", "--out", str(out), *extra]

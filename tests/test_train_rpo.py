@@ -24,7 +24,7 @@ from tadpol.rewards.shaping import EpisodeHistory
 IDP = "inverted-double-pendulum"
 
 
-pytestmark = pytest.mark.usefixtures("local_ray")  # one local Ray for the module (conftest)
+pytestmark = [pytest.mark.usefixtures("local_ray"), pytest.mark.slow]  # one local Ray for the module (conftest)
 
 
 class UntrainedEvaluation(RLlibCallback):
