@@ -61,7 +61,8 @@ def main() -> int:
         except TadpolError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
-    cols = ["model", "camera", "noise_level", "frames", "accuracy", "chance", "forward~vx raw", "forward~vx contrastive",
+    cols = ["model", "camera", "noise_level", "frames", "accuracy", "chance", "forward~vx raw",
+            "forward~vx contrastive",
             "backward~-vx raw", "backward~-vx contrastive", "falling~-height raw", "falling~-height contrastive",
             "forward~lean raw", "forward~lean contrastive", "caption effect (median |mse_u - mse_c|)", "median mse"]
     lines = [f"# Pocket model evaluation: {args.env}, held-out frames",

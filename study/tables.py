@@ -193,7 +193,8 @@ def reward_models(sweep: Sweep, profile: Profile) -> RewardModels:
     stand_in = pocket = False
     for trial in sweep.trials(profile):
         spec = reward_spec_for(trial, profile)
-        where = trial.env + (f" / \"{trial.prompt}\"" if trial.prompt and len(sweep.prompts.get(trial.env, [])) > 1 else "")
+        several = trial.prompt and len(sweep.prompts.get(trial.env, [])) > 1
+        where = trial.env + (f" / \"{trial.prompt}\"" if several else "")
         per_cell.setdefault(trial.method, {})[where] = (
             "no text reward: the velocity bonus alone" if trial.reward == SHAPING_ONLY else describe_model(spec))
         if spec is not None:

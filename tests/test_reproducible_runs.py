@@ -66,7 +66,8 @@ def assert_same(a, b, where: str = "state") -> None:
     place they differ."""
     if isinstance(a, dict):
         assert isinstance(b, dict), f"{where}: a dict against {type(b).__name__}"
-        assert sorted(map(str, a)) == sorted(map(str, b)), f"{where}: keys {sorted(map(str, a))} != {sorted(map(str, b))}"
+        assert sorted(map(str, a)) == sorted(map(str, b)), \
+            f"{where}: keys {sorted(map(str, a))} != {sorted(map(str, b))}"
         for key in a:
             assert_same(a[key], b[key], f"{where}.{key}")
     elif isinstance(a, (list, tuple)):

@@ -14,7 +14,8 @@ from tadpol.rewards.stub import block_means
 
 def test_defaults_and_round_trip():
     spec = RewardSpec("tadpol", "a dog walking")
-    assert (spec.noise_level, spec.schedule, spec.seed, spec.contrastive, spec.dtype) == (450, "per-episode", 0, False, "auto")
+    assert (spec.noise_level, spec.schedule, spec.seed, spec.contrastive, spec.dtype) == \
+        (450, "per-episode", 0, False, "auto")
     spec2 = RewardSpec("clip", "a dog", model="m", options={"baseline_prompts": ["a dog", "an animal"], "alpha": 0.5})
     for s in (spec, spec2):
         d = json.loads(json.dumps(s.to_dict()))
@@ -39,7 +40,8 @@ def test_backbone_key_is_weights_only(tmp_path):
     assert RewardSpec("tadpol", "x", model=str(tmp_path), dtype="float16", device="cpu").backbone_key != a.backbone_key
     assert RewardSpec("clip", "x", model=str(tmp_path), device="cpu").backbone_key != a.backbone_key
     assert RewardSpec("stub", "x").backbone_key == RewardSpec("stub", "y").backbone_key == ("stub",)
-    assert RewardSpec("tadpol", "x", profile="paper", device="cpu").backbone_key[1] == "stabilityai/stable-diffusion-2-1-base"
+    assert RewardSpec("tadpol", "x", profile="paper", device="cpu").backbone_key[1] == \
+        "stabilityai/stable-diffusion-2-1-base"
 
 
 @pytest.mark.parametrize("kwargs,message", [

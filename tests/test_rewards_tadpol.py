@@ -158,7 +158,8 @@ def test_authors_contrastive_equals_hand_formula(backbone, options, prediction_g
 def test_score_many_mixed_specs_equals_alone_bit_for_bit(backbone):
     path = backbone.key[1]
     a = build(RewardSpec("tadpol", "a dog walking", model=path), backbone)
-    b = build(RewardSpec("tadpol", "a cat jumping", model=path, noise_level=300, schedule="per-frame", kappa=2.5), backbone)
+    b = build(RewardSpec("tadpol", "a cat jumping", model=path, noise_level=300, schedule="per-frame",
+                         kappa=2.5), backbone)
     c = build(RewardSpec("tadpol", "a horse", model=path, contrastive=True, seed=5), backbone)
     assert a.spec.backbone_key == b.spec.backbone_key == c.spec.backbone_key
     reqs = [(a, frames(5, 97, 131, 3), np.arange(5), np.arange(5)),

@@ -111,7 +111,8 @@ def test_sandbox_runs_ordinary_code_and_reports_its_errors():
     fn = compile_reward(code, STATE_FIELDS["walker2d"])
     s = walker_state()
     assert fn(State(s)) == pytest.approx(2 * 1.5 - 2.25 + math.sqrt(math.hypot(0.1, 0.4)))
-    bad = compile_reward("def compute_dense_reward(state):\n    return state.joint_angles[10]", STATE_FIELDS["walker2d"])
+    bad = compile_reward("def compute_dense_reward(state):\n    return state.joint_angles[10]",
+                         STATE_FIELDS["walker2d"])
     with pytest.raises(SandboxError, match="failed at line 2: IndexError"):
         bad(State(s))
     nan = compile_reward("def compute_dense_reward(state):\n    return float('nan')", STATE_FIELDS["walker2d"])

@@ -48,13 +48,15 @@ def test_offline_tokenizer_is_clips():
     assert len(full) == 49408
     small = clip_tokenizer(2000)
     assert len(small) == 2000 + 2 * 256 + 2
-    assert small.convert_ids_to_tokens(small("a dog").input_ids) == ["<|startoftext|>", "a</w>", "dog</w>", "<|endoftext|>"]
+    assert small.convert_ids_to_tokens(small("a dog").input_ids) == \
+        ["<|startoftext|>", "a</w>", "dog</w>", "<|endoftext|>"]
 
 
 def test_local_profile_writes_on_first_use(tmp_path, monkeypatch):
     monkeypatch.setenv("TADPOL_CACHE", str(tmp_path / "cache"))
     spec = RewardSpec("clip", "a dog", profile="local")
-    assert spec.resolved_model == default_model("clip", "local") == str(tmp_path / "cache" / "tiny-models" / "tiny-clip")
+    assert spec.resolved_model == default_model("clip", "local") == \
+        str(tmp_path / "cache" / "tiny-models" / "tiny-clip")
     r = build(spec).score(np.zeros((1, 20, 20, 3), np.uint8), np.zeros(1, int), np.zeros(1, int))
     assert r.shape == (1,)
     assert (tmp_path / "cache" / "tiny-models" / "tiny-clip" / MARKER).is_file()

@@ -48,7 +48,8 @@ def _fails(capsys, argv, *needles):
 
 @pytest.mark.parametrize("argv, needles", [
     (["train", "--env", "moon-walker", "--reward", "gt", "--steps", "10"], ["unknown env 'moon-walker'", "hopper"]),
-    (["train", "--env", "hopper", "--reward", "vibes", "--prompt", "x", "--steps", "10"], ["unknown reward 'vibes'", "gt"]),
+    (["train", "--env", "hopper", "--reward", "vibes", "--prompt", "x", "--steps", "10"],
+     ["unknown reward 'vibes'", "gt"]),
     (["train", "--env", "hopper", "--reward", "gt", "--steps", "0"], ["--steps must be a positive"]),
     (["train", "--env", "hopper", "--reward", "gt", "--steps", "-5"], ["--steps must be a positive"]),
     (["train", "--env", "hopper", "--reward", "stub", "--steps", "10"], ["--prompt is required"]),
@@ -56,9 +57,11 @@ def _fails(capsys, argv, *needles):
     (["train", "--env", "hopper", "--reward", "gt", "--steps", "10", "--agent", "sac"], ["unknown agent 'sac'"]),
     (["train", "--env", "hopper", "--reward", "gt", "--steps", "10", "--preset", "fast"], ["unknown preset 'fast'"]),
     (["train", "--env", "hopper", "--reward", "gt", "--steps", "10", "--hp", "alpha=1"], ["--hp 'alpha=1'"]),
-    (["train", "--env", "hopper", "--reward", "stub", "--prompt", "x", "--steps", "10", "--noise-level", "0"], ["noise level 0"]),
+    (["train", "--env", "hopper", "--reward", "stub", "--prompt", "x", "--steps", "10", "--noise-level", "0"],
+     ["noise level 0"]),
     (["train", "--env", "hopper", "--reward", "gt", "--steps", "10", "--velocity-weight", "-1"], ["velocity_weight"]),
-    (["train", "--env", "hopper", "--reward", "gt", "--steps", "10", "--env-option", "gravity=2"], ["unknown option 'gravity'"]),
+    (["train", "--env", "hopper", "--reward", "gt", "--steps", "10", "--env-option", "gravity=2"],
+     ["unknown option 'gravity'"]),
     (["train", "--env", "hopper", "--reward", "none", "--steps", "10"], ["velocity bonus alone", "--velocity-weight"]),
     (["train", "--env", "hopper", "--reward", "tadpol", "--model", "pocket", "--prompt", "hopping forward",
       "--camera", "track", "--steps", "10"], ["trained on frames from camera 'raised'"]),

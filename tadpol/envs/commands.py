@@ -39,7 +39,8 @@ def add_render_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--camera", default=None, help="camera name (default: the env's own)")
     parser.add_argument("--floor", default=None, help="stock or grass (default: the env's own)")
     parser.add_argument("--quality", default="fast",
-                        help="fast (default: no shadows, reflections, anti-aliasing), smooth (fast with anti-aliasing) or full (as shipped)")
+                        help="fast (default: no shadows, reflections, anti-aliasing), "
+                             "smooth (fast with anti-aliasing) or full (as shipped)")
 
 
 def render_options(args) -> dict:

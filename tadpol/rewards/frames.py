@@ -25,7 +25,8 @@ def check_frames(frames) -> np.ndarray:
         raise TadpolError(f"frames must have 3 RGB channels last [B, H, W, 3], got shape {frames.shape}")
     if frames.dtype != np.uint8:
         raise TadpolError(
-            f"frames must be uint8 (0..255 as rendered), got {frames.dtype}; convert floats with (x * 255).astype(np.uint8)")
+            f"frames must be uint8 (0..255 as rendered), got {frames.dtype}; "
+            "convert floats with (x * 255).astype(np.uint8)")
     if frames.shape[0] < 1:
         raise TadpolError("got an empty batch of frames; give at least one frame")
     if frames.shape[1] < 2 or frames.shape[2] < 2:

@@ -129,7 +129,8 @@ class LivBackbone(ClipBackbone):
             clip_model = open_clip.CLIP(**arch_cfg)
             tokenizer = open_clip.get_tokenizer(LIV_ARCH)  # CLIP's BPE, context 77
         except (OSError, ValueError, RuntimeError, TypeError) as e:
-            raise TadpolError(f"cannot build LIV's CLIP architecture: {type(e).__name__}: {str(e).splitlines()[0][:200]}") from None
+            raise TadpolError(f"cannot build LIV's CLIP architecture: {type(e).__name__}: "
+                              f"{str(e).splitlines()[0][:200]}") from None
         try:
             checkpoint = torch.load(checkpoint_path, map_location="cpu", weights_only=True)
         except Exception as e:  # noqa: BLE001 - unpickling raises many types

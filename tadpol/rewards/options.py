@@ -69,7 +69,8 @@ class ClipOptions:
         if isinstance(self.alpha, bool) or not isinstance(self.alpha, (int, float)) or not 0.0 <= self.alpha <= 1.0:
             raise TadpolError(f"clip alpha must be a number in [0, 1], got {self.alpha!r}")
         if self.alpha > 0 and not prompts:
-            raise TadpolError("clip alpha > 0 needs baseline_prompts (the VLM-RM projection direction is goal - baseline)")
+            raise TadpolError("clip alpha > 0 needs baseline_prompts "
+                              "(the VLM-RM projection direction is goal - baseline)")
 
 
 @dataclass(frozen=True)

@@ -81,7 +81,8 @@ def ensure_default_model(spec: RewardSpec) -> None:
 def model_kind(spec: RewardSpec) -> str:
     """'stub', 'tiny' (a folder written by tadpol.rewards.tiny, or any with its marker), 'random',
     'pocket' (trained here, tadpol/rewards/pocket), 'stand-in' (a tiny model at a paper id,
-    tadpol/rewards/stand_ins), 'pretrained'; for text2reward 'generated' (written by a language model) or 'stand-in' (by hand)."""
+    tadpol/rewards/stand_ins), 'pretrained'; for text2reward 'generated' (written by a language
+    model) or 'stand-in' (by hand)."""
     if spec.family == "stub":
         return "stub"
     if spec.family == "text2reward":

@@ -36,7 +36,8 @@ class EpisodeHistory:
         return self.m2 / self.count if self.count else 0.0
 
 
-def running_variance(scores: np.ndarray, history: EpisodeHistory = EpisodeHistory()) -> tuple[np.ndarray, EpisodeHistory]:
+def running_variance(scores: np.ndarray,
+                     history: EpisodeHistory = EpisodeHistory()) -> tuple[np.ndarray, EpisodeHistory]:
     """Population variance of (history + scores[:t+1]) for every t, and the history after the last score."""
     var = np.empty(len(scores), dtype=np.float64)
     n, mean, m2 = history.count, history.mean, history.m2

@@ -100,7 +100,8 @@ def _freeze(value: Any) -> Any:
         return tuple(_freeze(v) for v in value)
     if value is None or isinstance(value, (str, int, float, bool)):
         return value
-    raise TadpolError(f"reward option values must be JSON-like (str, number, bool, list, dict), got {type(value).__name__}")
+    raise TadpolError("reward option values must be JSON-like (str, number, bool, list, dict), "
+                      f"got {type(value).__name__}")
 
 
 def _thaw(value: Any) -> Any:
@@ -156,7 +157,8 @@ class RewardSpec:
         if not isinstance(self.prompt, str) or not self.prompt.strip():
             raise TadpolError("the reward prompt is empty; give a text prompt such as 'a dog walking'")
         if self.model is not None and (not isinstance(self.model, str) or not self.model.strip()):
-            raise TadpolError("the reward model is empty; give a hub id or a local folder, or leave it unset for the profile default")
+            raise TadpolError("the reward model is empty; give a hub id or a local folder, "
+                              "or leave it unset for the profile default")
         _check_int("noise level", self.noise_level)
         if not NOISE_LEVEL_MIN <= self.noise_level <= NOISE_LEVEL_MAX:
             raise TadpolError(
@@ -183,9 +185,11 @@ class RewardSpec:
         if not isinstance(self.contrastive, bool):
             raise TadpolError(f"contrastive must be true or false, got {self.contrastive!r}")
         if self.contrastive and self.family not in DIFFUSION_FAMILIES:
-            raise TadpolError(f"contrastive scoring is a TADPol option (tadpol, vid-tadpol); the {self.family!r} family has none")
+            raise TadpolError("contrastive scoring is a TADPol option (tadpol, vid-tadpol); "
+                              f"the {self.family!r} family has none")
         if self.contrastive and self.kappa is not None:
-            raise TadpolError("kappa has no effect with contrastive=True (the reward is an error difference); leave it unset")
+            raise TadpolError("kappa has no effect with contrastive=True (the reward is an error "
+                              "difference); leave it unset")
         if self.profile not in PROFILES:
             raise choices_error("profile", self.profile, PROFILES)
         # Family options are checked by the family's options dataclass (unknown keys rejected).
@@ -209,7 +213,8 @@ class RewardSpec:
         names = [f.name for f in dataclasses.fields(cls)]
         unknown = sorted(set(data) - set(names))
         if unknown:
-            raise TadpolError(f"unknown reward spec field(s) {', '.join(map(repr, unknown))}; known: {', '.join(names)}")
+            raise TadpolError(f"unknown reward spec field(s) {', '.join(map(repr, unknown))}; "
+                              f"known: {', '.join(names)}")
         missing = [n for n in ("family", "prompt") if n not in data]
         if missing:
             raise TadpolError(f"reward spec is missing {', '.join(missing)}")

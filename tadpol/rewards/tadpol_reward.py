@@ -266,7 +266,8 @@ class StableDiffusionBackbone(Backbone):
             x = torch.cat([self.preprocess(r.frames[s], resolution) for r, s in parts])
             t = torch.cat([torch.full((s.stop - s.start,), r.model.spec.noise_level, dtype=torch.long)
                            for r, s in parts]).to(self.device)
-            eps = torch.cat([r.model.noise_for(r.episode_ids[s], r.steps[s]) for r, s in parts]).to(self.device, self.dtype)
+            eps = torch.cat([r.model.noise_for(r.episode_ids[s], r.steps[s]) for r, s in parts]).to(
+                self.device, self.dtype)
             cond = torch.cat([r.model.prompt_embedding.unsqueeze(0).expand(s.stop - s.start, -1, -1) for r, s in parts])
             contrastive = torch.cat([torch.full((s.stop - s.start,), r.model.spec.contrastive) for r, s in parts])
 

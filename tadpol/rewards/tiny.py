@@ -254,7 +254,8 @@ def write_tiny_model(name: str, out_dir: str | os.PathLike, seed: int = 0, overw
 
 
 def write_tiny_models(out_dir: str | os.PathLike, seed: int = 0, overwrite: bool = False) -> dict[str, Path]:
-    """Every tiny model under out_dir (tiny-sd, tiny-clip, tiny-video, tiny-liv); what `tadpol models tiny --out DIR` runs."""
+    """Every tiny model under out_dir (tiny-sd, tiny-clip, tiny-video, tiny-liv); what
+    `tadpol models tiny --out DIR` runs."""
     return {name: write_tiny_model(name, out_dir, seed, overwrite) for name in TINY_WRITERS}
 
 

@@ -145,7 +145,8 @@ class VideoDiffusionBackbone(StableDiffusionBackbone):
             x = torch.cat([self.preprocess(r.frames[s], resolution) for r, s in parts])
             t = torch.cat([torch.full((s.stop - s.start,), r.model.spec.noise_level, dtype=torch.long)
                            for r, s in parts]).to(self.device)
-            eps = torch.cat([r.model.noise_for(r.episode_ids[s], r.steps[s]) for r, s in parts]).to(self.device, self.dtype)
+            eps = torch.cat([r.model.noise_for(r.episode_ids[s], r.steps[s]) for r, s in parts]).to(
+                self.device, self.dtype)
             latents = at_fixed_batch(self.encode, self.max_batch, x)
             noisy[a:b] = self.scheduler.add_noise(latents, eps, t)
             target[a:b] = self.target(latents, eps, t).float()
@@ -184,8 +185,10 @@ class VideoDiffusionBackbone(StableDiffusionBackbone):
                 count.index_add_(0, flat, torch.ones(flat.numel(), dtype=torch.float64))
                 if kc:
                     c_rows = rows[c_idx].flatten()
-                    sum_u.index_add_(0, c_rows, _frame_mse(tgt[c_idx.to(self.device)] - pred_u).cpu().double().flatten())
-                    sum_cu.index_add_(0, c_rows, _frame_mse(pred_c[c_idx.to(self.device)] - pred_u).cpu().double().flatten())
+                    sum_u.index_add_(0, c_rows,
+                                     _frame_mse(tgt[c_idx.to(self.device)] - pred_u).cpu().double().flatten())
+                    sum_cu.index_add_(0, c_rows,
+                                      _frame_mse(pred_c[c_idx.to(self.device)] - pred_u).cpu().double().flatten())
 
         assert bool((count > 0).all()), "a row fell outside every window"
         mse_c = (sum_c / count).float().numpy()

@@ -111,4 +111,5 @@ def with_model_view(options: dict, specs) -> dict:
     return options
 
 
-__all__ = ["required_view", "with_model_view", "POCKET", "is_pocket_name", "resolve_model", "knows","COMMITTED_DIR", "DEFAULT_VARIANT", "VARIANTS", "committed_path", "model_for", "is_pocket"]
+__all__ = ["required_view", "with_model_view", "POCKET", "is_pocket_name", "resolve_model", "knows",
+           "COMMITTED_DIR", "DEFAULT_VARIANT", "VARIANTS", "committed_path", "model_for", "is_pocket"]

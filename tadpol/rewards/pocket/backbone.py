@@ -110,7 +110,8 @@ class PocketBackbone(Backbone):
             x = torch.cat([self._inputs(r, s, prevs[id(r)]) for r, s in parts])
             t = torch.cat([torch.full((s.stop - s.start,), r.model.spec.noise_level, dtype=torch.long)
                            for r, s in parts]).to(self.device)
-            eps = torch.cat([r.model.noise_for(r.episode_ids[s], r.steps[s]) for r, s in parts]).to(self.device, self.dtype)
+            eps = torch.cat([r.model.noise_for(r.episode_ids[s], r.steps[s]) for r, s in parts]).to(
+                self.device, self.dtype)
             labels = torch.cat([torch.full((s.stop - s.start,), r.model.prompt_embedding, dtype=torch.long)
                                 for r, s in parts]).to(self.device)
             contrastive = torch.cat([torch.full((s.stop - s.start,), r.model.spec.contrastive) for r, s in parts])

@@ -7,7 +7,8 @@ alone mostly fall. So episodes come from a mix of behaviour sources (`SOURCES`):
   quiet     small noisy actions around zero (standing, slow collapse)
   guided    a PD controller holds a random joint pose (plus action noise) while the root is driven
             kinematically: its forward velocity is set every step to a target drawn in
-            [-2, 2.5] m/s (a quarter of the time in [-0.1, 0.1]) and its pitch is pulled towards a random lean in [-0.35, 0.35] rad,
+            [-2, 2.5] m/s (a quarter of the time in [-0.1, 0.1]) and its pitch is pulled towards a
+            random lean in [-0.35, 0.35] rad,
             with a vertical hop every 20-40 steps half of the time. Speed and lean are drawn
             independently, so a caption about speed cannot be learnt from lean alone. (A
             horizontal force instead tips the body over about the foot; see the pocket notes.)

@@ -79,7 +79,8 @@ def chat(endpoint: Endpoint, chat_messages: list[dict], timeout_s: float = 120.0
     try:
         return payload["choices"][0]["message"]["content"]
     except (KeyError, IndexError, TypeError):
-        raise TadpolError(f"language-model endpoint {endpoint.base_url} answered without choices[0].message.content") from None
+        raise TadpolError(f"language-model endpoint {endpoint.base_url} answered without "
+                          "choices[0].message.content") from None
 
 
 def extract_code(reply: str) -> str:

@@ -367,7 +367,8 @@ class SandboxedReward:
             raise SandboxError("reward code failed: recursion too deep") from None
         except Exception as e:  # noqa: BLE001 - the code's own error, in one line
             line = _code_line(e, self.filename)
-            raise SandboxError(f"reward code failed{line}: {type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''}") from None
+            message = str(e).splitlines()[0][:200] if str(e) else ""
+            raise SandboxError(f"reward code failed{line}: {type(e).__name__}: {message}") from None
         finally:
             sys.settrace(previous)
 
