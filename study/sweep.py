@@ -196,7 +196,7 @@ class Profile:
     rehearses: str | None = None  # a rehearsal of this profile: its code path and trial grid
                                   # (every sweep's seeds for it), with the keys set here changed
 
-    def rehearsal_changes(self, base: "Profile") -> list[str]:
+    def rehearsal_changes(self, base: Profile) -> list[str]:
         """'key: base value -> this value' for every setting a rehearsal changes (its header)."""
         skip = ("name", "description", "rehearses")
 
@@ -299,7 +299,7 @@ class Method:
     def takes_prompt(self) -> bool:
         return self.reward not in (GT, SHAPING_ONLY)
 
-    def runs_on(self, env: str, profile: "Profile") -> bool:
+    def runs_on(self, env: str, profile: Profile) -> bool:
         # A rehearsal runs the rehearsed profile's grid.
         name = profile.rehearses or profile.name
         return (self.envs is None or env in self.envs) and (self.profiles is None or name in self.profiles)

@@ -6,8 +6,9 @@ import subprocess
 import sys
 
 import imageio.v2 as imageio
-import numpy as np
 import pytest
+
+pytestmark = pytest.mark.slow  # starts Ray, trains or runs the CLI end to end: `make test`, not `make check`
 
 
 def tadpol(*args, cwd=None):

@@ -51,7 +51,7 @@ TDMPC_WALL_CLOCK = RPO_WALL_CLOCK | {
 WALL_CLOCK_FIELDS = TDMPC_WALL_CLOCK
 
 
-pytestmark = pytest.mark.usefixtures("local_ray")  # one local Ray for the module (conftest)
+pytestmark = [pytest.mark.usefixtures("local_ray"), pytest.mark.slow]  # one local Ray for the module (conftest)
 
 
 # --- comparing runs ------------------------------------------------------------------------------
@@ -66,7 +66,8 @@ def assert_same(a, b, where: str = "state") -> None:
     place they differ."""
     if isinstance(a, dict):
         assert isinstance(b, dict), f"{where}: a dict against {type(b).__name__}"
-        assert sorted(map(str, a)) == sorted(map(str, b)), f"{where}: keys {sorted(map(str, a))} != {sorted(map(str, b))}"
+        assert sorted(map(str, a)) == sorted(map(str, b)), \
+            f"{where}: keys {sorted(map(str, a))} != {sorted(map(str, b))}"
         for key in a:
             assert_same(a[key], b[key], f"{where}.{key}")
     elif isinstance(a, (list, tuple)):

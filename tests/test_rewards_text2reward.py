@@ -19,8 +19,8 @@ import pytest
 from tadpol.errors import TadpolError
 from tadpol.rewards import RewardSpec, build, is_stand_in, stand_in_note
 from tadpol.rewards.text2reward import GENERATED, STATE_FIELDS, generated_index, read_state
-from tadpol.rewards.text2reward.descriptions import check_state
 from tadpol.rewards.text2reward.client import Endpoint, extract_code, generate_reward_code
+from tadpol.rewards.text2reward.descriptions import check_state
 from tadpol.rewards.text2reward.prompt_template import messages
 from tadpol.rewards.text2reward.sandbox import SandboxError, State, compile_reward
 
@@ -111,7 +111,8 @@ def test_sandbox_runs_ordinary_code_and_reports_its_errors():
     fn = compile_reward(code, STATE_FIELDS["walker2d"])
     s = walker_state()
     assert fn(State(s)) == pytest.approx(2 * 1.5 - 2.25 + math.sqrt(math.hypot(0.1, 0.4)))
-    bad = compile_reward("def compute_dense_reward(state):\n    return state.joint_angles[10]", STATE_FIELDS["walker2d"])
+    bad = compile_reward("def compute_dense_reward(state):\n    return state.joint_angles[10]",
+                         STATE_FIELDS["walker2d"])
     with pytest.raises(SandboxError, match="failed at line 2: IndexError"):
         bad(State(s))
     nan = compile_reward("def compute_dense_reward(state):\n    return float('nan')", STATE_FIELDS["walker2d"])
@@ -127,7 +128,7 @@ class _FakeLLM(BaseHTTPRequestHandler):
     requests: list = []
     reply = ""
 
-    def do_POST(self):  # noqa: N802 - http.server's name
+    def do_POST(self):  # the name http.server calls
         body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
         type(self).requests.append({"path": self.path, "auth": self.headers.get("Authorization"), "body": body})
         data = json.dumps({"choices": [{"message": {"role": "assistant", "content": type(self).reply}}]}).encode()
@@ -227,6 +228,7 @@ def test_read_state_gives_every_described_field():
         np.testing.assert_allclose(state["action"], action)
 
 
+@pytest.mark.slow
 def test_tadpol_score_runs_text2reward_and_refuses_videos_and_bad_code(tmp_path):
     env = dict(os.environ, TADPOL_CACHE=str(tmp_path / "cache"))
     out = tmp_path / "t.csv"

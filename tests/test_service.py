@@ -9,9 +9,10 @@ import pytest
 import ray
 
 from tadpol.cluster import init_ray
-
 from tadpol.rewards import RewardSpec, build, load_backbone
 from tadpol.service import RewardClient, get_or_create, service_name, shutdown_services
+
+pytestmark = pytest.mark.slow  # starts Ray, trains or runs the CLI end to end: `make test`, not `make check`
 
 
 @pytest.fixture(scope="module")

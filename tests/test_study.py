@@ -165,6 +165,7 @@ def test_malformed_sweeps_are_refused_with_file_line_and_key(tmp_path, text, mes
     assert message in str(error.value) and str(path) in str(error.value)
 
 
+@pytest.mark.slow
 def test_malformed_sweep_on_the_cli_leaves_no_results(tmp_path, env):
     path = tmp_path / "bad.yaml"
     path.write_text("name: x\ntable: table1\nenvs: [hopper]\nmethods: [{label: a, reward: gt, kappa: 2}]\n")
@@ -176,6 +177,7 @@ def test_malformed_sweep_on_the_cli_leaves_no_results(tmp_path, env):
     assert not results.exists()
 
 
+@pytest.mark.slow
 def test_a_sweep_whose_services_need_absent_gpus_is_refused_before_any_trial(tmp_path, env):
     # The paper profile reserves a GPU per reward service; here there is none. Without the check
     # the ground-truth trials would run and every text-reward trial wait forever on a pending actor.
@@ -189,6 +191,7 @@ def test_a_sweep_whose_services_need_absent_gpus_is_refused_before_any_trial(tmp
     assert not (results / "paper").exists()
 
 
+@pytest.mark.slow
 def test_wait_for_gpus_lets_a_sweep_start_on_a_cluster_with_fewer_gpus_than_it_reserves():
     # An autoscaling cluster adds GPU nodes when the services ask for them: the check stands aside.
     import ray
@@ -209,6 +212,7 @@ def test_wait_for_gpus_lets_a_sweep_start_on_a_cluster_with_fewer_gpus_than_it_r
         ray.shutdown()
 
 
+@pytest.mark.slow
 def test_tiny_sweep_end_to_end_and_table_equals_the_trials(tmp_path, env):
     sweep_file = tmp_path / "tiny.yaml"
     sweep_file.write_text(TINY)
@@ -253,6 +257,7 @@ def test_tiny_sweep_end_to_end_and_table_equals_the_trials(tmp_path, env):
     assert done.returncode == 0 and "4 finished before, 0 to run" in done.stdout
 
 
+@pytest.mark.slow
 def test_killed_driver_resumes_without_redoing_finished_trials(tmp_path, env):
     sweep_file = tmp_path / "tiny.yaml"
     sweep_file.write_text(TINY.replace("name: tinysweep", "name: killsweep"))
@@ -291,6 +296,7 @@ def test_direction_verdict_needs_every_seed_not_just_the_means():
     assert direction_verdict([0.5, 0.4], [0.1, 0.2]) == "NOT opposite signs"
 
 
+@pytest.mark.slow
 def test_plan_lists_the_paper_sweep_and_reserves_gpus_only_for_frame_rewards(tmp_path, env):
     """`study plan` on the paper's Table 3: what a cluster run would ask for, with nothing run."""
     done = study("plan", "sweeps/table3.yaml", "--profile", "paper", "--results", str(tmp_path), env=env)
@@ -317,6 +323,7 @@ def test_the_driver_makes_no_service_for_a_state_reward():
     assert by_method == {"CLIP-SimPol": True, "LIV": True, "Text2Reward": False, "TADPol": True}
 
 
+@pytest.mark.slow
 def test_a_tdmpc_budget_inside_the_seed_steps_is_refused(tmp_path, env):
     # The local profile's TD-MPC preset ('small') acts at random for 1000 agent steps, i.e. 2000
     # env steps on the dog (action repeat 2): a 2000-step trial would learn nothing.
@@ -333,6 +340,7 @@ def test_a_tdmpc_budget_inside_the_seed_steps_is_refused(tmp_path, env):
     assert study("plan", str(path), "--results", str(results), env=env).returncode == 0
 
 
+@pytest.mark.slow
 def test_figure3_scores_one_trajectory_with_table2s_rewards(tmp_path, env):
     """Figure 3: every curve covers the same frames; CLIP's scores do not depend on the noise
     seed, TADPol's do; the md's top frames are the csv's argmaxes; the stand-in notes are there."""
@@ -364,3 +372,72 @@ def test_table2_velocity_definition_is_derived_from_the_papers_numbers():
     # By hand from the paper's Table 2: 854.324 / 6.259, 1083.69 / 8.167, 1060.71 / 8.096.
     assert "CLIP-SimPol 136.5, TADPol 132.7, Vid-TADPol 131.0" in text
     assert "1/dt = 125" in text and "sum_t |v_x|" in text
+
+
+CURVES_SWEEP = """\
+name: curvesweep
+title: "curves sweep"
+table: pocket
+envs: [hopper, walker2d]
+methods:
+  - {label: Environment Reward, reward: gt}
+  - {label: TADPol, reward: stub}
+prompts:
+  hopper: ["hopping forward", "hopping backward"]
+  walker2d: "walking"
+profiles:
+  local: {steps: 2048, seeds: [0, 1]}
+"""
+
+
+def test_the_curves_csv_holds_what_the_curves_png_draws(tmp_path):
+    from study.plots import CURVES, draw_curves, learning_curves
+    from study.run import trial_run_dir
+
+    sweep_file = tmp_path / "curvesweep.yaml"
+    sweep_file.write_text(CURVES_SWEEP)
+    sweep = load_sweep(sweep_file)
+    profile = sweep.profile_for(load_profiles()["local"])
+    rng = np.random.default_rng(0)
+    written = []  # what each trial logged, as the csv should hold it
+    for trial in sweep.trials(profile):
+        rows = [{"env_steps": 1024 * (i + 1), "charts/gt_return_mean": float(rng.normal(10, 3)),
+                 "charts/displacement_mean": float(rng.normal())} for i in range(3)]
+        rows.insert(1, {"env_steps": 1500, "eval/gt_return_mean": 1.0})  # an evaluation row: not a curve point
+        folder = trial_run_dir(tmp_path, profile, trial)
+        folder.mkdir(parents=True)
+        (folder / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+        line = f"{trial.method} / \"{trial.prompt}\"" if trial.env == "hopper" and trial.prompt else trial.method
+        written += [(trial.env, trial.method, trial.prompt, line, trial.seed, r["env_steps"],
+                     r[CURVES["gt return"]], r[CURVES["displacement x_T - x_0"]])
+                    for r in rows if "charts/gt_return_mean" in r]
+
+    curves = ("gt return", "displacement x_T - x_0")
+    png = tmp_path / "local" / "curvesweep_curves.png"
+    assert learning_curves(sweep, profile, tmp_path, png, note="stub models", curves=curves) == png
+    assert png.stat().st_size > 0
+    data = pd.read_csv(png.with_suffix(".csv"))
+    assert list(data.columns) == ["note", "env", "method", "prompt", "line", "seed", "env_steps", *curves]
+    assert set(data["note"]) == {"stub models"}
+    read = [(env, method, None if pd.isna(prompt) else prompt, *rest)
+            for env, method, prompt, *rest in data.drop(columns="note").itertuples(index=False, name=None)]
+    assert sorted(read, key=str) == sorted(written, key=str)
+
+    # Replotted from the csv, every panel's line is the mean over seeds of what the trials logged.
+    fig = draw_curves(data, curves, "replot")
+    for i, (curve, column) in enumerate(zip(curves, (6, 7))):
+        for ax, env in zip(fig.axes[2 * i:2 * i + 2], ("hopper", "walker2d")):
+            assert (ax.get_title(), ax.get_ylabel()) == (env, curve)
+            labels = sorted({w[3] for w in written if w[0] == env})
+            # Each drawn line is named by the legend entry of its colour.
+            legend = ax.get_legend()
+            label_of = {handle.get_color(): text.get_text()
+                        for handle, text in zip(legend.legend_handles, legend.get_texts())}
+            drawn = {label_of[line.get_color()]: line.get_xydata() for line in ax.get_lines()
+                     if len(line.get_xydata())}
+            assert sorted(drawn) == labels
+            for label, xy in drawn.items():
+                steps = sorted({w[5] for w in written if w[0] == env and w[3] == label})
+                means = [np.mean([w[column] for w in written if w[0] == env and w[3] == label and w[5] == s])
+                         for s in steps]
+                np.testing.assert_allclose(xy, np.column_stack([steps, means]))

@@ -44,7 +44,7 @@ from tadpol.rewards.base import Request, at_fixed_batch, conditional_and_uncondi
 from tadpol.rewards.noise import draw, source_noise
 from tadpol.rewards.options import VidTadpolOptions, parse_options
 from tadpol.rewards.spec import RewardSpec
-from tadpol.rewards.tadpol_reward import (DenoisingErrors, StableDiffusionBackbone, TadpolReward, _mean_sq)
+from tadpol.rewards.tadpol_reward import DenoisingErrors, StableDiffusionBackbone, TadpolReward, _mean_sq
 
 # ModelScope's pipeline generates 16 frames per clip; the UNet itself takes any number.
 DEFAULT_CLIP_LENGTH = 16
@@ -86,7 +86,7 @@ def episode_windows(episode_ids: np.ndarray, steps: np.ndarray, clip_length: int
 class VidTadpolReward(TadpolReward):
     """TADPol's reward model (prompt embedding, kappa, contrastive forms) with video windows."""
 
-    def __init__(self, spec: RewardSpec, backbone: "VideoDiffusionBackbone"):
+    def __init__(self, spec: RewardSpec, backbone: VideoDiffusionBackbone):
         super().__init__(spec, backbone)
         self.options: VidTadpolOptions = parse_options("vid-tadpol", spec.options)
         self.clip_length = self.options.clip_length or backbone.default_clip_length
@@ -145,7 +145,8 @@ class VideoDiffusionBackbone(StableDiffusionBackbone):
             x = torch.cat([self.preprocess(r.frames[s], resolution) for r, s in parts])
             t = torch.cat([torch.full((s.stop - s.start,), r.model.spec.noise_level, dtype=torch.long)
                            for r, s in parts]).to(self.device)
-            eps = torch.cat([r.model.noise_for(r.episode_ids[s], r.steps[s]) for r, s in parts]).to(self.device, self.dtype)
+            eps = torch.cat([r.model.noise_for(r.episode_ids[s], r.steps[s]) for r, s in parts]).to(
+                self.device, self.dtype)
             latents = at_fixed_batch(self.encode, self.max_batch, x)
             noisy[a:b] = self.scheduler.add_noise(latents, eps, t)
             target[a:b] = self.target(latents, eps, t).float()
@@ -184,8 +185,10 @@ class VideoDiffusionBackbone(StableDiffusionBackbone):
                 count.index_add_(0, flat, torch.ones(flat.numel(), dtype=torch.float64))
                 if kc:
                     c_rows = rows[c_idx].flatten()
-                    sum_u.index_add_(0, c_rows, _frame_mse(tgt[c_idx.to(self.device)] - pred_u).cpu().double().flatten())
-                    sum_cu.index_add_(0, c_rows, _frame_mse(pred_c[c_idx.to(self.device)] - pred_u).cpu().double().flatten())
+                    sum_u.index_add_(0, c_rows,
+                                     _frame_mse(tgt[c_idx.to(self.device)] - pred_u).cpu().double().flatten())
+                    sum_cu.index_add_(0, c_rows,
+                                      _frame_mse(pred_c[c_idx.to(self.device)] - pred_u).cpu().double().flatten())
 
         assert bool((count > 0).all()), "a row fell outside every window"
         mse_c = (sum_c / count).float().numpy()

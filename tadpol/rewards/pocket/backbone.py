@@ -56,7 +56,7 @@ class PocketBackbone(Backbone):
         self._labels: dict[str, int] = {}
 
     @classmethod
-    def load(cls, spec: RewardSpec, model: str, max_batch: int = 64) -> "PocketBackbone":
+    def load(cls, spec: RewardSpec, model: str, max_batch: int = 64) -> PocketBackbone:
         from tadpol.rewards.pocket.model import build_scheduler, load_unet
 
         device, dtype = spec.resolved_device, hub.torch_dtype(spec.resolved_dtype)
@@ -110,7 +110,8 @@ class PocketBackbone(Backbone):
             x = torch.cat([self._inputs(r, s, prevs[id(r)]) for r, s in parts])
             t = torch.cat([torch.full((s.stop - s.start,), r.model.spec.noise_level, dtype=torch.long)
                            for r, s in parts]).to(self.device)
-            eps = torch.cat([r.model.noise_for(r.episode_ids[s], r.steps[s]) for r, s in parts]).to(self.device, self.dtype)
+            eps = torch.cat([r.model.noise_for(r.episode_ids[s], r.steps[s]) for r, s in parts]).to(
+                self.device, self.dtype)
             labels = torch.cat([torch.full((s.stop - s.start,), r.model.prompt_embedding, dtype=torch.long)
                                 for r, s in parts]).to(self.device)
             contrastive = torch.cat([torch.full((s.stop - s.start,), r.model.spec.contrastive) for r, s in parts])

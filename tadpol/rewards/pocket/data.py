@@ -7,7 +7,8 @@ alone mostly fall. So episodes come from a mix of behaviour sources (`SOURCES`):
   quiet     small noisy actions around zero (standing, slow collapse)
   guided    a PD controller holds a random joint pose (plus action noise) while the root is driven
             kinematically: its forward velocity is set every step to a target drawn in
-            [-2, 2.5] m/s (a quarter of the time in [-0.1, 0.1]) and its pitch is pulled towards a random lean in [-0.35, 0.35] rad,
+            [-2, 2.5] m/s (a quarter of the time in [-0.1, 0.1]) and its pitch is pulled towards a
+            random lean in [-0.35, 0.35] rad,
             with a vertical hop every 20-40 steps half of the time. Speed and lean are drawn
             independently, so a caption about speed cannot be learnt from lean alone. (A
             horizontal force instead tips the body over about the foot; see the pocket notes.)
@@ -27,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tadpol.errors import TadpolError
-from tadpol.rewards.pocket.captions import rules_for, root_state
+from tadpol.rewards.pocket.captions import root_state, rules_for
 
 SOURCES = ("random", "quiet", "guided", "kicked")
 SOURCE_WEIGHTS = (0.15, 0.15, 0.55, 0.15)
@@ -65,12 +66,15 @@ class FrameSet:
         return np.maximum(prev, start)
 
     @staticmethod
-    def concat(parts: list["FrameSet"]) -> "FrameSet":
+    def concat(parts: list[FrameSet]) -> FrameSet:
         offset, episodes = 0, []
         for p in parts:
             episodes.append(p.episode + offset)
             offset += int(p.episode.max()) + 1 if len(p) else 0
-        cat = lambda name: np.concatenate([getattr(p, name) for p in parts])
+
+        def cat(name: str) -> np.ndarray:
+            return np.concatenate([getattr(p, name) for p in parts])
+
         return FrameSet(cat("frames"), np.concatenate(episodes), cat("step"), cat("height"), cat("angle"),
                         cat("vx"), cat("label"), cat("source"), parts[0].captions)
 

@@ -44,7 +44,7 @@ class Endpoint:
     model: str
 
     @classmethod
-    def from_env(cls) -> "Endpoint":
+    def from_env(cls) -> Endpoint:
         base = os.environ.get(ENV_BASE_URL, "").strip()
         model = os.environ.get(ENV_MODEL, "").strip()
         if not base:
@@ -79,7 +79,8 @@ def chat(endpoint: Endpoint, chat_messages: list[dict], timeout_s: float = 120.0
     try:
         return payload["choices"][0]["message"]["content"]
     except (KeyError, IndexError, TypeError):
-        raise TadpolError(f"language-model endpoint {endpoint.base_url} answered without choices[0].message.content") from None
+        raise TadpolError(f"language-model endpoint {endpoint.base_url} answered without "
+                          "choices[0].message.content") from None
 
 
 def extract_code(reply: str) -> str:

@@ -330,7 +330,7 @@ class SandboxedReward:
         program = compile(tree, filename, "exec")
         self._globals = {"__builtins__": dict(SAFE_BUILTINS), "np": NP, "numpy": NP, "math": MATH,
                          "__sb_binop": _binop, "range": _range, "__name__": "reward_code"}
-        self._run(lambda: exec(program, self._globals), "while defining the functions")  # noqa: S102
+        self._run(lambda: exec(program, self._globals), "while defining the functions")
         self._entry = self._globals[ENTRY_POINT]
 
     def __call__(self, state) -> float:
@@ -367,7 +367,8 @@ class SandboxedReward:
             raise SandboxError("reward code failed: recursion too deep") from None
         except Exception as e:  # noqa: BLE001 - the code's own error, in one line
             line = _code_line(e, self.filename)
-            raise SandboxError(f"reward code failed{line}: {type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''}") from None
+            message = str(e).splitlines()[0][:200] if str(e) else ""
+            raise SandboxError(f"reward code failed{line}: {type(e).__name__}: {message}") from None
         finally:
             sys.settrace(previous)
 
