@@ -45,15 +45,17 @@ def is_finished(run_dir: Path) -> bool:
 
 
 def reward_spec_for(trial: Trial, profile: Profile):
-    """The RewardSpec a text-reward trial trains on (None for the ground truth)."""
-    from tadpol.agents.train import NON_TEXT_REWARDS
+    """The RewardSpec a text-reward trial trains on (None for gt, none and constant)."""
+    from tadpol.rewards.kinds import NON_TEXT_REWARDS
 
     if trial.reward in NON_TEXT_REWARDS:
         return None
     from tadpol.rewards.pocket import resolve_model
+    from tadpol.rewards.presets import with_preset
     from tadpol.rewards.spec import STATE_FAMILIES, RewardSpec
 
     options = dict(trial.reward_options)
+    options = with_preset(options.pop("reward_preset", None), trial.reward, options)
     if "model" in options:
         options["model"] = resolve_model(options["model"], trial.env)  # `pocket`: the env's committed one
     if trial.reward in STATE_FAMILIES:

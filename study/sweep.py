@@ -17,9 +17,11 @@ A sweep file (sweeps/<name>.yaml) names one table or ablation of the paper:
       paper: {steps: 1000000, seeds: [1, 2, 3]}
                                       # eval_every / eval_episodes may be set here too
 
-The grid is envs x methods x prompts(env) x seeds. Two rewards are no text reward and ignore
-prompts: `gt` (the env's own) and `none` (the shaping terms alone, e.g. `velocity_weight: 1.0`:
-appendix B.4's speed-only baseline).
+The grid is envs x methods x prompts(env) x seeds. Three rewards are no text reward and ignore
+prompts (tadpol.rewards.kinds): `gt` (the env's own), `none` (the shaping terms alone, e.g.
+`velocity_weight: 1.0`: appendix B.4's speed-only baseline) and `constant` (1 per step: survival
+alone). A TADPol method may name a reward preset (`reward_preset: authors`, tadpol.rewards.presets):
+its fields, under any the method sets itself.
 Profiles (sweeps/profiles.yaml) are data too: reward-model defaults, frame size, resources.
 
 Every error names the file, the line and the key, in one line, before anything runs.
@@ -36,17 +38,18 @@ from typing import Any
 
 import yaml
 
-from tadpol.agents.train import GT, SHAPING_ONLY, shaping_only_is_valid
 from tadpol.errors import TadpolError
+from tadpol.rewards.kinds import GT, NON_TEXT_REWARDS, shaping_problem
 
 SWEEPS_DIR = Path(__file__).resolve().parent.parent / "sweeps"
 PROFILES_FILE = SWEEPS_DIR / "profiles.yaml"
 AGENTS = ("rpo", "ppo", "tdmpc")
 TABLES = ("table1", "table2", "table3", "prompts", "ablation", "pocket", "reference")
 
-# Keys a method may carry beside label/reward: RewardSpec fields and shaping weights.
+# Keys a method may carry beside label/reward: RewardSpec fields, a reward preset's name
+# (tadpol.rewards.presets; the method's own keys override its fields) and shaping weights.
 METHOD_REWARD_KEYS = ("model", "noise_level", "schedule", "kappa", "resolution", "dtype",
-                      "contrastive", "options")
+                      "contrastive", "options", "noise_level_range", "reward_preset")
 METHOD_SHAPING_KEYS = ("c1", "c2", "velocity_weight")
 
 
@@ -288,7 +291,7 @@ class Method:
 
     @property
     def takes_prompt(self) -> bool:
-        return self.reward not in (GT, SHAPING_ONLY)
+        return self.reward not in NON_TEXT_REWARDS
 
 
 @dataclass(frozen=True)
@@ -410,17 +413,24 @@ def load_sweep(path: str | Path) -> Sweep:
         if label in labels:
             r.fail("label", f"label {label!r} is used twice")
         labels.add(label)
-        reward = r.get("reward", str, allowed=(GT, SHAPING_ONLY, *FAMILIES))
+        reward = r.get("reward", str, allowed=(*NON_TEXT_REWARDS, *FAMILIES))
         options = {k: _plain(r.items[k]) for k in METHOD_REWARD_KEYS if k in r.items}
         shaping = {k: _plain(r.items[k]) for k in METHOD_SHAPING_KEYS if k in r.items}
+        if "reward_preset" in options:
+            from tadpol.rewards.presets import with_preset
+
+            try:  # the name and the family now, in the file's terms; the fields when a trial runs
+                with_preset(options["reward_preset"], reward, {})
+            except TadpolError as error:
+                r.fail("reward_preset", str(error))
         if reward == GT and (options or shaping):
             r.fail(next(iter(options or shaping)), "a ground-truth method takes no reward options")
-        if reward == SHAPING_ONLY:
+        if reward in NON_TEXT_REWARDS and reward != GT:
             if options:
-                r.fail(next(iter(options)), "a 'none' (shaping-only) method has no reward model to take options")
-            if not shaping_only_is_valid(shaping.get("velocity_weight"), shaping.get("c1")):
-                r.fail("reward", "a 'none' method trains on the velocity bonus alone: give velocity_weight > 0 "
-                       "and no c1")
+                r.fail(next(iter(options)), f"a {reward!r} method has no reward model to take options")
+            problem = shaping_problem(reward, shaping.get("velocity_weight"), shaping.get("c1"))
+            if problem:
+                r.fail("reward", problem)
         methods.append(Method(label, reward, options, shaping))
 
     prompts: dict[str, list[str]] = {}

@@ -11,7 +11,7 @@ import torch
 
 from tadpol.errors import TadpolError
 from tadpol.rewards import RewardSpec, build
-from tadpol.rewards.noise import generator_seed, noise_key, source_noise
+from tadpol.rewards.noise import generator_seed, noise_key, noise_levels, source_noise
 from tadpol.rewards.tiny import write_tiny_model
 
 SHAPE = (4, 8, 8)
@@ -128,3 +128,23 @@ def test_same_keys_same_noise_and_rewards_in_another_process(tmp_path_factory):
     f = np.random.default_rng(0).integers(0, 256, (3, 20, 30, 3), dtype=np.uint8)
     # Exactly: float32 rewards survive the JSON round trip unchanged (a float64 holds them exactly).
     assert m.score(f, np.array([0, 0, 2**40]), np.array([0, 5, 1])).tolist() == theirs["reward"]
+
+
+def test_a_noise_level_range_draws_one_level_per_episode_from_the_seed():
+    spec = RewardSpec("tadpol", "a dog walking", noise_level_range=(400, 500), schedule="per-frame")
+    episodes = np.repeat(np.arange(200), 3)
+    levels = noise_levels(spec, episodes)
+    assert levels.dtype == np.int64 and levels.min() >= 400 and levels.max() <= 499
+    per_episode = levels.reshape(200, 3)
+    assert (per_episode == per_episode[:, :1]).all()          # every step of an episode alike
+    assert len(set(per_episode[:, 0])) > 50                    # and episodes differ
+    # Uniform over the 100 levels: 200 draws put about half of them in the lower half.
+    assert 70 < (per_episode[:, 0] < 450).sum() < 130
+    # A pure function of (seed, episode): another order, another batch, the same level ...
+    np.testing.assert_array_equal(noise_levels(spec, episodes[::-1]), levels[::-1])
+    np.testing.assert_array_equal(noise_levels(spec, [7]), levels[21:22])
+    # ... and of nothing else: another seed draws other levels.
+    other = noise_levels(spec.replace(seed=1), episodes)
+    assert (other != levels).mean() > 0.9
+    # Without a range, the spec's level for every row.
+    np.testing.assert_array_equal(noise_levels(RewardSpec("tadpol", "x", noise_level=300), [1, 2]), [300, 300])

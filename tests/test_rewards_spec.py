@@ -62,6 +62,13 @@ def test_backbone_key_is_weights_only(tmp_path):
     (dict(family="clip", options={"alpha": 0.5}), "needs baseline_prompts"),
     (dict(family="stub", options={"x": 1}), "unknown stub reward option.*known: none"),
     (dict(model=""), "reward model is empty"),
+    (dict(noise_level_range=(500, 400)), r"noise level range \[500, 400\) is empty"),
+    (dict(noise_level_range=(0, 500)), "out of range"),
+    (dict(noise_level_range=(400, 1001)), "out of range"),
+    (dict(noise_level_range=(400,)), "two integers"),
+    (dict(noise_level_range=(400.0, 500)), "noise level range low must be an integer"),
+    (dict(noise_level_range=(100, 200)), "noise level 450 lies outside the noise level range"),
+    (dict(family="clip", noise_level_range=(400, 500)), "noise level range is a TADPol option"),
 ])
 def test_bad_specs(kwargs, message):
     base = dict(family="tadpol", prompt="a dog walking")
@@ -149,3 +156,13 @@ def test_build_rejects_foreign_backbone(stub, tmp_path):
     with pytest.raises(MissingModelError, match="hf-hub:laion/CLIP-ViT-bigG-14-laion2B-39B-b160k.*not on this machine"):
         load_backbone(RewardSpec("clip", "x", profile="paper"))
     assert set(FAMILIES) >= {"tadpol", "clip", "stub"}
+
+
+def test_a_noise_level_range_round_trips_and_specs_without_one_keep_their_dict():
+    spec = RewardSpec("tadpol", "a dog walking", noise_level_range=[400, 500])
+    assert spec.noise_level_range == (400, 500)
+    d = json.loads(json.dumps(spec.to_dict()))
+    assert d["noise_level_range"] == [400, 500]
+    assert RewardSpec.from_dict(d) == spec and hash(RewardSpec.from_dict(d)) == hash(spec)
+    # Written before the field existed, a run's settings hold no such key: they must stay equal.
+    assert "noise_level_range" not in RewardSpec("tadpol", "a dog walking").to_dict()

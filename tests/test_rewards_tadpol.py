@@ -210,3 +210,34 @@ def test_bad_resolution_and_missing_models(tiny, tmp_path):
     assert "stabilityai/stable-diffusion-2-1-base" in msg and "not on this machine" in msg and "\n" not in msg
     assert "--model" in msg and "hub access" in msg
     assert time.time() - start < 20  # offline lookup, no network timeouts
+
+
+def test_authors_preset_scores_each_frame_at_its_episodes_drawn_level(backbone):
+    # The authors' released code: t drawn per episode from [400, 500), fresh source noise every
+    # step, symlog(2000 * mean((eps_text - eps_uncond)^2)) + symlog(200 * (mse_uncond - mse_text)).
+    from tadpol.rewards.noise import noise_levels
+    from tadpol.rewards.presets import with_preset
+
+    spec = RewardSpec("tadpol", "a dog walking", model=backbone.key[1], seed=3,
+                      **with_preset("authors", "tadpol", {}))
+    assert (spec.noise_level_range, spec.schedule, spec.contrastive) == ((400, 500), "per-frame", True)
+    model = build(spec, backbone)
+    f, ep, st = frames(4, 40, 24, seed=6), np.array([3, 3, 8, 11]), np.array([0, 1, 0, 5])
+    levels = noise_levels(spec, ep)
+    assert levels[0] == levels[1] and len(set(levels[1:])) == 3  # these episodes drew three levels
+    eps = model.noise_for(ep, st)
+    assert not torch.equal(eps[0], eps[1])  # per-frame: fresh noise at every step
+    expected = []
+    for i in range(len(f)):  # each frame by hand at its own level
+        target, eps_text = target_and_prediction(backbone, f[i:i + 1], eps[i:i + 1], int(levels[i]), "a dog walking")
+        _, eps_uncond = target_and_prediction(backbone, f[i:i + 1], eps[i:i + 1], int(levels[i]), "")
+        gap = ((eps_text - eps_uncond) ** 2).mean().double().item()
+        d = ((target - eps_uncond) ** 2).mean().double().item() - ((target - eps_text) ** 2).mean().double().item()
+        expected.append(symlog(2000.0 * gap) + symlog(200.0 * d))
+    alone = model.score(f, ep, st)
+    np.testing.assert_allclose(alone, expected, rtol=1e-4, atol=1e-6)
+    # Batched beside a fixed-level request, each row keeps its own level (bit for bit).
+    fixed = build(RewardSpec("tadpol", "a dog walking", model=backbone.key[1], noise_level=300), backbone)
+    mixed = backbone.score_many([(fixed, frames(3, 32, 32, 7), np.arange(3), np.zeros(3, int)), (model, f, ep, st)])
+    np.testing.assert_array_equal(mixed[1], alone)
+    np.testing.assert_array_equal(mixed[0], fixed.score(frames(3, 32, 32, 7), np.arange(3), np.zeros(3, int)))

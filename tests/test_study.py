@@ -109,9 +109,13 @@ def test_a_sweep_sets_its_own_evaluation_cadence_without_changing_trial_identity
     ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: gt}\n"
      "profiles:\n  local: {eval_evry: 3}\n", "profiles.local.eval_evry: unknown key"),
     ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: none}\n",
-     ":5: methods[0].reward: a 'none' method trains on the velocity bonus alone"),
+     ":5: methods[0].reward: the 'none' reward trains on the velocity bonus alone"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: constant, c1: 0.5}\n",
+     ":5: methods[0].reward: the 'constant' reward scores every step alike"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: constant, noise_level: 4}\n",
+     "methods[0].noise_level: a 'constant' method has no reward model"),
     ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: none, velocity_weight: 1, kappa: 2}\n",
-     "methods[0].kappa: a 'none' (shaping-only) method has no reward model"),
+     "methods[0].kappa: a 'none' method has no reward model"),
 ])
 def test_malformed_sweeps_are_refused_with_file_line_and_key(tmp_path, text, message):
     path = tmp_path / "bad.yaml"

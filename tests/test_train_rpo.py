@@ -188,7 +188,7 @@ def test_reward_none_trains_on_the_velocity_bonus_alone():
     assert settings.spec is None and settings.prompt is None and settings.env_options["render"] is False
     VelocityRecorder.velocities, VelocityRecorder.saw_frame = [], False
     algo = build_algorithm(settings, keep_last_batch=True,
-                           callbacks=[VelocityRecorder, relabel_callback(None, shaping, shaping_only=True)])
+                           callbacks=[VelocityRecorder, relabel_callback(None, shaping, fixed_score=0.0)])
     try:
         algo.train()
         v = np.concatenate(VelocityRecorder.velocities)

@@ -67,6 +67,7 @@ def parse_hyperparameters(pairs: list[str]) -> dict:
 def register(subparsers) -> None:
     from tadpol.envs.commands import add_render_flags
     from tadpol.rewards.commands import add_reward_flags
+    from tadpol.rewards.kinds import NON_TEXT_REWARDS
     from tadpol.rewards.spec import FAMILIES
 
     train = subparsers.add_parser(
@@ -74,10 +75,11 @@ def register(subparsers) -> None:
         description="Train RPO/PPO (CleanRL's hyperparameters on RLlib) on ENV, rewarded by a "
         "text prompt scored on rendered frames (--reward tadpol|clip|stub) or by the env's own "
         "reward (--reward gt), or by the shaping terms alone (--reward none --velocity-weight 1: "
-        "the paper's speed-only baseline). Writes config.json, metrics.jsonl, TensorBoard events and "
-        "checkpoints to --out.")
+        "the paper's speed-only baseline), or by 1 per step (--reward constant: survival alone). "
+        "Writes config.json, metrics.jsonl, TensorBoard events and checkpoints to --out.")
     train.add_argument("--env", required=True, help="env name (see `tadpol envs`)")
-    train.add_argument("--prompt", default=None, help="text prompt (required unless --reward gt or none)")
+    train.add_argument("--prompt", default=None,
+                       help="text prompt (required unless --reward gt, none or constant)")
     train.add_argument("--steps", type=int, required=True, help="total env steps")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--out", type=Path, required=True, help="run folder")
@@ -106,7 +108,7 @@ def register(subparsers) -> None:
                        "max_episode_steps=500 (VALUE is JSON when it parses); repeatable")
     train.add_argument("--no-progress", dest="progress", action="store_false",
                        help="no progress bar")
-    add_reward_flags(train, families=("gt", "none", *FAMILIES))
+    add_reward_flags(train, families=(*NON_TEXT_REWARDS, *FAMILIES))
     add_render_flags(train)
     add_shaping_flags(train)
     train.set_defaults(run=run_train, size="64")
@@ -129,19 +131,23 @@ def register(subparsers) -> None:
 # --- tadpol train -------------------------------------------------------------------------------------
 
 def reward_spec_of_args(args):
-    """The run's RewardSpec from the train flags (None for --reward gt / none), whatever the agent."""
-    from tadpol.agents.train import NON_TEXT_REWARDS
+    """The run's RewardSpec from the train flags (None for --reward gt / none / constant),
+    whatever the agent."""
     from tadpol.errors import choices_error
     from tadpol.rewards.commands import reward_spec_from_args
+    from tadpol.rewards.kinds import NON_TEXT_REWARDS
     from tadpol.rewards.spec import FAMILIES
 
     if args.reward not in NON_TEXT_REWARDS and args.reward not in FAMILIES:
         raise choices_error("reward", args.reward, (*NON_TEXT_REWARDS, *FAMILIES))
     if args.reward in NON_TEXT_REWARDS:
+        if getattr(args, "reward_preset", None) is not None:
+            raise TadpolError(f"--reward-preset names a TADPol reward's form; the {args.reward!r} "
+                              "reward has none (give --reward tadpol)")
         return None
     if not args.prompt or not args.prompt.strip():
         raise TadpolError(f"--prompt is required for the {args.reward!r} reward "
-                          "(only --reward gt and --reward none train without one)")
+                          f"(only --reward {', '.join(NON_TEXT_REWARDS)} train without one)")
     return reward_spec_from_args(args, args.prompt, args.seed)
 
 

@@ -12,8 +12,9 @@ At the end of every `EnvRunner.sample()` (the `on_sample_end` callback) the rela
 5. records the ground-truth reward and the episode metrics beside the text return (`stats`).
 
 With no reward spec (`--reward gt`) steps 1-4 are skipped and only 5 runs: the same code path,
-no rendering, the env's rewards untouched. `shaping_only` (`--reward none`) relabels with the
-shaping terms alone: nothing is scored (a text reward of 0 per step), nothing rendered.
+no rendering, the env's rewards untouched. A `fixed_score` (tadpol.rewards.kinds.FIXED_SCORES:
+0 for `--reward none`, the shaping terms alone; 1 for `--reward constant`, survival alone)
+relabels every step with that score plus the shaping terms: nothing scored, nothing rendered.
 Evaluation runners (`config.in_evaluation`) never relabel: they report the ground truth.
 """
 
@@ -107,13 +108,15 @@ class RewardRelabeler(RLlibCallback):
     partial pickles into checkpoints)."""
 
     def __init__(self, spec: dict | None = None, shaping: dict | None = None,
-                 use_service: bool = True, shaping_only: bool = False):
+                 use_service: bool = True, fixed_score: float | None = None):
         super().__init__()
         self.spec = RewardSpec.from_dict(spec) if spec else None
         self.shaping = ShapingSpec(**(shaping or {}))
-        if shaping_only and (self.spec is not None or not self.shaping.enabled):
-            raise ValueError("shaping_only relabels with the shaping terms instead of a reward spec")
-        self.shaping_only = shaping_only
+        if fixed_score is not None and self.spec is not None:
+            raise ValueError("a fixed score replaces the reward spec's scores; give one or the other")
+        if fixed_score is not None and self.shaping.c1 > 0:
+            raise ValueError("the variance of a fixed score is 0: the variance penalty needs a text reward")
+        self.fixed_score = None if fixed_score is None else float(fixed_score)
         self.use_service = use_service
         self.client = None
         self.stats = SampleStats()
@@ -122,7 +125,7 @@ class RewardRelabeler(RLlibCallback):
 
     @property
     def relabels(self) -> bool:
-        return self.spec is not None or self.shaping_only
+        return self.spec is not None or self.fixed_score is not None
 
     def _client(self):
         if self.client is None:
@@ -156,7 +159,7 @@ class RewardRelabeler(RLlibCallback):
         """Replace the rewards of `episodes` (one sample() call) by shaped text rewards."""
         frames, keys, steps, velocities = [], [], [], []
         # What the reward scores: the rendered frame o_{t+1}, the state (state rewards), or
-        # nothing (shaping only).
+        # nothing (a fixed score).
         field = None if self.spec is None else "state" if self.spec.input_kind == "state" else "frame"
         for episode in episodes:
             infos = episode.get_infos()
@@ -176,7 +179,8 @@ class RewardRelabeler(RLlibCallback):
             keys.append(np.full(n, episode_key(episode.id_), np.int64))
             steps.append(episode.t_started + np.arange(n))
         if field is None:
-            self._write_shaped(episodes, velocities, np.zeros(sum(len(v) for v in velocities)))
+            steps_in_call = sum(len(v) for v in velocities)
+            self._write_shaped(episodes, velocities, np.full(steps_in_call, self.fixed_score))
             return
         if not frames:
             return
@@ -241,7 +245,7 @@ class _StateScorer:
 
 
 def relabel_callback(spec: RewardSpec | None, shaping: ShapingSpec | None = None,
-                     use_service: bool = True, shaping_only: bool = False):
+                     use_service: bool = True, fixed_score: float | None = None):
     """The callbacks_class to give `config.callbacks(...)`: a partial of RewardRelabeler."""
     import functools
 
@@ -249,16 +253,16 @@ def relabel_callback(spec: RewardSpec | None, shaping: ShapingSpec | None = None
     if shaping is not None:
         shaping_dict = {"c1": shaping.c1, "c2": shaping.c2, "velocity_weight": shaping.velocity_weight}
     return functools.partial(RewardRelabeler, spec.to_dict() if spec is not None else None,
-                             shaping_dict, use_service, shaping_only)
+                             shaping_dict, use_service, fixed_score)
 
 
 def relabel_callback_for(settings):
     """The relabeller a run's settings ask for (tadpol.agents.train.RunSettings, any agent): its
-    reward spec and shaping terms, or the shaping terms alone for `--reward none`."""
-    from tadpol.agents.train import SHAPING_ONLY
+    reward spec and shaping terms, or a non-text kind's fixed score (`none`, `constant`) and them."""
+    from tadpol.rewards.kinds import FIXED_SCORES
 
     return relabel_callback(settings.spec, ShapingSpec(**settings.shaping), settings.use_service,
-                            shaping_only=settings.reward == SHAPING_ONLY)
+                            fixed_score=FIXED_SCORES.get(settings.reward))
 
 
 def relabeler_of(env_runner) -> RewardRelabeler | None:

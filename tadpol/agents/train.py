@@ -34,20 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from tadpol.errors import TadpolError, choices_error
-
-GT = "gt"
-# No text reward: the learner sees the shaping terms alone. The paper's B.4 baseline trains on the
-# bounded speed bonus only (`--reward none --velocity-weight 1`), to show what text adds to it.
-SHAPING_ONLY = "none"
-# Rewards that are no text reward (no prompt, no reward spec, no rendering).
-NON_TEXT_REWARDS = (GT, SHAPING_ONLY)
-
-
-def shaping_only_is_valid(velocity_weight, c1) -> bool:
-    """What `none` needs of the shaping terms: a velocity bonus, and no variance penalty (the
-    variance of a text reward that is not there is 0, so the penalty would be a constant)."""
-    return isinstance(velocity_weight, (int, float)) and velocity_weight > 0 and not c1
-
+from tadpol.rewards.kinds import GT, NON_TEXT_REWARDS, shaping_problem
 
 CHECKPOINTS = "checkpoints"
 KEEP_CHECKPOINTS = 2
@@ -69,7 +56,7 @@ class RunSettings:
     agent: str = "rpo"
     preset: str = "cleanrl"
     hyperparameters: dict = field(default_factory=dict)   # RPOPreset.to_dict()
-    reward_spec: dict | None = None                        # RewardSpec.to_dict(); None for gt
+    reward_spec: dict | None = None                        # RewardSpec.to_dict(); None for gt, none, constant
     shaping: dict = field(default_factory=dict)            # ShapingSpec fields
     env_options: dict = field(default_factory=dict)        # tadpol.envs.make options
     use_service: bool = True
@@ -107,7 +94,7 @@ class RunSettings:
 
     @property
     def relabels(self) -> bool:
-        """Whether the learner's rewards are replaced (a text reward, or the shaping terms alone)."""
+        """Whether the learner's rewards are replaced (a text reward, or a fixed score and shaping)."""
         return self.reward != GT
 
     def identity(self) -> dict:
@@ -149,9 +136,10 @@ def check_run_inputs(env: str, reward: str, steps, prompt, reward_spec, shaping,
     shaping = shaping or ShapingSpec()
     if reward in NON_TEXT_REWARDS:
         reward_spec, prompt = None, None
-        if reward == SHAPING_ONLY and not shaping_only_is_valid(shaping.velocity_weight, shaping.c1):
-            raise TadpolError("the 'none' reward trains on the velocity bonus alone: give --velocity-weight W > 0 "
-                              "(and no variance penalty, which needs a text reward)")
+        problem = shaping_problem(reward, shaping.velocity_weight, shaping.c1,
+                                  names=("--velocity-weight W", "--variance-c1"))
+        if problem:
+            raise TadpolError(problem)
     elif reward_spec is None:
         raise TadpolError(f"the {reward!r} reward needs a reward spec (and a --prompt)")
     for name in ("eval_every", "eval_episodes", "checkpoint_every"):

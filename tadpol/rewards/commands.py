@@ -40,8 +40,19 @@ def add_reward_flags(parser: argparse.ArgumentParser, families=None) -> None:
                        "written on first use; paper: the paper's checkpoints). Default local")
     group.add_argument("--model", default=None,
                        help="hub id or local folder of the reward model (default: the profile's)")
-    group.add_argument("--noise-level", type=int, default=450, help="t_noise (1..999; paper 450)")
-    group.add_argument("--schedule", default="per-episode",
+    from tadpol.rewards.presets import PRESETS
+
+    # Flags a reward preset sets default to None, so that only the ones given override it.
+    group.add_argument("--reward-preset", default=None, metavar="PRESET",
+                       help=f"a TADPol reward as one source gives it: {', '.join(PRESETS)} "
+                       "(paper: one frame, exp(-kappa mse), t 450, per-episode noise; authors: the "
+                       "authors' released code, t drawn per episode in [400, 500), per-frame noise, "
+                       "their contrastive form). Flags given beside it override its fields")
+    group.add_argument("--noise-level", type=int, default=None, help="t_noise (1..999; paper 450)")
+    group.add_argument("--noise-level-range", type=int, nargs=2, default=None, metavar=("LOW", "HIGH"),
+                       help="draw t_noise once per episode, uniformly from LOW..HIGH-1 (the authors' "
+                       "code: 400 500)")
+    group.add_argument("--schedule", default=None,
                        help=f"source-noise schedule: {', '.join(SCHEDULES)} (default per-episode)")
     group.add_argument("--kappa", type=float, default=None,
                        help="reward temperature in exp(-kappa * mse) (default: the model's)")
@@ -49,7 +60,7 @@ def add_reward_flags(parser: argparse.ArgumentParser, families=None) -> None:
                        help="square size frames are resized to (default: the model's)")
     group.add_argument("--dtype", default="auto", help=f"{', '.join(DTYPES)} (auto: fp16 on GPU)")
     group.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
-    group.add_argument("--contrastive", action="store_true",
+    group.add_argument("--contrastive", action="store_true", default=None,
                        help="TADPol: reward how much the prompt helps beyond the empty prompt")
     group.add_argument("--reward-option", action="append", default=[], metavar="KEY=VALUE",
                        help="a family option, e.g. alpha=0.5 or baseline_prompts='[\"a dog\"]' "
@@ -88,13 +99,18 @@ def reward_spec_from_args(args, prompt: str, seed: int):
         if code is not None:
             options["code_file"] = str(Path(code).expanduser().resolve())
     from tadpol.rewards.pocket import resolve_model
+    from tadpol.rewards.presets import with_preset
 
+    given = {name: getattr(args, name) for name in ("noise_level", "noise_level_range", "schedule",
+                                                     "contrastive")
+             if getattr(args, name, None) is not None}
+    if "noise_level_range" in given:
+        given["noise_level_range"] = tuple(given["noise_level_range"])
+    fields = with_preset(getattr(args, "reward_preset", None), args.reward, {**given, "options": options})
     return RewardSpec(
         family=args.reward, prompt=prompt, model=resolve_model(args.model, getattr(args, "env", None)),
-        noise_level=args.noise_level,
-        schedule=args.schedule, kappa=args.kappa, resolution=args.resolution, dtype=args.dtype,
-        device=args.device, seed=seed, contrastive=args.contrastive, profile=args.profile,
-        options=options,
+        kappa=args.kappa, resolution=args.resolution, dtype=args.dtype, device=args.device, seed=seed,
+        profile=args.profile, **fields,
     )
 
 
@@ -320,8 +336,12 @@ def run_score(args) -> int:
         from tadpol.cluster import init_ray
 
         init_ray(include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
+    from tadpol.rewards.noise import noise_levels
+
     rows = []
     for prompt, noise_seed, spec in specs:
+        # A level drawn per episode is part of what each row was scored with.
+        levels = noise_levels(spec, episode_ids) if spec.noise_level_range is not None else None
         if state_based:
             from tadpol.rewards import build
 
@@ -331,6 +351,7 @@ def run_score(args) -> int:
         for i, reward in enumerate(rewards):
             rows.append({"frame": i, "episode_id": int(episode_ids[i]), "step": int(steps[i]),
                          "prompt": prompt, "noise_seed": noise_seed, "reward": float(reward),
+                         **({"noise_level": int(levels[i])} if levels is not None else {}),
                          **extra[i]})
     table = pd.DataFrame(rows)
     note = stand_in_note(specs[0][2])
@@ -368,7 +389,9 @@ def kappa_line(spec, frames, episode_ids, steps) -> str:
     model = build(spec)
     median = float(np.median(model.errors(frames, episode_ids, steps).mse_cond))
     source = "the spec's" if spec.kappa is not None else "the model's default"
-    return (f"median per-frame denoising error (prompt {spec.prompt!r}, t={spec.noise_level}): "
+    t = (f"t drawn per episode from [{spec.noise_level_range[0]}, {spec.noise_level_range[1]})"
+         if spec.noise_level_range is not None else f"t={spec.noise_level}")
+    return (f"median per-frame denoising error (prompt {spec.prompt!r}, {t}): "
             f"{median:.4g}; kappa_for_typical_mse = {kappa_for_typical_mse(median):.3g} "
             f"(this run's kappa: {model.kappa:g}, {source})")
 

@@ -8,6 +8,10 @@ computed with, without any random state to carry around:
   global:      key (seed)                      one eps_0 for the whole run
   per-frame:   key (seed, episode_id, step)    a fresh eps_0 every step
 
+The noise LEVEL t may be drawn too (a spec's noise_level_range, the authors' released code):
+once per episode, uniformly from [low, high), from its own key (seed, episode_id), so it is as
+reproducible as eps_0 and independent of it (`noise_levels`).
+
 Episode ids and steps are integers (any integer dtype, 64-bit included; callers with string episode
 names hash them to an int first). The key is hashed with SHA-256 (Python's hash() is salted per
 process) into a torch.Generator seed; the noise is drawn on the CPU in float32 (CPU draws are the
@@ -63,6 +67,25 @@ def source_noise(seed: int, schedule: str, episode_ids, steps, shape: Sequence[i
             cache[key] = draw(key, shape)
         rows.append(cache[key])
     return torch.stack(rows) if rows else torch.empty((0, *shape))
+
+
+def noise_levels(spec, episode_ids) -> np.ndarray:
+    """The diffusion timestep t of each row (int64 [B]) under a RewardSpec: its noise_level, or
+    with a noise_level_range a level drawn per episode from [low, high): SHA-256 of the key
+    (seed, episode id, range) taken modulo the range's width (the bias of a 63-bit value modulo
+    a width under 1000 is below 1e-15). A pure function of each row's own key: batch-invariant."""
+    episode_ids = np.asarray(episode_ids)
+    if spec.noise_level_range is None:
+        return np.full(len(episode_ids), spec.noise_level, np.int64)
+    low, high = spec.noise_level_range
+    cache: dict[int, int] = {}
+    out = np.empty(len(episode_ids), np.int64)
+    for row, episode in enumerate(episode_ids.tolist()):
+        if episode not in cache:
+            key = ("noise-level", int(spec.seed), int(episode), int(low), int(high))
+            cache[episode] = low + generator_seed(key, ()) % (high - low)
+        out[row] = cache[episode]
+    return out
 
 
 def as_keys(episode_ids, steps, batch: int | None = None) -> tuple[np.ndarray, np.ndarray]:

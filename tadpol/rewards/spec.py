@@ -118,6 +118,10 @@ class RewardSpec:
     model: a hub id or a local folder; None takes the `profile`'s default for the family
       ('paper': the paper's checkpoints; 'local': the tiny models written under TADPOL_CACHE).
     noise_level: the diffusion timestep t_noise (1..999; the paper's 450).
+    noise_level_range: (low, high) or None: t_noise drawn once per episode, uniformly from the
+      integers low..high-1 (the authors' released code: [400, 500)), keyed by (seed, episode id)
+      like the source noise (tadpol.rewards.noise.noise_levels); noise_level must then lie in the
+      range (it is the level reported where one number is shown). None (default): noise_level.
     schedule: when the source noise eps_0 is redrawn: 'per-episode' (the paper), 'global', 'per-frame'.
     kappa: the reward temperature exp(-kappa * mse); None = the family's default.
     resolution: square side frames are resized to; None = the model's native size.
@@ -141,9 +145,14 @@ class RewardSpec:
     contrastive: bool = False
     profile: str = "local"
     options: FrozenOptions = field(default_factory=FrozenOptions)
+    # Last, and left out of to_dict() while None: the specs (and run settings) written before it
+    # existed keep their identity.
+    noise_level_range: tuple[int, int] | None = None
 
     def __post_init__(self):
         # Frozen dataclass: normalise through object.__setattr__ before validating.
+        if isinstance(self.noise_level_range, list):  # from JSON
+            object.__setattr__(self, "noise_level_range", tuple(self.noise_level_range))
         if not isinstance(self.options, FrozenOptions):
             if not isinstance(self.options, Mapping):
                 raise TadpolError(f"reward options must be a mapping, got {type(self.options).__name__}")
@@ -162,6 +171,8 @@ class RewardSpec:
             raise TadpolError(
                 f"noise level {self.noise_level} is out of range; use {NOISE_LEVEL_MIN}..{NOISE_LEVEL_MAX} "
                 "(a diffusion timestep of 1000; the paper uses 450)")
+        if self.noise_level_range is not None:
+            self._check_noise_level_range()
         if self.schedule not in SCHEDULES:
             raise choices_error("noise schedule", self.schedule, SCHEDULES)
         if self.kappa is not None:
@@ -192,11 +203,31 @@ class RewardSpec:
         from tadpol.rewards.options import parse_options
         parse_options(self.family, self.options)
 
+    def _check_noise_level_range(self) -> None:
+        bounds = self.noise_level_range
+        if not isinstance(bounds, tuple) or len(bounds) != 2:
+            raise TadpolError(f"noise level range must be two integers (low, high), got {bounds!r}")
+        low, high = bounds
+        _check_int("noise level range low", low)
+        _check_int("noise level range high", high)
+        if not NOISE_LEVEL_MIN <= low < high <= NOISE_LEVEL_MAX + 1:
+            raise TadpolError(f"noise level range [{low}, {high}) is empty or out of range; use "
+                              f"{NOISE_LEVEL_MIN} <= low < high <= {NOISE_LEVEL_MAX + 1} (the authors' code: [400, 500))")
+        if not low <= self.noise_level < high:
+            raise TadpolError(f"noise level {self.noise_level} lies outside the noise level range [{low}, {high}); "
+                              "give a level inside it (the one reported where one number is shown)")
+        if self.family not in DIFFUSION_FAMILIES:
+            raise TadpolError(f"a noise level range is a TADPol option (tadpol, vid-tadpol); the {self.family!r} family has none")
+
     # --- serialisation -------------------------------------------------------------------------
 
     def to_dict(self) -> dict:
         out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         out["options"] = self.options.to_json()
+        if self.noise_level_range is None:
+            del out["noise_level_range"]
+        else:
+            out["noise_level_range"] = list(self.noise_level_range)
         return out
 
     def to_json(self) -> str:

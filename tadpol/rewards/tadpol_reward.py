@@ -2,7 +2,8 @@
 
     x      = frame uint8 / 255 * 2 - 1, resized (bilinear, antialiased) to the model resolution
     z      = vae.encode(x).latent_dist.mean * vae.config.scaling_factor
-    z_t    = scheduler.add_noise(z, eps_0, t)          t = noise_level (paper: 450 of 1000)
+    z_t    = scheduler.add_noise(z, eps_0, t)          t = noise_level (paper: 450 of 1000), or drawn
+                                                        per episode from noise_level_range
     pred   = unet(z_t, t, encoder_hidden_states=text_embedding(prompt)).sample
     target = eps_0, or scheduler.get_velocity(z, eps_0, t) for a v-prediction model
     mse    = mean over latent elements of (target - pred)^2
@@ -28,7 +29,7 @@ from tadpol.rewards import hub
 from tadpol.rewards.base import (Backbone, Request, RewardModel, at_fixed_batch, conditional_and_unconditional,
                                   slices)
 from tadpol.rewards.frames import resize, to_unit_tensor
-from tadpol.rewards.noise import source_noise
+from tadpol.rewards.noise import noise_levels, source_noise
 from tadpol.rewards.options import TadpolOptions, parse_options
 from tadpol.rewards.spec import RewardSpec
 from tadpol.rewards.tiny import read_marker
@@ -132,6 +133,11 @@ class TadpolReward(RewardModel):
     def noise_for(self, episode_ids, steps) -> torch.Tensor:
         """eps_0 float32 CPU [B, C, h, w] for these keys: exactly what score() adds (cast to the model dtype)."""
         return source_noise(self.spec.seed, self.spec.schedule, episode_ids, steps, self.latent_shape)
+
+    def noise_levels_for(self, episode_ids) -> torch.Tensor:
+        """The timestep t of each row (int64 CPU [B]): the spec's noise level, or the level its
+        noise_level_range draws for the row's episode (tadpol.rewards.noise.noise_levels)."""
+        return torch.from_numpy(noise_levels(self.spec, episode_ids))
 
     def finish(self, raw: DenoisingErrors) -> np.ndarray:
         if self.spec.contrastive:
@@ -265,8 +271,7 @@ class StableDiffusionBackbone(Backbone):
             # so a request of thousands of frames never sits on the device at full resolution.
             parts = list(slices(requests, a, b))
             x = torch.cat([self.preprocess(r.frames[s], resolution) for r, s in parts])
-            t = torch.cat([torch.full((s.stop - s.start,), r.model.spec.noise_level, dtype=torch.long)
-                           for r, s in parts]).to(self.device)
+            t = torch.cat([r.model.noise_levels_for(r.episode_ids[s]) for r, s in parts]).to(self.device)
             eps = torch.cat([r.model.noise_for(r.episode_ids[s], r.steps[s]) for r, s in parts]).to(self.device, self.dtype)
             cond = torch.cat([r.model.prompt_embedding.unsqueeze(0).expand(s.stop - s.start, -1, -1) for r, s in parts])
             contrastive = torch.cat([torch.full((s.stop - s.start,), r.model.spec.contrastive) for r, s in parts])

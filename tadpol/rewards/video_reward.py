@@ -143,8 +143,7 @@ class VideoDiffusionBackbone(StableDiffusionBackbone):
         for a, b in self.chunks(n):
             parts = list(slices(requests, a, b))
             x = torch.cat([self.preprocess(r.frames[s], resolution) for r, s in parts])
-            t = torch.cat([torch.full((s.stop - s.start,), r.model.spec.noise_level, dtype=torch.long)
-                           for r, s in parts]).to(self.device)
+            t = torch.cat([r.model.noise_levels_for(r.episode_ids[s]) for r, s in parts]).to(self.device)
             eps = torch.cat([r.model.noise_for(r.episode_ids[s], r.steps[s]) for r, s in parts]).to(self.device, self.dtype)
             latents = at_fixed_batch(self.encode, self.max_batch, x)
             noisy[a:b] = self.scheduler.add_noise(latents, eps, t)
@@ -168,7 +167,9 @@ class VideoDiffusionBackbone(StableDiffusionBackbone):
                 rows = torch.from_numpy(np.stack([wd.rows for wd in batch]))       # [Bw, F]
                 models = [requests[wd.request].model for wd in batch]
                 sample = noisy[rows.to(self.device)].permute(0, 2, 1, 3, 4)        # [Bw, C, F, h, w]
-                t = torch.tensor([m.spec.noise_level for m in models], dtype=torch.long, device=self.device)
+                # One level per window: a window holds one episode's frames, and t is per episode.
+                t = torch.cat([requests[wd.request].model.noise_levels_for(
+                    requests[wd.request].episode_ids[wd.rows[:1] - offsets[wd.request]]) for wd in batch]).to(self.device)
                 cond = torch.stack([m.prompt_embedding for m in models])
                 c_idx = torch.tensor([j for j, m in enumerate(models) if m.spec.contrastive], dtype=torch.long)
                 kc = len(c_idx)

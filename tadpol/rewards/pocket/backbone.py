@@ -108,8 +108,7 @@ class PocketBackbone(Backbone):
         for a, b in self.chunks(n):
             parts = list(slices(requests, a, b))
             x = torch.cat([self._inputs(r, s, prevs[id(r)]) for r, s in parts])
-            t = torch.cat([torch.full((s.stop - s.start,), r.model.spec.noise_level, dtype=torch.long)
-                           for r, s in parts]).to(self.device)
+            t = torch.cat([r.model.noise_levels_for(r.episode_ids[s]) for r, s in parts]).to(self.device)
             eps = torch.cat([r.model.noise_for(r.episode_ids[s], r.steps[s]) for r, s in parts]).to(self.device, self.dtype)
             labels = torch.cat([torch.full((s.stop - s.start,), r.model.prompt_embedding, dtype=torch.long)
                                 for r, s in parts]).to(self.device)
