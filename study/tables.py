@@ -31,7 +31,7 @@ import pandas as pd
 from study import paper
 from study.run import DEFAULT_RESULTS, is_finished, trial_run_dir
 from study.sweep import Profile, Sweep, load_sweep, profile_named, rehearsal_note
-from tadpol.agents.train import SHAPING_ONLY
+from tadpol.rewards.kinds import SHAPING_ONLY
 
 METRICS = {
     "best": "best gt return during training",

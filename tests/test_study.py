@@ -64,6 +64,30 @@ def test_every_checked_in_sweep_and_profile_loads():
     assert reward_spec_for(aux[0], profiles["local"]) is None and aux[0].shaping == {"velocity_weight": 1.0}
 
 
+def test_survival_alone_and_the_authors_preset_as_sweep_methods(tmp_path):
+    from study.run import reward_spec_for, settings_for
+
+    path = tmp_path / "kinds.yaml"
+    path.write_text("name: kinds\ntable: table1\nenvs: [hopper]\nmethods:\n"
+                    "  - {label: Survival alone, reward: constant}\n"
+                    "  - {label: Survival and speed, reward: constant, velocity_weight: 0.5}\n"
+                    "  - {label: Authors, reward: tadpol, reward_preset: authors}\n"
+                    "  - {label: Authors at 300, reward: tadpol, reward_preset: authors, noise_level: 300}\n"
+                    "prompts: {hopper: a hopper}\n")
+    sweep = load_sweep(path)
+    profile = load_profiles()["local"]
+    trials = {t.method: t for t in sweep.trials(profile)}
+    alone, speed = trials["Survival alone"], trials["Survival and speed"]
+    assert alone.prompt is None and reward_spec_for(alone, profile) is None
+    assert settings_for(speed, profile).shaping["velocity_weight"] == 0.5
+    assert settings_for(alone, profile).env_options["render"] is False
+    authors = reward_spec_for(trials["Authors"], profile)
+    assert (authors.noise_level_range, authors.schedule, authors.contrastive, dict(authors.options)) == \
+        ((400, 500), "per-frame", True, {"contrastive_form": "authors"})
+    at_300 = reward_spec_for(trials["Authors at 300"], profile)  # the method's own key wins
+    assert (at_300.noise_level, at_300.noise_level_range, at_300.schedule) == (300, None, "per-frame")
+
+
 def test_a_sweep_sets_its_own_evaluation_cadence_without_changing_trial_identity():
     from study.run import settings_for
     from study.tables import reference_table
@@ -114,6 +138,10 @@ def test_a_sweep_sets_its_own_evaluation_cadence_without_changing_trial_identity
      ":5: methods[0].reward: the 'constant' reward scores every step alike"),
     ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: constant, noise_level: 4}\n",
      "methods[0].noise_level: a 'constant' method has no reward model"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: tadpol, reward_preset: sd}\n"
+     "prompts: {hopper: x}\n", ":5: methods[0].reward_preset: unknown reward preset 'sd'; choose one of: paper, authors"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: clip, reward_preset: authors}\n"
+     "prompts: {hopper: x}\n", "methods[0].reward_preset: the reward preset 'authors' is a TADPol preset"),
     ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: none, velocity_weight: 1, kappa: 2}\n",
      "methods[0].kappa: a 'none' method has no reward model"),
 ])

@@ -188,3 +188,48 @@ def test_dog_run_with_a_stub_text_reward_end_to_end(tmp_path):
     assert (tmp_path / "run" / "checkpoints" / "latest").exists()
     config = json.loads((tmp_path / "run" / "config.json").read_text())
     assert config["settings"]["agent"] == "tdmpc" and config["note"]
+
+
+def test_reward_constant_reaches_the_learner_as_one_per_step_plus_shaping():
+    # Survival alone on TD-MPC: the relabeller writes 1 + 0.5 * clip(|v_x|, 0.2, 1) per step,
+    # nothing is rendered, and every reward the learner samples from the replay is one of them.
+    from ray.rllib.callbacks.callbacks import RLlibCallback
+
+    from tadpol.agents.relabel import SampleStats, relabel_callback_for
+    from tadpol.agents.tdmpc.train import build_tdmpc, tdmpc_row, tdmpc_settings
+    from tadpol.rewards import ShapingSpec
+
+    class Velocities(RLlibCallback):
+        seen: list = []
+        saw_frame = False
+
+        def on_sample_end(self, *, samples, **kwargs):
+            for episode in samples:
+                infos = episode.get_infos()
+                Velocities.seen += [infos[i]["x_velocity"] for i in range(1, len(episode) + 1)]
+                Velocities.saw_frame |= any("frame" in info for info in infos)
+
+    settings = tdmpc_settings(
+        env="inverted-double-pendulum", reward="constant", prompt=None, steps=400, seed=1,
+        preset="small", shaping=ShapingSpec(velocity_weight=0.5), use_service=False,
+        overrides={"seed_steps": 100, "pretrain_updates": 2, "rollout_steps": 100, "batch_size": 16,
+                   "num_samples": 16, "num_elites": 4, "iterations": 2})
+    assert settings.spec is None and settings.env_options["render"] is False
+    Velocities.seen, Velocities.saw_frame = [], False
+    algo = build_tdmpc(settings, callbacks=[Velocities, relabel_callback_for(settings)])
+    sampled = []
+    replay_sample = algo.replay.sample
+    algo.replay.sample = lambda n: sampled.append(replay_sample(n)) or sampled[-1]
+    rows = []
+    try:
+        for _ in range(3):
+            algo.train()
+            rows.append(tdmpc_row(algo, {}, algo.drain_sample_stats() or SampleStats(), 1.0, relabelled=True))
+    finally:
+        algo.stop()
+    by_hand = (1.0 + 0.5 * np.clip(np.abs(np.array(Velocities.seen)), 0.2, 1.0)).astype(np.float32)
+    learner_rewards = np.concatenate([s["rewards"].ravel() for s in sampled])
+    assert len(learner_rewards) > 0 and not Velocities.saw_frame
+    assert np.isin(learner_rewards, by_hand).all(), learner_rewards[~np.isin(learner_rewards, by_hand)][:5]
+    assert len(np.unique(learner_rewards)) > 10  # the velocity bonus varies: not one value over and over
+    assert any(r.get("charts/gt_return_mean") is not None for r in rows)  # the ground truth still logged

@@ -58,6 +58,16 @@ def _fails(capsys, argv, *needles):
     (["train", "--env", "hopper", "--reward", "gt", "--steps", "10", "--velocity-weight", "-1"], ["velocity_weight"]),
     (["train", "--env", "hopper", "--reward", "gt", "--steps", "10", "--env-option", "gravity=2"], ["unknown option 'gravity'"]),
     (["train", "--env", "hopper", "--reward", "none", "--steps", "10"], ["velocity bonus alone", "--velocity-weight"]),
+    (["train", "--env", "hopper", "--reward", "constant", "--steps", "10", "--variance-c1", "0.5"],
+     ["'constant' reward scores every step alike", "--variance-c1"]),
+    (["train", "--env", "hopper", "--reward", "tadpol", "--prompt", "x", "--steps", "10", "--reward-preset", "sd"],
+     ["unknown reward preset 'sd'", "paper, authors"]),
+    (["train", "--env", "hopper", "--reward", "constant", "--steps", "10", "--reward-preset", "authors"],
+     ["--reward-preset names a TADPol reward's form", "'constant'"]),
+    (["train", "--env", "hopper", "--reward", "clip", "--prompt", "x", "--steps", "10", "--reward-preset", "paper"],
+     ["reward preset 'paper' is a TADPol preset"]),
+    (["train", "--env", "hopper", "--reward", "tadpol", "--prompt", "x", "--steps", "10", "--reward-preset", "authors",
+      "--noise-level-range", "400", "300"], ["noise level range [400, 300) is empty"]),
     (["train", "--env", "hopper", "--reward", "tadpol", "--model", "pocket", "--prompt", "hopping forward",
       "--camera", "track", "--steps", "10"], ["trained on frames from camera 'raised'"]),
 ])
@@ -107,3 +117,47 @@ def test_config_json_of_a_run_is_complete(old_run):
     assert hp["learning_rate"] == 3e-4 and hp["rpo_alpha"] == 0.5 and hp["rollout_steps"] == 2048
     assert config["settings"]["env_options"]["render"] is False  # gt runs render nothing
     assert config["note"] is None
+
+
+@pytest.mark.parametrize("extra, expected", [
+    # The paper's TADPol: one level, per-episode noise, the raw reward.
+    (["--reward-preset", "paper"], dict(noise_level=450, noise_level_range=None, schedule="per-episode",
+                                        contrastive=False, options={})),
+    # The authors' released code.
+    (["--reward-preset", "authors"], dict(noise_level=450, noise_level_range=(400, 500), schedule="per-frame",
+                                          contrastive=True, options={"contrastive_form": "authors"})),
+    # Flags given beside a preset override its fields; a fixed level replaces its range.
+    (["--reward-preset", "authors", "--noise-level", "300", "--schedule", "per-episode",
+      "--reward-option", "contrastive_scale=50"],
+     dict(noise_level=300, noise_level_range=None, schedule="per-episode", contrastive=True,
+          options={"contrastive_form": "authors", "contrastive_scale": 50})),
+    # A range alone reports its middle level.
+    (["--noise-level-range", "100", "200"], dict(noise_level=150, noise_level_range=(100, 200),
+                                                 schedule="per-episode", contrastive=False, options={})),
+])
+def test_reward_presets_set_the_spec_and_flags_override_them(tmp_path, extra, expected):
+    from tadpol.agents.commands import settings_from_args
+    from tadpol.cli import build_parser
+
+    args = build_parser().parse_args(["train", "--env", "hopper", "--reward", "tadpol", "--prompt", "a hopper",
+                                      "--steps", "100", "--out", str(tmp_path / "run"), *extra])
+    spec = settings_from_args(args).spec
+    got = {k: getattr(spec, k) for k in expected}
+    got["options"] = dict(spec.options)
+    assert got == expected
+
+
+def test_reward_constant_settings_render_nothing_and_keep_other_kinds_identity():
+    from tadpol.agents.train import RunSettings
+
+    constant = RunSettings.create(env="hopper", reward="constant", prompt="ignored", steps=1000)
+    assert constant.prompt is None and constant.spec is None and constant.env_options["render"] is False
+    # The identity of a run written before the constant kind and the range existed is unchanged:
+    # a text run's reward spec holds exactly the fields it held then.
+    from tadpol.rewards import RewardSpec
+
+    text = RunSettings.create(env="hopper", reward="stub", prompt="a hopper", steps=1000,
+                              reward_spec=RewardSpec("stub", "a hopper"))
+    assert sorted(text.identity()["reward_spec"]) == sorted(
+        ["family", "prompt", "model", "noise_level", "schedule", "kappa", "resolution", "dtype", "device",
+         "seed", "contrastive", "profile", "options"])

@@ -203,6 +203,42 @@ def test_reward_none_trains_on_the_velocity_bonus_alone():
         RunSettings.create(env=IDP, reward="none", prompt=None, steps=100)
 
 
+def test_reward_constant_pays_one_per_step_plus_shaping_and_logs_the_ground_truth():
+    # Survival alone: 1 per step, nothing scored or rendered, the velocity bonus on top.
+    shaping = ShapingSpec(velocity_weight=0.5)
+    settings = RunSettings.create(
+        env=IDP, reward="constant", prompt=None, steps=10_000, seed=3, shaping=shaping,
+        render={"size": 32}, overrides={"rollout_steps": 200, "update_epochs": 1, "normalize_rewards": False})
+    assert settings.spec is None and settings.env_options["render"] is False and settings.relabels
+    VelocityRecorder.velocities, VelocityRecorder.saw_frame = [], False
+    algo = build_algorithm(settings, keep_last_batch=True,
+                           callbacks=[VelocityRecorder, relabel_callback_for(settings)])
+    try:
+        algo.train()
+        v = np.concatenate(VelocityRecorder.velocities)
+        by_hand = 1.0 + 0.5 * np.minimum(np.maximum(np.abs(v), 0.2), 1.0)
+        np.testing.assert_array_equal(algo.learner_group._learner.last_batch[Columns.REWARDS],
+                                      by_hand.astype(np.float32))
+        assert not VelocityRecorder.saw_frame
+    finally:
+        algo.stop()
+    with pytest.raises(TadpolError, match="the 'constant' reward scores every step alike.*--variance-c1"):
+        RunSettings.create(env=IDP, reward="constant", prompt=None, steps=100, shaping=ShapingSpec(c1=0.5))
+
+
+def test_reward_constant_run_logs_ground_truth_and_text_returns(tmp_path):
+    settings = RunSettings.create(
+        env=IDP, reward="constant", prompt=None, steps=400, seed=2, eval_every=0, eval_episodes=1,
+        checkpoint_every=0, overrides={"rollout_steps": 200, "update_epochs": 1})
+    rows = []
+    train(settings, tmp_path / "run", progress=False, on_iteration=lambda algo, row: rows.append(row))
+    # Without shaping an episode's text return is its length: 1 per step.
+    done = [r for r in rows if r.get("charts/gt_return_mean") is not None]
+    assert done and all(r["charts/text_return_mean"] == r["charts/episode_length_mean"] for r in done)
+    assert all(0 < r["charts/gt_return_mean"] for r in done)
+    assert all(r["charts/text_reward_per_step"] == 1.0 for r in rows)
+
+
 def _small(steps, **kw):
     return RunSettings.create(
         env=IDP, reward="gt", prompt=None, steps=steps, seed=4, eval_every=0, eval_episodes=1,
