@@ -71,6 +71,22 @@ def test_tiny_tadpol_noise_seeds_and_schedules(tmp_path, cache_env):
     assert {"x_position", "x_velocity", "gt_reward"} <= set(table.columns)
 
 
+def test_the_authors_preset_records_each_rows_drawn_noise_level(tmp_path, cache_env):
+    out = tmp_path / "authors.csv"
+    done = tadpol("score", "--reward", "tadpol", "--reward-preset", "authors", "--prompt", "a dog walking",
+                  "--env", "inverted-double-pendulum", "--steps", "40", "--size", "32", "--out", str(out),
+                  env=cache_env)
+    assert done.returncode == 0, done.stderr
+    table = read(out)
+    levels = table.groupby("episode_id")["noise_level"]
+    assert (levels.nunique() == 1).all() and table["episode_id"].nunique() > 1  # one level per episode
+    assert table["noise_level"].between(400, 499).all() and levels.first().nunique() > 1
+    beside = json.loads(out.with_suffix(".json").read_text())["reward"]
+    assert beside["noise_level_range"] == [400, 500] and beside["schedule"] == "per-frame"
+    assert beside["options"] == {"contrastive_form": "authors"} and beside["contrastive"] is True
+    assert "t drawn per episode from [400, 500)" in done.stdout
+
+
 def test_models_tiny_then_score_a_png_folder_and_a_video_by_path(tmp_path, cache_env):
     done = tadpol("models", "tiny", "--out", str(tmp_path / "models"), env=cache_env)
     assert done.returncode == 0, done.stderr
@@ -123,6 +139,7 @@ def test_an_undecodable_video_is_one_line(tmp_path, cache_env):
     (["--prompt", "x"], "give either INPUT"),
     (["--prompt", "x", "--env", "hopper", "--steps", "0"], "--steps must be positive"),
     (["--prompt", "x", "--env", "hoper", "--steps", "3"], "unknown env 'hoper'"),
+    (["--prompt", "x", "--env", "hopper", "--steps", "3", "--reward-preset", "sd"], "unknown reward preset 'sd'"),
 ])
 def test_bad_input_is_one_line_and_keeps_earlier_results(tmp_path, cache_env, args, message):
     out = tmp_path / "keep.csv"

@@ -103,6 +103,19 @@ def test_client_through_service_equals_in_process(ray_cluster):
     np.testing.assert_array_equal(served, local)
 
 
+def test_the_authors_preset_through_the_service_equals_in_process(ray_cluster, tiny_sd):
+    # The spec travels as a dict: the drawn-per-episode noise level must survive the trip.
+    from tadpol.rewards.presets import with_preset
+
+    spec = _tiny_spec(tiny_sd, prompt="a stick figure walking", seed=2, **with_preset("authors", "tadpol", {}))
+    frames = _frames(12, seed=5)
+    served = RewardClient(spec).score(frames, *_keys(12, episodes=4))
+    local = RewardClient(spec, use_service=False).score(frames, *_keys(12, episodes=4))
+    np.testing.assert_allclose(served, local, rtol=1e-4, atol=1e-5)
+    fixed = RewardClient(spec.replace(noise_level_range=None), use_service=False).score(frames, *_keys(12, episodes=4))
+    assert not np.allclose(served, fixed, rtol=1e-4, atol=1e-5)
+
+
 def test_concurrent_requests_are_coalesced(ray_cluster):
     spec = RewardSpec(family="stub", prompt="a stick balancing vertically")
     (handle,) = get_or_create(spec)
