@@ -33,7 +33,7 @@ import pandas as pd
 from study import paper
 from study.run import DEFAULT_RESULTS, is_finished, trial_run_dir
 from study.sweep import Profile, Sweep, load_sweep, profile_named, rehearsal_note
-from tadpol.agents.train import SHAPING_ONLY
+from tadpol.rewards.kinds import SHAPING_ONLY
 
 METRICS = {
     "best": "best gt return during training",
@@ -289,7 +289,7 @@ def method_notes(sweep: Sweep, profile: Profile) -> list[str]:
 def survival_notes(sweep: Sweep, profile: Profile, stats: pd.DataFrame) -> list[str]:
     """How much of each text reward's ground-truth return staying alive explains: the constant
     reward's `best` beside every text method's, per env (computed from the cells)."""
-    from tadpol.rewards.spec import CONSTANT
+    from tadpol.rewards.kinds import CONSTANT
 
     survival = [m for m in sweep.methods if m.reward == CONSTANT]
     if not survival:
