@@ -109,6 +109,7 @@ def plans(sweep_paths: list, profile_name: str, results: Path, cluster: Cluster 
 def sweep_plan(sweep_path: str | Path, profile_name: str, results: Path,
                cluster: Cluster) -> tuple[str, list[str], CostPlan]:
     """(title, markdown lines, cost) of one sweep's plan."""
+    from tadpol.rewards.kinds import DESCRIPTIONS
     from tadpol.rewards.profiles import describe_model, model_kind
 
     sweep = load_sweep(sweep_path)
@@ -129,9 +130,13 @@ def sweep_plan(sweep_path: str | Path, profile_name: str, results: Path,
              "| env | method | reward model | prompt | seeds | steps each | finished |",
              "|---|---|---|---|---|---|---|"]
     in_runner: list[str] = []  # state rewards: scored in the env runners, no service
+
+    def describe(reward, spec) -> str:
+        return DESCRIPTIONS.get(reward) or describe_model(spec)
+
     for (env, method, prompt), group in groups.items():
         spec = reward_spec_for(group[0], profile)
-        lines.append(f"| {env} | {method} | {describe_model(spec)} | {prompt or '-'} | "
+        lines.append(f"| {env} | {method} | {describe(group[0].reward, spec)} | {prompt or '-'} | "
                      f"{', '.join(str(t.seed) for t in group)} | {group[0].steps:,} | "
                      f"{sum(finished[t.trial_id] for t in group)}/{len(group)} |")
         if spec is not None and not uses_service(spec) and method not in in_runner:

@@ -33,7 +33,7 @@ import pandas as pd
 from study import paper
 from study.run import DEFAULT_RESULTS, is_finished, trial_run_dir
 from study.sweep import Profile, Sweep, load_sweep, profile_named, rehearsal_note
-from tadpol.rewards.kinds import SHAPING_ONLY
+from tadpol.rewards.kinds import CONSTANT, DESCRIPTIONS
 
 METRICS = {
     "best": "best gt return during training",
@@ -200,7 +200,7 @@ def reward_models(sweep: Sweep, profile: Profile) -> RewardModels:
         several = trial.prompt and len(sweep.prompts.get(trial.env, [])) > 1
         where = trial.env + (f" / \"{trial.prompt}\"" if several else "")
         per_cell.setdefault(trial.method, {})[where] = (
-            "no text reward: the velocity bonus alone" if trial.reward == SHAPING_ONLY else describe_model(spec))
+            DESCRIPTIONS.get(trial.reward) or describe_model(spec))
         if spec is not None:
             is_pocket = model_kind(spec) == "pocket"
             pocket |= is_pocket
@@ -289,8 +289,6 @@ def method_notes(sweep: Sweep, profile: Profile) -> list[str]:
 def survival_notes(sweep: Sweep, profile: Profile, stats: pd.DataFrame) -> list[str]:
     """How much of each text reward's ground-truth return staying alive explains: the constant
     reward's `best` beside every text method's, per env (computed from the cells)."""
-    from tadpol.rewards.kinds import CONSTANT
-
     survival = [m for m in sweep.methods if m.reward == CONSTANT]
     if not survival:
         return []

@@ -8,6 +8,10 @@ methods:
   - {label: CLIP-SimPol, reward: clip}
   - {label: LIV, reward: liv}
   - {label: Text2Reward, reward: text2reward}
+  # Not a baseline: the local stand-in that restates dm_control's own walk reward (speed
+  # tolerance, torso height, uprightness), i.e. knows the ground truth. Named so everywhere.
+  - {label: "Text2Reward (oracle-like stand-in)", reward: text2reward, options: {variant: oracle-like},
+     profiles: [local]}
   - {label: "TADPol (paper): one frame, raw", reward: tadpol, noise_level: 450, schedule: per-episode,
      paper_column: TADPol}
   # The authors' released code: t ~ U[400, 500) per episode, fresh source noise every step, the

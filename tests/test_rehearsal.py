@@ -52,22 +52,23 @@ def test_bad_rehearsal_input_is_one_line(tmp_path):
 @pytest.mark.slow
 def test_a_reduced_rehearsal_runs_on_a_three_node_cluster(tmp_path):
     env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
-    done = subprocess.run([sys.executable, "-m", "study", "rehearse", "--sweeps", "table1",
+    done = subprocess.run([sys.executable, "-m", "study", "rehearse", "--sweeps", "table2",
                            "--seeds", "1", "--no-figure3", "--results", str(tmp_path)],
                           capture_output=True, text=True, timeout=1500, env=env)
     out = tmp_path / "rehearsal"
     readme = (out / "README.md").read_text() if (out / "README.md").exists() else ""
     assert done.returncode == 0, (done.stdout[-3000:], done.stderr[-3000:], readme)
     assert readme.startswith("> **REHEARSAL")
-    # Every check ticked: services on the GPU node, trials on both workers, all 6 trials
+    # Table 2: three reward services (SD, CLIP, video) and a trial without one. Every check
+    # ticked: services on the GPU node, trials on both workers, all 4 trials
     # finished in the one results folder, loopback only.
     assert "- [ ]" not in readme and readme.count("- [x]") == 6, readme
-    assert "| table1 | 6 | 6 | succeeded |" in readme
+    assert "| table2 | 4 | 4 | succeeded |" in readme
     assert "tadpol on gpu-1 (GPU-advertising)" in readme
     assert "CUDA is not available here; scoring on the CPU" in readme
-    table = (out / "table1.md").read_text()
+    table = (out / "table2.md").read_text()
     assert table.splitlines()[0].startswith("> **REHEARSAL of the paper profile with stand-in weights")
     assert "stand-in at stabilityai/stable-diffusion-2-1-base" in table
-    csv = pd.read_csv(out / "table1.csv")
+    csv = pd.read_csv(out / "table2.csv")
     assert list(csv.columns)[0] == "rehearsal" and csv["rehearsal"].str.startswith("REHEARSAL").all()
-    assert len(list((out / "runs" / "table1").glob("*/summary.json"))) == 6
+    assert len(list((out / "runs" / "table2").glob("*/summary.json"))) == 4

@@ -24,9 +24,11 @@ name: tinysweep
 title: "tiny sweep"
 table: table1
 envs: [inverted-double-pendulum, hopper]
+env_options: {version: v4}
 methods:
   - {label: Environment Reward, reward: gt}
   - {label: TADPol, reward: stub}
+  - {label: Survival alone, reward: constant}
 prompts:
   inverted-double-pendulum: "a stick balancing vertically"
   hopper: "a one-legged stick figure jumping forward"
@@ -251,19 +253,24 @@ def test_tiny_sweep_end_to_end_and_table_equals_the_trials(tmp_path, env):
     results = tmp_path / "results"
     done = study("run", str(sweep_file), "--results", str(results), env=env)
     assert done.returncode == 0, done.stderr[-3000:]
-    assert "4 trials, 0 finished before, 4 to run" in done.stdout
+    assert "6 trials, 0 finished before, 6 to run" in done.stdout
 
     done = study("table", str(sweep_file), "--results", str(results), env=env)
     assert done.returncode == 0, done.stderr[-3000:]
     md = (results / "local" / "tinysweep.md").read_text()
     assert "test the pipeline, not the paper" in md and "missing" not in md
+    # The paper's task versions ran, and the table says which beside the paper's.
+    assert "| Hopper-v4 | Survival alone |" in md and "Hopper-v4 (paper: Hopper-v3)" in md
+    assert "**Survival alone**: no text reward: 1 per step" in md
     stats = pd.read_csv(results / "local" / "tinysweep.csv")
     sweep = load_sweep(sweep_file)
     profile = load_profiles()["local"]
     trials = collect(sweep, profile, results)
-    assert trials["finished"].all() and len(trials) == 4
+    assert trials["finished"].all() and len(trials) == 6
     for row in trials.itertuples():
         run_dir = results / "local" / "runs" / "tinysweep" / row.trial_id
+        settings = json.loads((run_dir / "config.json").read_text())["settings"]
+        assert settings["env_options"]["version"] == "v4"
         own = trial_metrics(run_dir)
         summary = json.loads((run_dir / "summary.json").read_text())
         # The table's numbers are the trial's own: its best training episode and final eval.
@@ -286,13 +293,15 @@ def test_tiny_sweep_end_to_end_and_table_equals_the_trials(tmp_path, env):
 
     # Running again finds everything finished and runs nothing.
     done = study("run", str(sweep_file), "--results", str(results), env=env)
-    assert done.returncode == 0 and "4 finished before, 0 to run" in done.stdout
+    assert done.returncode == 0 and "6 finished before, 0 to run" in done.stdout
 
 
 @pytest.mark.slow
 def test_killed_driver_resumes_without_redoing_finished_trials(tmp_path, env):
     sweep_file = tmp_path / "tiny.yaml"
-    sweep_file.write_text(TINY.replace("name: tinysweep", "name: killsweep"))
+    # Four trials are enough to kill a driver between them.
+    sweep_file.write_text(TINY.replace("name: tinysweep", "name: killsweep")
+                          .replace("  - {label: Survival alone, reward: constant}\n", ""))
     results = tmp_path / "results"
     runs = results / "local" / "runs" / "killsweep"
     proc = subprocess.Popen([sys.executable, "-m", "study", "run", str(sweep_file), "--results",
@@ -352,7 +361,8 @@ def test_the_driver_makes_no_service_for_a_state_reward():
     profile = load_profiles()["paper"]
     trials = load_sweep(ROOT / "sweeps" / "table3.yaml").trials(profile)
     by_method = {t.method: uses_service(reward_spec_for(t, profile)) for t in trials}
-    assert by_method == {"CLIP-SimPol": True, "LIV": True, "Text2Reward": False, "TADPol": True}
+    assert by_method == {"CLIP-SimPol": True, "LIV": True, "Text2Reward": False,
+                         "TADPol (paper): one frame, raw": True, "TADPol (authors' code)": True}
 
 
 @pytest.mark.slow

@@ -19,6 +19,10 @@ SHAPING_ONLY = "none"
 CONSTANT = "constant"
 NON_TEXT_REWARDS = (GT, SHAPING_ONLY, CONSTANT)
 
+# How tables and plans name what a run of each kind trains on.
+DESCRIPTIONS = {GT: "ground truth", SHAPING_ONLY: "no text reward: the velocity bonus alone",
+                CONSTANT: "no text reward: 1 per step (survival alone), no frames rendered"}
+
 # What each relabelled non-text kind scores every step with, before the shaping terms.
 FIXED_SCORES = {SHAPING_ONLY: 0.0, CONSTANT: 1.0}
 
