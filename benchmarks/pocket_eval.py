@@ -61,9 +61,11 @@ def main() -> int:
         except TadpolError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
-    cols = ["model", "camera", "noise_level", "frames", "accuracy", "chance", "forward~vx raw", "forward~vx contrastive",
-            "backward~-vx raw", "backward~-vx contrastive", "falling~-height raw", "falling~-height contrastive",
-            "forward~lean raw", "forward~lean contrastive", "caption effect (median |mse_u - mse_c|)", "median mse"]
+    from tadpol.rewards.pocket.captions import rules_for
+
+    cols = ["model", "camera", "noise_level", "frames", "accuracy", "chance",
+            *[f"{m.name} {form}" for m in rules_for(args.env).measures for form in ("raw", "contrastive")],
+            "caption effect (median |mse_u - mse_c|)", "median mse"]
     lines = [f"# Pocket model evaluation: {args.env}, held-out frames",
              "",
              f"command: `python benchmarks/pocket_eval.py {' '.join(sys.argv[1:])}` ({time.time() - started:.0f} s)",
@@ -72,7 +74,8 @@ def main() -> int:
              "same per-frame source noise. accuracy: the highest-reward caption is the true one (chance "
              f"{table['chance'].iloc[0]:.2f}). Columns `a~b`: Spearman rank correlation of caption a's reward with "
              "state quantity b, for the raw reward exp(-kappa mse) and the contrastive mse_u - mse_c. "
-             "`lean` is the torso pitch, which one frame can show in place of speed.",
+             "`lean` is the torso pitch, which one frame can show in place of speed; `pitch` the dog's torso pitch, "
+             "`|roll|` its torso roll's magnitude (0 upright, pi on its back).",
              "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for row in table.itertuples(index=False):

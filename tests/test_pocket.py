@@ -43,7 +43,7 @@ def test_walker_rules_have_their_own_forward_caption_and_thresholds():
     # Walker2d is healthy up to |angle| < 1: a lean of 0.7 is still upright for it, not for hopper.
     assert rules.caption(RootState(1.2, 0.7, 0.0)) == "standing still"
     assert rules_for("hopper").caption(RootState(1.2, 0.7, 0.0)) == "falling down"
-    assert all(len(r.describe()) == 5 for r in RULES.values())
+    assert all(len(r.describe()) == 5 for r in RULES.values() if r.env in ("hopper", "walker2d"))
 
 
 def test_prompt_outside_the_captions_is_refused_with_the_list():
@@ -87,8 +87,8 @@ def test_validation_metrics_are_accuracy_and_contrastive_speed_correlations_by_h
     labels = np.arange(60) % 4
     vx = np.random.default_rng(0).normal(size=60) + np.linspace(-1, 1, 60)
     captions = rules_for("hopper").captions
-    m = validation_metrics(ConstantPerCaption(), build_scheduler().alphas_cumprod.float(), x0, labels, vx,
-                           captions, 450, eps)
+    m = validation_metrics(ConstantPerCaption(), build_scheduler().alphas_cumprod.float(), x0, labels, {"vx": vx},
+                           rules_for("hopper"), 450, eps)
     # By hand: mse_k = mean((eps - c_k)^2); contrastive reward of caption k = mse_empty - mse_k.
     mse = ((eps.flatten(1).numpy()[:, :, None] - constants.numpy()) ** 2).mean(1)
     contrastive = mse[:, 4:5] - mse[:, :4]
@@ -98,7 +98,7 @@ def test_validation_metrics_are_accuracy_and_contrastive_speed_correlations_by_h
     assert m["forward~vx"] == pytest.approx(forward, abs=1e-9)
     assert m["backward~-vx"] == pytest.approx(backward, abs=1e-9)
     assert m["score"]["accuracy"] == m["accuracy"]
-    assert m["score"]["accuracy+speed"] == pytest.approx((m["accuracy"] + forward + backward) / 3)
+    assert m["score"]["accuracy+measures"] == pytest.approx((m["accuracy"] + forward + backward) / 3)
     assert abs(forward) > 0.3 and 0 < m["accuracy"] < 1  # the eps trend makes the checks non-trivial
 
 
@@ -141,7 +141,7 @@ def test_trained_folder_reloads_by_path_and_matches_its_card(pocket_dir):
     # Validated at steps 5, 10 and the last; the weights kept are the best score's (first on ties),
     # the score being the mean of accuracy and the two contrastive speed correlations (the default).
     curve = info.extra["validation_curve"]
-    assert [c["step"] for c in curve] == [5, 10, 12] and info.extra["selection"] == "accuracy+speed"
+    assert [c["step"] for c in curve] == [5, 10, 12] and info.extra["selection"] == "accuracy+measures"
     for c in curve:
         speed = [0.0 if np.isnan(c[k]) else c[k] for k in ("forward~vx", "backward~-vx")]
         assert c["score"] == pytest.approx((c["accuracy"] + sum(speed)) / 3, abs=2e-4)

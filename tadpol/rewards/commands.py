@@ -174,7 +174,7 @@ def register(subparsers) -> None:
     pocket.add_argument("--validate-every", type=int, default=d.validate_every, help="training steps between validations")
     pocket.add_argument("--selection", default=d.selection,
                         help="validation score the kept weights maximise: 'accuracy' (caption accuracy) or "
-                        "'accuracy+speed' (its mean with the contrastive reward's speed rank correlations)")
+                        "'accuracy+measures' (its mean with the contrastive reward's rank correlations with the rules' measures)")
     pocket.add_argument("--ema-decay", type=float, default=d.ema_decay,
                         help="the weights validated and saved are this exponential moving average of the "
                         "trained ones (0: the trained weights themselves)")

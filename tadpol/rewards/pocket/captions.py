@@ -9,11 +9,23 @@ The state a rule reads is the root's (height z, pitch angle, forward velocity vx
 Walker2d both keep in qpos[1], qpos[2] and the finite difference of qpos[0]. Thresholds follow the
 tasks' own health checks (Hopper: z > 0.7, |angle| < 0.2; Walker2d: 0.8 < z < 2, |angle| < 1),
 loosened a little so that "falling down" means visibly fallen or tipping.
+
+The dog (`DogCaptionRules`) reads its torso the way dm_control's dog task does: height is the
+torso body's z (`torso_pelvis_height()[0]`), pitch and roll come from the torso's frame seen from
+world z (`z_projection()`'s torso row), vx is the env's forward velocity (its odometer's finite
+difference, `info['x_velocity']`). Its thresholds are fractions of the default pose's torso height
+(0.415 m; dm_control's stand task rewards 0.9 of it).
+
+Each rule set also names its measures: (name, caption, state quantity, sign), the rank correlations
+of a caption's reward with the quantity it names that the evaluation reports and the training's
+checkpoint selection reads.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+import numpy as np
 
 from tadpol.errors import TadpolError, choices_error
 
@@ -23,11 +35,36 @@ FORWARD_LABEL = 1  # CaptionRules.captions[1]: the env's own forward caption
 
 @dataclass(frozen=True)
 class RootState:
-    """The quantities a caption rule reads (metres, radians, metres per second)."""
+    """The quantities a caption rule reads (metres, radians, metres per second): torso height, torso
+    pitch (`angle`; nose up positive), forward velocity, and torso roll about its own forward axis
+    (0 upright, +-pi/2 on its side, +-pi on its back; the planar Gym bodies cannot roll: 0)."""
 
     height: float
     angle: float
     vx: float
+    roll: float = 0.0
+
+
+# The state quantities a measure can name: a FrameSet (or dict of arrays) -> one value per frame.
+QUANTITIES = {
+    "height": lambda s: np.asarray(s["height"]),
+    "angle": lambda s: np.asarray(s["angle"]),
+    "vx": lambda s: np.asarray(s["vx"]),
+    "abs_roll": lambda s: np.abs(np.asarray(s["roll"])),
+}
+
+
+@dataclass(frozen=True)
+class Measure:
+    """A rank correlation the evaluation reports: caption's reward ~ sign * quantity."""
+
+    name: str       # its column, e.g. "forward~vx"
+    caption: str
+    quantity: str   # a key of QUANTITIES
+    sign: float = 1.0
+
+    def values(self, states) -> np.ndarray:
+        return self.sign * QUANTITIES[self.quantity](states)
 
 
 @dataclass(frozen=True)
@@ -56,6 +93,16 @@ class CaptionRules:
             return STILL
         return None  # between the thresholds: no caption, unconditional only
 
+    @property
+    def measures(self) -> tuple[Measure, ...]:
+        """Reported by the evaluation; the first two (the speed ones) also select checkpoints."""
+        return (Measure("forward~vx", self.forward, "vx"), Measure("backward~-vx", BACKWARD, "vx", -1.0),
+                Measure("falling~-height", FALLING, "height", -1.0), Measure("forward~lean", self.forward, "angle"))
+
+    @property
+    def selection_measures(self) -> tuple[Measure, ...]:
+        return self.measures[:2]
+
     def describe(self) -> list[str]:
         """The rules as lines for the model card and `tadpol models pocket` (first match wins)."""
         return [
@@ -64,6 +111,72 @@ class CaptionRules:
             f"`{BACKWARD}`: forward velocity < -{self.moving_speed} m/s",
             f"`{STILL}`: |forward velocity| < {self.still_speed} m/s",
             f"no caption (unconditional only): {self.still_speed} <= |forward velocity| <= {self.moving_speed} m/s",
+        ]
+
+
+DOG_STANDING, DOG_WALKING, DOG_LYING = "a dog standing", "a dog walking", "a dog lying down"
+DOG_HIND_LEGS, DOG_ROLLING = "a dog standing on its hind legs", "a dog rolling on the ground"
+
+
+@dataclass(frozen=True)
+class DogCaptionRules:
+    """The dog's postures from its torso (first match wins; see the module doc for the state)."""
+
+    env: str
+    stand_height: float = 0.415    # the default pose's torso height (m): the thresholds' unit
+    hind_pitch: float = 0.8        # pitch above (rad, ~46 deg) and height above 1.1 x: on its hind legs
+    hind_height: float = 1.1
+    rolled: float = 1.2            # |roll| above (rad, ~69 deg) and height below 1.1 x: on its side or back
+    upright: float = 0.5           # |pitch| and |roll| below: level on four legs (or lying level)
+    lying_height: float = 0.7      # level and height below 0.7 x: lying down
+    standing_height: float = 0.8   # level and height above 0.8 x: standing or walking
+    walking_speed: float = 0.5     # vx above (m/s): walking (dm_control's walk task: 1 m/s)
+    still_speed: float = 0.2       # |vx| below: standing
+    aliases: tuple[tuple[str, str], ...] = (
+        ("a dog standing on hind legs", DOG_HIND_LEGS), ("standing on its hind legs", DOG_HIND_LEGS),
+        ("rolling on the ground", DOG_ROLLING), ("a dog lying on its back", DOG_ROLLING))
+
+    @property
+    def captions(self) -> tuple[str, ...]:
+        return (DOG_STANDING, DOG_WALKING, DOG_LYING, DOG_HIND_LEGS, DOG_ROLLING)
+
+    def caption(self, state: RootState) -> str | None:
+        h = state.height / self.stand_height
+        if state.angle > self.hind_pitch and h > self.hind_height:
+            return DOG_HIND_LEGS
+        if abs(state.roll) > self.rolled and h < self.hind_height:
+            return DOG_ROLLING
+        if abs(state.angle) < self.upright and abs(state.roll) < self.upright:
+            if h < self.lying_height:
+                return DOG_LYING
+            if h > self.standing_height:
+                if state.vx > self.walking_speed:
+                    return DOG_WALKING
+                if abs(state.vx) < self.still_speed:
+                    return DOG_STANDING
+        return None  # other (fallen askew, crouching, between speeds): unconditional only
+
+    @property
+    def measures(self) -> tuple[Measure, ...]:
+        """All four select checkpoints too (torso height for standing, pitch for the hind legs, |roll|
+        for rolling, forward speed for walking)."""
+        return (Measure("standing~height", DOG_STANDING, "height"), Measure("hind legs~pitch", DOG_HIND_LEGS, "angle"),
+                Measure("rolling~|roll|", DOG_ROLLING, "abs_roll"), Measure("walking~vx", DOG_WALKING, "vx"))
+
+    @property
+    def selection_measures(self) -> tuple[Measure, ...]:
+        return self.measures
+
+    def describe(self) -> list[str]:
+        h = self.stand_height
+        level = f"|pitch| < {self.upright} and |roll| < {self.upright} rad"
+        return [
+            f"`{DOG_HIND_LEGS}`: torso pitch > {self.hind_pitch} rad and torso height > {self.hind_height * h:.3f} m",
+            f"`{DOG_ROLLING}`: |torso roll| > {self.rolled} rad (on its side or back) and torso height < {self.hind_height * h:.3f} m",
+            f"`{DOG_LYING}`: {level} and torso height < {self.lying_height * h:.3f} m",
+            f"`{DOG_WALKING}`: {level}, torso height > {self.standing_height * h:.3f} m and forward velocity > {self.walking_speed} m/s",
+            f"`{DOG_STANDING}`: {level}, torso height > {self.standing_height * h:.3f} m and |forward velocity| < {self.still_speed} m/s",
+            "no caption (unconditional only): anything else (fallen askew, crouching, between the speeds)",
         ]
 
 
@@ -76,20 +189,35 @@ RULES = {
         "walker2d", "walking forward", min_height=0.8, max_abs_angle=1.0,
         aliases=(("a stick figure walking across a grid floor", "walking forward"),
                  ("walking backward", BACKWARD))),
+    "dog-stand": DogCaptionRules("dog-stand"),
 }
 
 
-def rules_for(env: str) -> CaptionRules:
+def rules_for(env: str) -> CaptionRules | DogCaptionRules:
     if env not in RULES:
         raise choices_error("pocket-model env", env, list(RULES))
     return RULES[env]
 
 
 def root_state(env, info: dict) -> RootState:
-    """The RootState of a Hopper / Walker2d TadpolEnv after the step that returned `info` (vx: the
-    env's own finite difference, info['x_velocity'])."""
-    qpos = env.unwrapped.data.qpos
+    """The RootState of a TadpolEnv after the step that returned `info` (vx: the env's own finite
+    difference, info['x_velocity'])."""
+    from tadpol.envs.dog import DogEnv
+
+    core = env.unwrapped
+    if isinstance(core, DogEnv):
+        return dog_state(core.physics, float(info["x_velocity"]))
+    qpos = core.data.qpos
     return RootState(height=float(qpos[1]), angle=float(qpos[2]), vx=float(info["x_velocity"]))
+
+
+def dog_state(physics, vx: float) -> RootState:
+    """The dog's torso as dm_control's dog task reads it: height `torso_pelvis_height()[0]`; world z
+    in the torso's frame (`z_projection()[1]` = (zx, zy, zz)) gives pitch asin(zx) and roll
+    atan2(zy, zz)."""
+    zx, zy, zz = physics.z_projection()[1]
+    return RootState(height=float(physics.torso_pelvis_height()[0]), angle=float(np.arcsin(np.clip(zx, -1, 1))),
+                     vx=vx, roll=float(np.arctan2(zy, zz)))
 
 
 def resolve_prompt(prompt: str, captions: tuple[str, ...], aliases: dict[str, str]) -> str:

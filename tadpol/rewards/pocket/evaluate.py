@@ -7,8 +7,10 @@ training uses), with per-frame source noise shared by all captions of a frame. R
 - accuracy: the caption with the highest reward is the frame's true caption (the same under both
   forms: mse_u is a constant of the frame), on a class-balanced sample of captioned frames;
 - Spearman rank correlations, over the same frames, of a caption's reward with the state quantity
-  it names: forward caption with vx, "moving backward" with -vx, "falling down" with -height;
-  and of the forward caption with the torso lean (what one frame can show instead of speed).
+  it names (the rules' `measures`): Hopper and Walker2d: forward caption with vx, "moving
+  backward" with -vx, "falling down" with -height, and the forward caption with the torso lean
+  (what one frame can show instead of speed); the dog: standing with torso height, hind legs with
+  torso pitch, rolling with |torso roll|, walking with vx.
 
 `random_control(folder, out)` writes the same architecture with freshly initialised weights, the
 control that should sit at chance.
@@ -22,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from tadpol.rewards.pocket.captions import BACKWARD, FALLING, FORWARD_LABEL
+from tadpol.rewards.pocket.captions import rules_for
 from tadpol.rewards.pocket.data import FrameSet, collect_parallel
 from tadpol.rewards.pocket.model import build_unet, read_info, save
 
@@ -36,10 +38,10 @@ def spearman(a, b) -> float:
     return float(np.corrcoef(ra, rb)[0, 1])
 
 
-def speed_correlations(rewards: np.ndarray, vx: np.ndarray, captions: list[str]) -> tuple[float, float]:
-    """Spearman of the forward caption's reward with vx, and of "moving backward"'s with -vx
-    (rewards [N, K], one column per caption)."""
-    return (spearman(rewards[:, FORWARD_LABEL], vx), spearman(rewards[:, captions.index(BACKWARD)], -vx))
+def measure_correlations(rewards: np.ndarray, states, captions: list[str], measures) -> dict[str, float]:
+    """{measure name: Spearman of its caption's reward with its signed quantity} (rewards [N, K], one
+    column per caption; `states`: root-state columns by name, one row per reward row)."""
+    return {m.name: spearman(rewards[:, captions.index(m.caption)], m.values(states)) for m in measures}
 
 
 def held_out(env: str, n_frames: int, seed: int, workers: int = 1, camera: str | None = None) -> FrameSet:
@@ -91,22 +93,20 @@ def score_captions(folder: str | Path, frames: FrameSet, noise_level: int, seed:
             "kappa": backbone.default_kappa}
 
 
-def metrics(frames: FrameSet, scores: dict, rows: np.ndarray, captions: list[str]) -> dict:
+def metrics(frames: FrameSet, scores: dict, rows: np.ndarray, captions: list[str], rules) -> dict:
     mse_c, mse_u, kappa = scores["mse_c"][rows], scores["mse_u"][rows], scores["kappa"]
     raw = np.exp(-kappa * mse_c)
     contrastive = mse_u[:, None] - mse_c
     label = frames.label[rows]
-    vx, height, angle = frames.vx[rows], frames.height[rows], frames.angle[rows]
-    k_fwd, k_fall = FORWARD_LABEL, captions.index(FALLING)
+    states = {q: frames[q][rows] for q in ("height", "angle", "vx", "roll")}
     picked = raw.argmax(1)
     out = {"frames": int(len(rows)), "accuracy": float((picked == label).mean()),
            "chance": 1.0 / len(captions)}
     for k, caption in enumerate(captions):  # per-caption recall: which captions the model confuses
         out[f"recall: {caption}"] = float((picked[label == k] == k).mean()) if (label == k).any() else float("nan")
-    for form, r in (("raw", raw), ("contrastive", contrastive)):
-        out[f"forward~vx {form}"], out[f"backward~-vx {form}"] = speed_correlations(r, vx, captions)
-        out[f"falling~-height {form}"] = spearman(r[:, k_fall], -height)
-        out[f"forward~lean {form}"] = spearman(r[:, k_fwd], angle)
+    for measure in rules.measures:
+        for form, r in (("raw", raw), ("contrastive", contrastive)):
+            out[f"{measure.name} {form}"] = measure_correlations(r, states, captions, [measure])[measure.name]
     out["caption effect (median |mse_u - mse_c|)"] = float(np.median(np.abs(contrastive)))
     out["median mse"] = float(np.median(mse_c))
     return out
@@ -116,6 +116,7 @@ def evaluate(folders: dict[str, str | Path], env: str, n_frames: int = 3000, per
              noise_levels=NOISE_LEVELS, seed: int = 0, progress=print) -> pd.DataFrame:
     """One row per (model, noise level); `folders` maps a label to a pocket folder. Each model is
     shown the held-out episodes rendered from its own camera."""
+    rules = rules_for(env)
     by_camera: dict[str, tuple[FrameSet, np.ndarray]] = {}
     out = []
     for label, folder in folders.items():
@@ -129,8 +130,8 @@ def evaluate(folders: dict[str, str | Path], env: str, n_frames: int = 3000, per
         frames, rows = by_camera[info.camera]
         for t in noise_levels:
             scores = score_captions(folder, frames, t, seed)
-            m = metrics(frames, scores, rows, info.captions)
+            m = metrics(frames, scores, rows, info.captions, rules)
             out.append({"model": label, "variant": info.variant, "camera": info.camera, "noise_level": t, **m})
-            progress(f"  {label} t={t}: accuracy {m['accuracy']:.2f}, forward~vx contrastive "
-                     f"{m['forward~vx contrastive']:.2f}")
+            progress(f"  {label} t={t}: accuracy {m['accuracy']:.2f}, contrastive "
+                     + ", ".join(f"{x.name} {m[x.name + ' contrastive']:.2f}" for x in rules.measures))
     return pd.DataFrame(out)

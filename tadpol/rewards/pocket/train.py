@@ -13,7 +13,8 @@ from seeds of their own, never the training or the benchmark's held-out seeds), 
 reward scores a frame: one draw of source noise at t = 450, the caption with the lowest error wins.
 The weights judged and kept are an exponential moving average of the trained ones (`ema_decay`).
 The score (`selection`, SELECTIONS) is that caption accuracy, by default averaged with the
-contrastive reward's rank correlations with speed (forward caption ~ vx, "moving backward" ~ -vx).
+contrastive reward's rank correlations with the state measures the env's rules select (Hopper,
+Walker2d: forward caption ~ vx, "moving backward" ~ -vx; the dog: each posture's measure).
 Why: accuracy peaks early (a few hundred steps of batch 64 on Hopper pairs) and then falls while the
 loss still falls, as the denoiser learns to read the noisy image and leans on the caption less; the
 final weights of a long run were measurably worse rewards (see the card's validation table). And a
@@ -36,8 +37,8 @@ import numpy as np
 
 from tadpol.errors import TadpolError
 from tadpol.rewards.pocket.captions import rules_for
-from tadpol.rewards.pocket.data import SOURCES, FrameSet, collect_parallel
-from tadpol.rewards.pocket.evaluate import balanced_rows, speed_correlations
+from tadpol.rewards.pocket.data import FrameSet, collect_parallel, sources_for
+from tadpol.rewards.pocket.evaluate import balanced_rows, measure_correlations
 from tadpol.rewards.pocket.model import (BLOCK_CHANNELS, RESOLUTION_MULTIPLE, VARIANTS, PocketInfo,
                                          build_scheduler, build_unet, model_pixels, save)
 
@@ -65,7 +66,7 @@ class PocketRecipe:
     validation_per_caption: int = 150
     validate_every: int = 50       # training steps between validations
     validation_noise_level: int = 450
-    selection: str = "accuracy+speed"  # the validation score the kept weights maximise (SELECTIONS)
+    selection: str = "accuracy+measures"  # the validation score the kept weights maximise (SELECTIONS)
     seed: int = 0
     workers: int = 1               # collection processes
     threads: int = 0               # torch threads (0: leave torch's default)
@@ -139,10 +140,11 @@ VALIDATION_SEED_OFFSET = 5000  # validation episodes: collect seeds (5000 + seed
 
 # What the kept weights maximise on the validation frames:
 #   accuracy        caption accuracy (the reward's decision rule);
-#   accuracy+speed  the mean of caption accuracy and the contrastive reward's two speed rank
-#                   correlations (forward caption ~ vx, "moving backward" ~ -vx): an RL run reads
-#                   the reward's ranking of motions, which accuracy alone does not measure.
-SELECTIONS = ("accuracy", "accuracy+speed")
+#   accuracy+measures  the mean of caption accuracy and the contrastive reward's rank correlations
+#                   with the rules' selection measures (Hopper, Walker2d: forward caption ~ vx,
+#                   "moving backward" ~ -vx): an RL run reads the reward's ranking of states,
+#                   which accuracy alone does not measure.
+SELECTIONS = ("accuracy", "accuracy+measures")
 
 
 def caption_errors(unet, alphas, x0, labels: list[int], noise_level: int, eps) -> np.ndarray:
@@ -163,17 +165,19 @@ def caption_errors(unet, alphas, x0, labels: list[int], noise_level: int, eps) -
     return mse.numpy()
 
 
-def validation_metrics(unet, alphas, x0, labels, vx, captions, noise_level: int, eps) -> dict:
+def validation_metrics(unet, alphas, x0, labels, states, rules, noise_level: int, eps) -> dict:
     """Caption accuracy (the share of examples whose lowest-error caption is their own) and the
-    contrastive reward's speed correlations on validation examples (the checks
-    benchmarks/pocket_eval.py reports on its own held-out frames), plus each selection's score."""
+    contrastive reward's correlations with the rules' selection measures (`states`: the examples'
+    root-state columns by name) on validation examples (checks benchmarks/pocket_eval.py reports on
+    its own held-out frames), plus each selection's score."""
+    captions = list(rules.captions)
     n = len(captions)
     mse = caption_errors(unet, alphas, x0, list(range(n + 1)), noise_level, eps)  # label n: the empty caption
     accuracy = float((mse[:, :n].argmin(1) == np.asarray(labels)).mean())
-    forward, backward = speed_correlations(mse[:, n:] - mse[:, :n], np.asarray(vx), list(captions))
-    speed = [0.0 if math.isnan(c) else c for c in (forward, backward)]
-    return {"accuracy": accuracy, "forward~vx": forward, "backward~-vx": backward,
-            "score": {"accuracy": accuracy, "accuracy+speed": (accuracy + sum(speed)) / 3}}
+    measures = measure_correlations(mse[:, n:] - mse[:, :n], states, captions, rules.selection_measures)
+    counted = [0.0 if math.isnan(c) else c for c in measures.values()]
+    return {"accuracy": accuracy, **measures,
+            "score": {"accuracy": accuracy, "accuracy+measures": (accuracy + sum(counted)) / (1 + len(counted))}}
 
 
 def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = False, progress=print) -> Path:
@@ -188,7 +192,7 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
     rules = rules_for(recipe.env)
     captions = rules.captions
     started = time.time()
-    progress(f"collecting {recipe.n_frames} {recipe.env} frames ({', '.join(SOURCES)}) ...")
+    progress(f"collecting {recipe.n_frames} {recipe.env} frames ({', '.join(sources_for(recipe.env))}) ...")
     data = collect_parallel(recipe.env, recipe.n_frames, recipe.seed, size=recipe.resolution, workers=recipe.workers,
                             camera=recipe.camera)
     counts = data.counts()
@@ -205,7 +209,8 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
         rows = balanced_rows(vdata, recipe.validation_per_caption, recipe.seed)
         vx0 = Examples(vdata, recipe.variant, recipe.frame_gap, recipe.resolution)[rows]
         veps = torch.randn(vx0.shape, generator=torch.Generator().manual_seed(recipe.seed + 4))
-        validation = (vx0, vdata.label[rows], vdata.vx[rows], veps)
+        states = {q: vdata[q][rows] for q in ("height", "angle", "vx", "roll")}
+        validation = (vx0, vdata.label[rows], states, veps)
         progress(f"  {len(rows)} class-balanced validation examples: {vdata.counts()}")
     collect_s = time.time() - started
 
@@ -240,6 +245,7 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
         labels[rng.random(len(labels)) < recipe.cfg_dropout] = null
         return x_all[np.asarray(idx)], torch.from_numpy(labels).long()
 
+    measure_names = [m.name for m in rules.selection_measures]
     # The validation curve: one dict per check; the best: (score, step, weights, that check).
     curve, best = [], (-math.inf, 0, None, None)
 
@@ -254,17 +260,17 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
         nonlocal best
         judged = averaged if averaged is not None else unet
         judged.eval()
-        x0, labels, vx, eps = validation
-        m = validation_metrics(judged, alphas, x0, labels, vx, captions, recipe.validation_noise_level, eps)
+        x0, labels, states, eps = validation
+        m = validation_metrics(judged, alphas, x0, labels, states, rules, recipe.validation_noise_level, eps)
         unet.train()
-        check = {"step": at_step, **{k: round(m[k], 4) for k in ("accuracy", "forward~vx", "backward~-vx")},
+        check = {"step": at_step, **{k: round(m[k], 4) for k in ("accuracy", *measure_names)},
                  "score": round(m["score"][recipe.selection], 4)}
         curve.append(check)
         if check["score"] > best[0]:  # ties keep the earlier checkpoint
             best = (check["score"], at_step, copy.deepcopy(judged.state_dict()), check)
-        progress(f"  step {at_step:5d}  validation accuracy {check['accuracy']:.3f}, contrastive forward~vx "
-                 f"{check['forward~vx']:.2f}, backward~-vx {check['backward~-vx']:.2f}: {recipe.selection} "
-                 f"{check['score']:.3f} (best {best[0]:.3f} at step {best[1]})")
+        progress(f"  step {at_step:5d}  validation accuracy {check['accuracy']:.3f}, contrastive "
+                 + ", ".join(f"{k} {check[k]:.2f}" for k in measure_names)
+                 + f": {recipe.selection} {check['score']:.3f} (best {best[0]:.3f} at step {best[1]})")
 
     losses, log, t0, step, loss_ema = [], [], time.time(), 0, None
     unet.train()
@@ -324,7 +330,7 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
                              "selected_step": best[1] if validation is not None else step,
                              "selection": recipe.selection if validation is not None else None,
                              "validation_kept": best[3], "validation_curve": curve})
-    card = model_card(recipe, info, rules.describe(), log, data)
+    card = model_card(recipe, info, rules, log, data)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     os.chmod(tmp, 0o755)  # mkdtemp makes it private; the model folder is for everyone to read
@@ -360,8 +366,11 @@ def typical_errors(unet, alphas, x_all, labels, null: int, seed: int, n: int = 5
     return float(mse_c.median()), float((mse_u - mse_c).abs().median())
 
 
-def model_card(recipe: PocketRecipe, info: PocketInfo, rules: list[str], log, data: FrameSet) -> str:
+def model_card(recipe: PocketRecipe, info: PocketInfo, rules, log, data: FrameSet) -> str:
     counts = data.counts()
+    measure_names = [m.name for m in rules.selection_measures]
+    suite = ("DeepMind Control's dog (tadpol/envs/dog.py), action repeat 2, grass floor" if recipe.env.startswith("dog-")
+             else "Gymnasium v5, unhealthy termination off")
     lines = [
         f"# Pocket TADPol reward model: {recipe.env}, {recipe.variant}",
         "",
@@ -384,13 +393,14 @@ def model_card(recipe: PocketRecipe, info: PocketInfo, rules: list[str], log, da
         f"- default kappa: {info.default_kappa} (1 / median error {info.extra['typical_mse_t450']:.5f} at t = 450); "
         f"default contrastive scale: {info.default_contrastive_scale} (1 / median caption effect "
         f"|mse_u - mse_c| {info.extra['typical_caption_effect_t450']:.3g} at t = 450)",
-        *selection_lines(recipe, info),
+        *selection_lines(recipe, info, measure_names),
         "",
         "## Data",
         "",
-        f"{len(data)} frames of {recipe.env} (Gymnasium v5, unhealthy termination off, {recipe.resolution}x{recipe.resolution}, "
+        f"{len(data)} frames of {recipe.env} ({suite}, {recipe.resolution}x{recipe.resolution}, "
         f"camera `{recipe.camera}`, "
-        f"fast rendering) from the behaviour sources {', '.join(SOURCES)} (tadpol/rewards/pocket/data.py), "
+        f"fast rendering) from the behaviour sources {', '.join(sources_for(recipe.env))} "
+        f"({'tadpol/rewards/pocket/dog.py' if recipe.env.startswith('dog-') else 'tadpol/rewards/pocket/data.py'}), "
         f"collected in {info.extra['collect_s']:.0f} s.",
         "",
         "| caption | frames |",
@@ -399,12 +409,12 @@ def model_card(recipe: PocketRecipe, info: PocketInfo, rules: list[str], log, da
         "",
         "## Caption rules (first match wins; tadpol/rewards/pocket/captions.py)",
         "",
-        *[f"- {r}" for r in rules],
+        *[f"- {r}" for r in rules.describe()],
         "",
         "Prompts accepted: the captions above, and the aliases "
         + (", ".join(f"'{a}' -> '{c}'" for a, c in info.aliases.items()) or "(none)") + "; any other prompt is refused.",
         "",
-        *validation_table(info),
+        *validation_table(info, measure_names),
         "## Loss (moving average)",
         "",
         "| step | seconds | loss |",
@@ -415,25 +425,26 @@ def model_card(recipe: PocketRecipe, info: PocketInfo, rules: list[str], log, da
     return "\n".join(lines)
 
 
-def selection_lines(recipe: PocketRecipe, info: PocketInfo) -> list[str]:
+def selection_lines(recipe: PocketRecipe, info: PocketInfo, measure_names: list[str]) -> list[str]:
     if not recipe.validation_frames:
         return ["- weights: the last step's (no validation)"]
     kept = info.extra["validation_kept"]
     what = ("caption accuracy" if recipe.selection == "accuracy" else
-            "mean of caption accuracy and the contrastive forward~vx and backward~-vx rank correlations")
+            f"mean of caption accuracy and the contrastive {' and '.join(measure_names)} rank correlations")
     return [f"- weights kept: step {info.extra['selected_step']} of {info.extra['steps']}, the best {what} "
             f"({kept['score']:.3f}; accuracy {kept['accuracy']:.3f}, chance {1 / len(info.captions):.2f}; "
-            f"forward~vx {kept['forward~vx']:.2f}; backward~-vx {kept['backward~-vx']:.2f}) on "
+            + "; ".join(f"{k} {kept[k]:.2f}" for k in measure_names) + ") on "
             f"{recipe.validation_frames} validation frames (collect seeds ({VALIDATION_SEED_OFFSET} + {recipe.seed}) "
             f"* 1000 + i; {recipe.validation_per_caption} per caption) at t = {recipe.validation_noise_level}, "
             f"checked every {recipe.validate_every} steps"]
 
 
-def validation_table(info: PocketInfo) -> list[str]:
+def validation_table(info: PocketInfo, measure_names: list[str]) -> list[str]:
     curve = info.extra.get("validation_curve") or []
     if not curve:
         return []
     return ["## Validation", "", f"score: {info.extra['selection']}", "",
-            "| step | accuracy | forward~vx contrastive | backward~-vx contrastive | score |", "|---|---|---|---|---|",
-            *[f"| {c['step']} | {c['accuracy']:.3f} | {c['forward~vx']:.2f} | {c['backward~-vx']:.2f} | "
-              f"{c['score']:.3f} |" for c in curve], ""]
+            "| step | accuracy | " + " | ".join(f"{k} contrastive" for k in measure_names) + " | score |",
+            "|" + "---|" * (3 + len(measure_names)),
+            *[f"| {c['step']} | {c['accuracy']:.3f} | " + " | ".join(f"{c[k]:.2f}" for k in measure_names)
+              + f" | {c['score']:.3f} |" for c in curve], ""]
