@@ -43,7 +43,8 @@ What the core env (`DogEnv`) does, and what it chose:
   `info["reward_factors"]` (their product is that control step's reward).
 - Cameras: `y-axis` (camera 0, dm_control's default: tracks the COM from the side), `x-axis`
   (tracks the COM from the +x side), `side` (an orbit view tracking the torso, a little farther
-  out, like the Gym envs' `side`).
+  out, like the Gym envs' `side`), `profile` (an orbit view 2 m from the torso that turns with
+  the dog's heading, so its side is always in view: the pocket model's view).
 
 `make_dog` wraps it in `TadpolEnv` with the grass floor by default (the paper repainted the dog's
 terrain green); the dog's floor is the plane geom `floor` with dm_control's `grid` checker
@@ -64,7 +65,7 @@ DOG_TASKS = ("stand", "walk", "trot", "run")
 DOG_OPTION_KEYS = ("action_repeat", "time_limit", "seed", "reward_factors")
 
 # The camera names this env offers (the first is the default) and what they map to.
-DOG_CAMERAS = ("y-axis", "x-axis", "side")
+DOG_CAMERAS = ("y-axis", "x-axis", "side", "profile")
 
 # dm_control's dog observation keys, in the order they are concatenated (dm_control's own order).
 OBS_KEYS = (
@@ -180,7 +181,7 @@ class DogEnv(gym.Env):
         import mujoco
 
         self._torso = mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_BODY, "torso")
-        self._start_odometer()
+        self.start_odometer()
         self._steps = 0
         self._needs_reset = True
         self._last_obs: np.ndarray | None = None
@@ -213,12 +214,15 @@ class DogEnv(gym.Env):
         """World position of the torso subtree's (the whole dog's) centre of mass."""
         return self.mj_data.subtree_com[self._torso].copy()
 
-    def _start_odometer(self) -> None:
+    def start_odometer(self) -> None:
+        """Zero the odometer at the current pose (reset, or a pose written into the state)."""
         self._forward = 0.0
         self._com_prev = self.com_position()
         self._axis_prev = self.forward_axis()
 
-    def _advance_odometer(self) -> None:
+    def advance_odometer(self) -> None:
+        """Add the COM displacement along the forward axis since the last call (after every control
+        step, or after a pose is written into the state)."""
         com, axis = self.com_position(), self.forward_axis()
         self._forward += float((com - self._com_prev) @ (0.5 * (self._axis_prev + axis)))
         self._com_prev, self._axis_prev = com, axis
@@ -228,6 +232,8 @@ class DogEnv(gym.Env):
             "y-axis": "y-axis",
             "x-axis": "x-axis",
             "side": OrbitView(distance=3.0, elevation=-15.0, azimuth=90.0, track_body=self._torso),
+            "profile": OrbitView(distance=2.0, elevation=-10.0, azimuth=90.0, track_body=self._torso,
+                                 follow_heading=True),
         }
 
     # -- gymnasium ------------------------------------------------------------------------
@@ -252,7 +258,7 @@ class DogEnv(gym.Env):
         if seed is not None:
             self.dm_env.task.random.seed(_seed_words(seed))
         time_step = self.dm_env.reset()
-        self._start_odometer()
+        self.start_odometer()
         self._steps = 0
         self._needs_reset = False
         self._last_obs = self._flat_obs(time_step.observation)
@@ -274,7 +280,7 @@ class DogEnv(gym.Env):
             except self._physics_error as error:
                 info["physics_error"] = str(error)
                 break
-            self._advance_odometer()
+            self.advance_odometer()
             reward += float(time_step.reward or 0.0)
             obs = self._flat_obs(time_step.observation)
             if time_step.last():

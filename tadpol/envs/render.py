@@ -63,6 +63,18 @@ class OrbitView:
     elevation: float = -20.0
     azimuth: float = 90.0
     track_body: int | None = None
+    # The azimuth counts from the tracked body's heading: the camera turns with the body, so it
+    # keeps one side of it in view whichever way it faces (a posture seen from the front is a
+    # thin upright shape whatever the posture).
+    follow_heading: bool = False
+
+    def heading_azimuth(self, data) -> float:
+        """`azimuth` plus the tracked body's heading (degrees): the horizontal direction of its x
+        axis plus that of its y axis turned back 90 degrees, so that pitching up (short x) or
+        rolling over (short y) still leaves a heading."""
+        frame = data.xmat[self.track_body].reshape(3, 3)
+        forward = frame[:2, 0] + np.array([frame[1, 1], -frame[0, 1]])
+        return self.azimuth + float(np.degrees(np.arctan2(forward[1], forward[0])))
 
     def to_mjv(self) -> mujoco.MjvCamera:
         cam = mujoco.MjvCamera()
@@ -132,6 +144,9 @@ class FrameRenderer:
 
     def render(self, data: mujoco.MjData) -> np.ndarray:
         renderer = self._ensure()
+        view = self.views[self.camera]
+        if isinstance(view, OrbitView) and view.follow_heading:
+            self._camera.azimuth = view.heading_azimuth(data)
         renderer.update_scene(data, camera=self._camera)
         return renderer.render()
 

@@ -13,6 +13,8 @@ alone mostly fall. So episodes come from a mix of behaviour sources (`SOURCES`):
             horizontal force instead tips the body over about the foot; see the pocket notes.)
   kicked    a PD controller holds a random pose after a random forward/backward velocity kick
 
+The dog has sources of its own (posed, walked, released, random: tadpol/rewards/pocket/dog.py).
+
 Episodes run 40-160 steps with the task's unhealthy-termination off (so fallen frames exist), one
 env per process, reused across episodes (a second EGL env made after the first is closed renders
 black frames: see `check_not_blank`). Each frame keeps its episode and step, so two-frame
@@ -35,8 +37,9 @@ SOURCE_WEIGHTS = (0.15, 0.15, 0.55, 0.15)
 
 @dataclass
 class FrameSet:
-    """Frames uint8 [N, H, W, 3] with, per frame, its episode, step, root state and caption label
-    (index into `captions`, or -1 for no caption)."""
+    """Frames uint8 [N, H, W, 3] with, per frame, its episode, step, root state (captions.RootState's
+    fields) and caption label (index into `captions`, or -1 for no caption); `source` indexes the
+    env's behaviour sources (`sources_for`)."""
 
     frames: np.ndarray
     episode: np.ndarray
@@ -47,6 +50,15 @@ class FrameSet:
     label: np.ndarray
     source: np.ndarray
     captions: tuple[str, ...]
+    roll: np.ndarray | None = None  # None: zeros (the planar Gym bodies)
+
+    def __post_init__(self):
+        if self.roll is None:
+            self.roll = np.zeros(len(self.frames), np.float32)
+
+    def __getitem__(self, quantity: str) -> np.ndarray:
+        """A root-state column by name (what captions.Measure reads)."""
+        return getattr(self, quantity)
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -72,7 +84,7 @@ class FrameSet:
             offset += int(p.episode.max()) + 1 if len(p) else 0
         cat = lambda name: np.concatenate([getattr(p, name) for p in parts])
         return FrameSet(cat("frames"), np.concatenate(episodes), cat("step"), cat("height"), cat("angle"),
-                        cat("vx"), cat("label"), cat("source"), parts[0].captions)
+                        cat("vx"), cat("label"), cat("source"), parts[0].captions, cat("roll"))
 
 
 def check_not_blank(frames: np.ndarray) -> None:
@@ -87,11 +99,65 @@ def _pd_action(env, target: np.ndarray, kp: float, kd: float) -> np.ndarray:
     return np.clip(kp * (target - q) - kd * qd, -1.0, 1.0)
 
 
+def sources_for(env_name: str) -> tuple[str, ...]:
+    if env_name.startswith("dog-"):
+        from tadpol.rewards.pocket.dog import DOG_SOURCES
+        return DOG_SOURCES
+    return SOURCES
+
+
+def _frame_set(cols: dict, captions: tuple[str, ...]) -> FrameSet:
+    cat = {k: np.concatenate(v) for k, v in cols.items()}
+    return FrameSet(cat["frames"].astype(np.uint8), cat["episode"].astype(np.int64), cat["step"].astype(np.int64),
+                    cat["height"].astype(np.float32), cat["angle"].astype(np.float32), cat["vx"].astype(np.float32),
+                    cat["label"].astype(np.int64), cat["source"].astype(np.int64), captions,
+                    cat["roll"].astype(np.float32) if "roll" in cat else None)
+
+
+def collect_dog(env_name: str, n_frames: int, seed: int, size: int = 32, camera: str | None = None) -> FrameSet:
+    """The dog's behaviour sources (tadpol/rewards/pocket/dog.py) until n_frames frames are collected."""
+    from tadpol.envs import make
+    from tadpol.rewards.pocket.captions import dog_state
+    from tadpol.rewards.pocket.dog import ACTION_REPEAT, DOG_SOURCE_WEIGHTS, DOG_SOURCES, DogPoser, dog_episode
+
+    rules = rules_for(env_name)
+    label_of = {c: i for i, c in enumerate(rules.captions)}
+    rng = np.random.default_rng(seed)
+    env = make(env_name, size=size, render=True, camera=camera, action_repeat=ACTION_REPEAT, time_limit=100_000)
+    poser = DogPoser(env)
+    cols = {k: [] for k in ("frames", "episode", "step", "height", "angle", "vx", "roll", "label", "source")}
+    total, episode = 0, 0
+    try:
+        while total < n_frames:
+            source = int(rng.choice(len(DOG_SOURCES), p=DOG_SOURCE_WEIGHTS))
+            env.reset(seed=int(rng.integers(2**31)))
+            frames, states = [], []
+            for frame, vx in dog_episode(env, poser, DOG_SOURCES[source], int(rng.integers(40, 121)), rng):
+                frames.append(frame)
+                states.append(dog_state(env.unwrapped.physics, vx))
+            frames = np.stack(frames)
+            check_not_blank(frames)
+            cols["frames"].append(frames)
+            cols["episode"].append(np.full(len(frames), episode))
+            cols["step"].append(np.arange(len(frames)))
+            for name in ("height", "angle", "vx", "roll"):
+                cols[name].append(np.array([getattr(s, name) for s in states]))
+            cols["label"].append(np.array([label_of.get(rules.caption(s), -1) for s in states]))
+            cols["source"].append(np.full(len(frames), source))
+            total += len(frames)
+            episode += 1
+    finally:
+        env.close()
+    return _frame_set(cols, rules.captions)
+
+
 def collect(env_name: str, n_frames: int, seed: int, size: int = 32, camera: str | None = None) -> FrameSet:
     """Roll out the behaviour sources until n_frames frames are collected (one process), rendered
     from `camera` (None: the env's default view)."""
     from tadpol.envs import make
 
+    if env_name.startswith("dog-"):
+        return collect_dog(env_name, n_frames, seed, size, camera)
     rules = rules_for(env_name)
     label_of = {c: i for i, c in enumerate(rules.captions)}
     rng = np.random.default_rng(seed)
@@ -150,10 +216,7 @@ def collect(env_name: str, n_frames: int, seed: int, size: int = 32, camera: str
             episode += 1
     finally:
         env.close()
-    cat = {k: np.concatenate(v) for k, v in cols.items()}
-    return FrameSet(cat["frames"].astype(np.uint8), cat["episode"].astype(np.int64), cat["step"].astype(np.int64),
-                    cat["height"].astype(np.float32), cat["angle"].astype(np.float32), cat["vx"].astype(np.float32),
-                    cat["label"].astype(np.int64), cat["source"].astype(np.int64), rules.captions)
+    return _frame_set(cols, rules.captions)
 
 
 def _collect_job(args):

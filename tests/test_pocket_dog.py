@@ -1,0 +1,125 @@
+"""The dog's pocket-model data: caption rules on hand-made states and posed bodies, the sources, the view."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from tadpol.rewards.pocket.captions import (DOG_HIND_LEGS, DOG_LYING, DOG_ROLLING, DOG_STANDING, DOG_WALKING,
+                                            RootState, rules_for)
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+RULES = rules_for("dog-stand")
+
+
+@pytest.mark.parametrize("state, caption", [
+    (RootState(height=0.42, angle=0.02, vx=0.05, roll=-0.03), DOG_STANDING),
+    (RootState(height=0.40, angle=-0.1, vx=1.2, roll=0.1), DOG_WALKING),
+    (RootState(height=0.20, angle=0.1, vx=0.0, roll=0.2), DOG_LYING),
+    (RootState(height=0.75, angle=1.1, vx=0.0, roll=0.0), DOG_HIND_LEGS),
+    (RootState(height=0.15, angle=0.0, vx=0.3, roll=1.6), DOG_ROLLING),     # on its side
+    (RootState(height=0.30, angle=-0.2, vx=0.0, roll=-3.0), DOG_ROLLING),   # on its back
+    (RootState(height=0.40, angle=0.0, vx=0.35, roll=0.0), None),           # between standing and walking
+    (RootState(height=0.31, angle=0.0, vx=0.0, roll=0.0), None),            # crouching: neither lying nor standing
+    (RootState(height=0.30, angle=0.9, vx=0.0, roll=0.0), None),            # nose up but not risen: sitting
+])
+def test_dog_caption_rules_on_hand_made_states(state, caption):
+    assert RULES.caption(state) == caption
+
+
+def test_dog_rules_name_five_captions_and_a_measure_for_each_posture_prompt():
+    assert len(RULES.captions) == 5 and len(set(RULES.captions)) == 5
+    named = {m.caption: m.quantity for m in RULES.measures}
+    assert named == {DOG_STANDING: "height", DOG_HIND_LEGS: "angle", DOG_ROLLING: "abs_roll", DOG_WALKING: "vx"}
+    assert len(RULES.describe()) == 6
+
+
+@pytest.fixture(scope="module")
+def dog():
+    from tadpol.envs import make
+    from tadpol.rewards.pocket.dog import DogPoser
+
+    env = make("dog-stand", size=32, render=True, camera="profile", action_repeat=2)
+    env.reset(seed=3)
+    yield env, DogPoser(env)
+    env.close()
+
+
+def _body_z(env, name: str) -> float:
+    import mujoco
+
+    core = env.unwrapped
+    return float(core.mj_data.xpos[mujoco.mj_name2id(core.mj_model, mujoco.mjtObj.mjOBJ_BODY, name)][2])
+
+
+def test_posed_dogs_get_their_captions_from_the_simulator_state(dog):
+    from tadpol.rewards.pocket.captions import dog_state
+
+    env, poser = dog
+    physics = env.unwrapped.physics
+    rest = env.unwrapped.mj_model.qpos0[poser.hinge_qpos].copy()
+    xy = np.zeros(2)
+
+    # Standing still: the default pose, level, any heading.
+    poser.set(rest, yaw=2.0, pitch=0.0, roll=0.0, xy=xy)
+    assert RULES.caption(dog_state(physics, vx=0.0)) == DOG_STANDING
+    assert RULES.caption(dog_state(physics, vx=1.0)) == DOG_WALKING
+
+    # On its hind legs: the head is well above the hips (nose up is positive pitch), hips lowest.
+    joints = rest.copy()
+    for side in "LR":
+        joints[poser.hinge_index(f"hip_{side}_extend")] = 0.9
+    poser.set(joints, yaw=-1.0, pitch=1.2, roll=0.0, xy=xy)
+    assert _body_z(env, "skull") > _body_z(env, "pelvis") + 0.4
+    state = dog_state(physics, vx=0.0)
+    assert state.angle == pytest.approx(1.2, abs=1e-6)
+    assert RULES.caption(state) == DOG_HIND_LEGS
+
+    # On its back: the paws are above the torso, and the rules call it rolling on the ground.
+    poser.set(rest, yaw=0.5, pitch=0.0, roll=np.pi - 0.1, xy=xy)
+    assert min(_body_z(env, b) for b in ("toe_L", "toe_R")) > _body_z(env, "torso")
+    state = dog_state(physics, vx=0.0)
+    assert abs(state.roll) == pytest.approx(np.pi - 0.1, abs=1e-6)
+    assert RULES.caption(state) == DOG_ROLLING
+
+
+def test_the_profile_view_turns_with_the_dog(dog):
+    """The same pose at two headings: from `profile` the dog's silhouette stays (the camera turned
+    with it; only the floor under it differs), from the world-fixed `side` view it does not."""
+    from tadpol.envs.render import FrameRenderer
+
+    env, poser = dog
+    core = env.unwrapped
+    side = FrameRenderer(core.mj_model, (32, 32), "side", core.cameras(), "fast")
+    rest = core.mj_model.qpos0[poser.hinge_qpos].copy()
+    frames = {}
+    try:
+        for yaw in (0.0, 1.3):
+            poser.set(rest, yaw=yaw, pitch=0.0, roll=0.0, xy=np.zeros(2))
+            frames[yaw] = env.render_frame().astype(float), side.render(core.mj_data).astype(float)
+    finally:
+        side.close()
+    # The dog's pixels: its skin is red over the green floor and the blue sky.
+    dog_mask = lambda frame: frame[..., 0] > frame[..., 1] + 30
+    def overlap(a, b):
+        return (dog_mask(a) & dog_mask(b)).sum() / (dog_mask(a) | dog_mask(b)).sum()
+    assert dog_mask(frames[0.0][0]).sum() > 20  # the dog is in view
+    assert overlap(frames[0.0][0], frames[1.3][0]) > 0.8
+    assert overlap(frames[0.0][1], frames[1.3][1]) < 0.6
+
+
+def test_collected_dog_frames_are_captioned_by_the_rules_from_their_stored_state():
+    from tadpol.rewards.pocket.data import collect_parallel
+    from tadpol.rewards.pocket.dog import DOG_SOURCES
+
+    # Its own process (spawned): one GL context per process.
+    frames = collect_parallel("dog-stand", 240, seed=11, size=32, workers=2, camera="profile")
+    assert len(frames) >= 240 and frames.frames.shape[1:] == (32, 32, 3)
+    label_of = {c: i for i, c in enumerate(RULES.captions)}
+    for i in range(len(frames)):
+        state = RootState(float(frames.height[i]), float(frames.angle[i]), float(frames.vx[i]), float(frames.roll[i]))
+        assert frames.label[i] == label_of.get(RULES.caption(state), -1)
+    assert set(np.unique(frames.source)) <= set(range(len(DOG_SOURCES)))
+    assert len(np.unique(frames.label[frames.label >= 0])) >= 2
