@@ -77,7 +77,7 @@ tables: table1 table2 figure3 table3 prompts ablations pocket-table
 # command its card records (models/pocket/*/pocket.json; about 10-25 minutes each on 2 cores);
 # `make pocket-eval` scores them on held-out frames; `make pocket-table` trains RPO on them alone
 # (the miniature of Table 1 and of the prompt study).
-POCKET_ENVS ?= hopper walker2d
+POCKET_ENVS ?= hopper walker2d dog-stand
 
 pocket: $(STAMP)
 	for card in models/pocket/*/pocket.json; do \
