@@ -75,7 +75,7 @@ def main() -> int:
              f"{table['chance'].iloc[0]:.2f}). Columns `a~b`: Spearman rank correlation of caption a's reward with "
              "state quantity b, for the raw reward exp(-kappa mse) and the contrastive mse_u - mse_c. "
              "`lean` is the torso pitch, which one frame can show in place of speed; `pitch` the dog's torso pitch, "
-             "`|roll|` its torso roll's magnitude (0 upright, pi on its back).",
+             "`abs(roll)` the magnitude of its torso roll (0 upright, pi on its back).",
              "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for row in table.itertuples(index=False):

@@ -161,7 +161,7 @@ class DogCaptionRules:
         """All four select checkpoints too (torso height for standing, pitch for the hind legs, |roll|
         for rolling, forward speed for walking)."""
         return (Measure("standing~height", DOG_STANDING, "height"), Measure("hind legs~pitch", DOG_HIND_LEGS, "angle"),
-                Measure("rolling~|roll|", DOG_ROLLING, "abs_roll"), Measure("walking~vx", DOG_WALKING, "vx"))
+                Measure("rolling~abs(roll)", DOG_ROLLING, "abs_roll"), Measure("walking~vx", DOG_WALKING, "vx"))
 
     @property
     def selection_measures(self) -> tuple[Measure, ...]:
