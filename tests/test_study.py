@@ -173,7 +173,8 @@ def test_a_sweep_sets_its_own_evaluation_cadence_without_changing_trial_identity
     ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: constant, noise_level: 4}\n",
      "methods[0].noise_level: a 'constant' method has no reward model"),
     ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: tadpol, reward_preset: sd}\n"
-     "prompts: {hopper: x}\n", ":5: methods[0].reward_preset: unknown reward preset 'sd'; choose one of: paper, authors"),
+     "prompts: {hopper: x}\n",
+     ":5: methods[0].reward_preset: unknown reward preset 'sd'; choose one of: paper, authors"),
     ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: clip, reward_preset: authors}\n"
      "prompts: {hopper: x}\n", "methods[0].reward_preset: the reward preset 'authors' is a TADPol preset"),
     ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: none, velocity_weight: 1, kappa: 2}\n",

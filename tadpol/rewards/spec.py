@@ -216,12 +216,14 @@ class RewardSpec:
         _check_int("noise level range high", high)
         if not NOISE_LEVEL_MIN <= low < high <= NOISE_LEVEL_MAX + 1:
             raise TadpolError(f"noise level range [{low}, {high}) is empty or out of range; use "
-                              f"{NOISE_LEVEL_MIN} <= low < high <= {NOISE_LEVEL_MAX + 1} (the authors' code: [400, 500))")
+                              f"{NOISE_LEVEL_MIN} <= low < high <= {NOISE_LEVEL_MAX + 1} "
+                              "(the authors' code: [400, 500))")
         if not low <= self.noise_level < high:
             raise TadpolError(f"noise level {self.noise_level} lies outside the noise level range [{low}, {high}); "
                               "give a level inside it (the one reported where one number is shown)")
         if self.family not in DIFFUSION_FAMILIES:
-            raise TadpolError(f"a noise level range is a TADPol option (tadpol, vid-tadpol); the {self.family!r} family has none")
+            raise TadpolError("a noise level range is a TADPol option (tadpol, vid-tadpol); "
+                              f"the {self.family!r} family has none")
 
     # --- serialisation -------------------------------------------------------------------------
 

@@ -169,8 +169,8 @@ class VideoDiffusionBackbone(StableDiffusionBackbone):
                 models = [requests[wd.request].model for wd in batch]
                 sample = noisy[rows.to(self.device)].permute(0, 2, 1, 3, 4)        # [Bw, C, F, h, w]
                 # One level per window: a window holds one episode's frames, and t is per episode.
-                t = torch.cat([requests[wd.request].model.noise_levels_for(
-                    requests[wd.request].episode_ids[wd.rows[:1] - offsets[wd.request]]) for wd in batch]).to(self.device)
+                first_episode = [requests[wd.request].episode_ids[wd.rows[:1] - offsets[wd.request]] for wd in batch]
+                t = torch.cat([m.noise_levels_for(ids) for m, ids in zip(models, first_episode)]).to(self.device)
                 cond = torch.stack([m.prompt_embedding for m in models])
                 c_idx = torch.tensor([j for j, m in enumerate(models) if m.spec.contrastive], dtype=torch.long)
                 kc = len(c_idx)
