@@ -4,10 +4,8 @@ title: "Prompt sensitivity (section 4.4): Hopper, TADPol, best ground-truth retu
 table: prompts
 agent: rpo
 envs: [hopper]
-env_options: {version: v4}   # the paper ran Hopper-v3, which needs mujoco-py; v4 has its model and reward
 methods:
-  - {label: "TADPol (paper): one frame, raw", reward: tadpol, noise_level: 450, schedule: per-episode,
-     pocket_variant: frame}
+  - {label: TADPol, reward: tadpol, noise_level: 450, schedule: per-episode}
 prompts:
   hopper: ["hopping forward", "jumping up", "try your best"]
 profiles:
