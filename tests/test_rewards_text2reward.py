@@ -248,3 +248,83 @@ def test_tadpol_score_runs_text2reward_and_refuses_videos_and_bad_code(tmp_path)
     done = run("--prompt", "x", "--env", "hopper", "--steps", "3", "--size", "32", "--reward-code", str(bad),
                "--out", str(out))
     assert done.returncode != 0 and "rule: no underscore names" in done.stderr
+
+
+# --- the dog's two stand-ins: from the template's inputs (default), and oracle-like ---------------
+
+def dog_state(**changes):
+    state = {"torso_height": 0.5, "pelvis_height": 0.6, "upright": np.array([1.0, 0.8, 0.6]),
+             "forward_velocity": 0.5, "com_velocity": np.array([0.5, -0.2, 0.0]), "distance": 2.0,
+             "joint_angles": np.zeros(73), "joint_velocities": np.zeros(73), "foot_forces": np.zeros(12),
+             "touch_sensors": np.array([10.0, 0.0, 5.0, 0.0]), "action": np.full(38, 0.5), "dt": 0.03}
+    state.update(changes)
+    return state
+
+
+def dog_walking(variant=None):
+    options = {"env": "dog-run", **({"variant": variant} if variant else {})}
+    return build(RewardSpec("text2reward", "a dog walking", options=options))
+
+
+def test_dog_default_stand_in_uses_only_the_template_inputs():
+    model = dog_walking()
+    assert model.code_file.name == "dog_walking.py"
+    source = "\n".join(line.split("#")[0] for line in model.code.lower().splitlines())  # code, not comments
+    # Nothing of dm_control's walk reward: its tolerance helper, its walk speed, its standing heights.
+    for term in ("tolerance", "walk_speed", "0.37", "0.43"):
+        assert term not in source, term
+    # Its terms by hand: tanh(forward speed) + 0.5 mean(upright) + 0.25 (feet touching) - 0.1 |sideways|
+    # - 0.01 mean(action^2).
+    expected = math.tanh(0.5) + 0.5 * 0.8 + 0.25 * 0.5 - 0.1 * 0.2 - 0.01 * 0.25
+    lying = dog_state(upright=np.array([0.0, 0.0, 0.0]), touch_sensors=np.zeros(4), forward_velocity=0.0)
+    r = model.score_states([dog_state(), lying], [0, 0], [0, 1])
+    np.testing.assert_allclose(r[0], expected, rtol=1e-6)
+    np.testing.assert_allclose(r[1], -0.1 * 0.2 - 0.01 * 0.25, rtol=1e-6)
+    note = stand_in_note(model.spec)
+    assert "hand-written stand-in" in note and "oracle-like" not in note
+    # What the template hands a language model carries no task targets either.
+    assert "walk task" not in messages("dog-walk", "a dog walking")[1]["content"]
+
+
+def test_dog_oracle_like_stand_in_restates_the_walk_reward_and_says_so():
+    model = dog_walking("oracle-like")
+    assert model.code_file.name == "dog_walking_oracle_like.py"
+    assert "def tolerance" in model.code and "WALK_SPEED = 1.0" in model.code and "ORACLE-LIKE" in model.code
+    # By hand: standing (0.5 >= 0.37, 0.6 >= 0.43: 1) x upright mean((u + 1) / 2) = 0.9 x support
+    # (0.5 + 0.5 min(15 / 100, 1)) x speed (0.2 + 0.8 exp(-2.3 (0.5 / 1)^2), 0.5 m/s below the
+    # walk speed 1) - control 0.01 mean(action^2).
+    speed = math.exp(-2.3 * 0.5 ** 2)
+    expected = 1.0 * 0.9 * (0.5 + 0.5 * 0.15) * (0.2 + 0.8 * speed) - 0.01 * 0.25
+    at_pace = dog_state(forward_velocity=1.5)  # inside [1, 2] m/s: speed term 1
+    r = model.score_states([dog_state(), at_pace], [0, 0], [0, 1])
+    np.testing.assert_allclose(r[0], expected, rtol=1e-6)
+    np.testing.assert_allclose(r[1], 0.9 * 0.575 * 1.0 - 0.0025, rtol=1e-6)
+    assert "oracle-like: restates the env's reward" in stand_in_note(model.spec)
+    from tadpol.rewards.profiles import describe_model
+    assert describe_model(model.spec) == "text2reward (stand-in, oracle-like)"
+    assert describe_model(dog_walking().spec) == "text2reward (stand-in)"
+
+
+def test_text2reward_variant_errors():
+    with pytest.raises(TadpolError, match="text2reward variant"):
+        dog_walking("best")
+    with pytest.raises(TadpolError, match=r"no checked-in text2reward function .*variant oracle-like"):
+        build(RewardSpec("text2reward", WALK, options={"env": "walker2d", "variant": "oracle-like"}))
+    with pytest.raises(TadpolError, match="not both"):
+        RewardSpec("text2reward", WALK, options={"env": "walker2d", "variant": "oracle-like", "code_file": "x.py"})
+
+
+def test_text2reward_trial_is_keyed_by_its_code(tmp_path):
+    from study.sweep import Trial
+
+    code = tmp_path / "reward.py"
+    code.write_text("# env: dog\ndef compute_dense_reward(state):\n    return 1.0\n")
+    trial = Trial("s", "dog-run", "Text2Reward", "text2reward", "a dog walking", 0, 100, "tdmpc",
+                  {"options": {"code_file": str(code)}}, {})
+    before = trial.trial_id
+    code.write_text("# env: dog\ndef compute_dense_reward(state):\n    return 2.0\n")
+    assert trial.trial_id != before
+    oracle = Trial("s", "dog-run", "Text2Reward", "text2reward", "a dog walking", 0, 100, "tdmpc",
+                   {"options": {"variant": "oracle-like"}}, {})
+    default = Trial("s", "dog-run", "Text2Reward", "text2reward", "a dog walking", 0, 100, "tdmpc", {}, {})
+    assert oracle.trial_id != default.trial_id

@@ -128,6 +128,10 @@ class LivOptions:
             raise TadpolError(f"liv potential must be true or false, got {self.potential!r}")
 
 
+# The checked-in Text2Reward functions an (env, prompt) may have (generated/index.json's 'variant').
+TEXT2REWARD_VARIANTS = ("default", "oracle-like")
+
+
 @dataclass(frozen=True)
 class Text2RewardOptions:
     """Options of the 'text2reward' family (it scores the env state; see tadpol.rewards.text2reward).
@@ -138,11 +142,15 @@ class Text2RewardOptions:
     code_file: a generated reward function (`--reward-code FILE`); None = the checked-in one for
       (env, prompt) in tadpol/rewards/text2reward/generated/.
     time_limit_s: wall-clock limit per call of the function (the sandbox stops it there).
+    variant: which checked-in function for (env, prompt): 'default' (written from what the paper's
+      template gives a language model: the state description and the prompt) or 'oracle-like'
+      (restates the env's own reward, where one is checked in: a baseline that knows the ground truth).
     """
 
     env: str | None = None
     code_file: str | None = None
     time_limit_s: float = 0.25
+    variant: str = "default"
 
     def __post_init__(self):
         if self.env is not None:
@@ -151,6 +159,10 @@ class Text2RewardOptions:
         if self.code_file is not None and (not isinstance(self.code_file, str) or not self.code_file.strip()):
             raise TadpolError(f"text2reward code_file must be a file path, got {self.code_file!r}")
         _check_positive("text2reward time_limit_s", self.time_limit_s)
+        if self.variant not in TEXT2REWARD_VARIANTS:
+            raise choices_error("text2reward variant", self.variant, TEXT2REWARD_VARIANTS)
+        if self.code_file is not None and self.variant != "default":
+            raise TadpolError("text2reward variant picks a checked-in function; give it or code_file, not both")
 
 
 OPTION_TYPES = {"tadpol": TadpolOptions, "clip": ClipOptions, "stub": StubOptions,

@@ -108,7 +108,9 @@ def stand_in_note(spec: RewardSpec) -> str | None:
     if not is_stand_in(spec):
         return None
     if spec.family == "text2reward":
-        return TEXT2REWARD_STAND_IN_NOTE
+        from tadpol.rewards.text2reward import variant_note
+        note = variant_note(spec)
+        return TEXT2REWARD_STAND_IN_NOTE + (f"; {note}" if note else "")
     kind = model_kind(spec)
     if kind == "stand-in":
         return STAND_IN_WEIGHTS_NOTE
@@ -132,7 +134,9 @@ def describe_model(spec: RewardSpec | None) -> str:
     if kind in ("tiny", "random"):
         return f"{kind} {name} (untrained)"
     if spec.family == "text2reward":
-        return f"text2reward ({kind})"
+        from tadpol.rewards.options import parse_options
+        variant = parse_options("text2reward", spec.options).variant
+        return f"text2reward ({kind}" + ("" if variant == "default" else f", {variant}") + ")"
     if kind == "stand-in":
         return f"stand-in at {name} ({read_marker(spec.resolved_model)['architecture']}, untrained)"
     return str(name)

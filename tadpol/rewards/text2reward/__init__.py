@@ -14,7 +14,8 @@ The reward interface is frames-based; this family is the one exception, and the 
   * episode_ids / steps are checked like everyone's but unused: the functions are Markovian.
 
 The function: `options.code_file` (`--reward-code FILE`), or the checked-in one for (env, prompt)
-in generated/ (generated/index.json); `options.env` names the state description (from the
+in generated/ (generated/index.json; `options.variant` picks among an (env, prompt)'s: the
+default, or `oracle-like`, which restates the env's own reward); `options.env` names the state description (from the
 command's --env, or the file's '# env:' header). Each file starts with a header saying how it was
 produced ('# produced_by: llm' -- a model wrote it, see client.py -- or 'stand-in': written here
 by hand in Text2Reward's format until an endpoint is configured); stand-ins carry
@@ -42,6 +43,7 @@ from tadpol.rewards.text2reward.sandbox import SandboxError, State, compile_rewa
 GENERATED = Path(__file__).parent / "generated"
 
 __all__ = ["Text2RewardReward", "Text2RewardBackbone", "read_state", "read_header", "resolve_code",
+           "checked_in_entry", "variant_note",
            "provenance", "generated_index", "DESCRIPTIONS", "ENV_KINDS", "STATE_FIELDS", "SandboxError"]
 
 
@@ -79,13 +81,34 @@ def resolve_code(spec: RewardSpec) -> tuple[Path, str]:
         return path, kind
     if options.env is None:
         raise TadpolError("text2reward needs the env whose state it scores (--env NAME or reward option env=NAME)")
+    entry = checked_in_entry(options.env, spec.prompt, options.variant)
+    if entry is not None:
+        return GENERATED / entry["file"], options.env
+    known = "; ".join(f"{e['env']}: {e['prompt']!r}" + (f" ({e['variant']})" if "variant" in e else "")
+                      for e in generated_index())
+    variant = "" if options.variant == "default" else f" (variant {options.variant})"
+    raise TadpolError(f"no checked-in text2reward function for {options.env} and {spec.prompt!r}{variant} "
+                      f"(have {known}); give one with --reward-code FILE, or write one with an endpoint "
+                      "configured (python -m tadpol.rewards.text2reward.client)")
+
+
+def checked_in_entry(env: str, prompt: str, variant: str = "default") -> dict | None:
+    """The generated/index.json entry of the checked-in function for (env kind, prompt, variant)."""
     for entry in generated_index():
-        if entry["env"] == options.env and entry["prompt"].strip().lower() == spec.prompt.strip().lower():
-            return GENERATED / entry["file"], options.env
-    known = "; ".join(f"{e['env']}: {e['prompt']!r}" for e in generated_index())
-    raise TadpolError(f"no checked-in text2reward function for {options.env} and {spec.prompt!r} (have {known}); "
-                      "give one with --reward-code FILE, or write one with an endpoint configured "
-                      "(python -m tadpol.rewards.text2reward.client)")
+        if (entry["env"] == env and entry["prompt"].strip().lower() == prompt.strip().lower()
+                and entry.get("variant", "default") == variant):
+            return entry
+    return None
+
+
+def variant_note(spec: RewardSpec) -> str | None:
+    """What a checked-in variant says of itself on every output ('oracle-like: restates the env's
+    reward ...'), or None."""
+    options: Text2RewardOptions = parse_options("text2reward", spec.options)
+    if options.variant == "default" or options.env is None:
+        return None
+    entry = checked_in_entry(options.env, spec.prompt, options.variant)
+    return entry.get("note") if entry is not None else None
 
 
 def provenance(spec: RewardSpec) -> str:

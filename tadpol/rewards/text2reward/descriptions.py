@@ -69,10 +69,10 @@ INVERTED_DOUBLE_PENDULUM = '''class InvertedDoublePendulumState:
     dt: float                            # seconds per env step (0.05)
 '''
 
+# No task targets (target speeds, standing heights): those are terms of the env's own reward,
+# which Text2Reward's template does not give the language model.
 DOG = '''class DogState:
-    """DeepMind Control's dog: a quadruped with 38 actuators on a flat floor. Read after each env step.
-    Standing heights: torso ~0.37 m and pelvis ~0.43 m or more; body weight ~100 N. dm_control's
-    walk task asks for a forward speed of 1 m/s (trot 3, run 9)."""
+    """DeepMind Control's dog: a quadruped with 38 actuators on a flat floor. Read after each env step."""
     torso_height: float             # z of the torso (m)
     pelvis_height: float            # z of the pelvis (m)
     upright: np.ndarray             # shape (3,): world-z component of the skull, torso and pelvis z axes (1 = upright)

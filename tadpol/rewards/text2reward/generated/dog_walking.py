@@ -7,24 +7,20 @@
 # configured (TADPOL_LLM_BASE_URL, TADPOL_LLM_API_KEY, TADPOL_LLM_MODEL; then
 # `python -m tadpol.rewards.text2reward.client --env ENV --prompt PROMPT --out FILE`).
 # No language model wrote this function: results with it are not the paper's Text2Reward.
-
-WALK_SPEED = 1.0  # m/s: dm_control's walk task speed
-
-
-def tolerance(x, low, high, margin):
-    # 1 inside [low, high], falling off smoothly to ~0.1 at one margin outside it.
-    if low <= x <= high:
-        return 1.0
-    d = (low - x) if x < low else (x - high)
-    return math.exp(-2.3 * (d / margin) ** 2)
+# It uses only what Text2Reward's template gives a language model: the state description's fields
+# and the prompt's words. Nothing of the env's own reward (dm_control's walk task: its target
+# speed, standing heights, tolerance shapes) is in it; dog_walking_oracle_like.py restates that.
 
 
 def compute_dense_reward(state) -> float:
-    # Walking: move forward at a walking pace, stay up (torso and pelvis at standing height),
-    # keep head, torso and pelvis upright, carry the weight on the feet, move smoothly.
-    speed = tolerance(state.forward_velocity, WALK_SPEED, 2.0 * WALK_SPEED, WALK_SPEED)
-    standing = tolerance(state.torso_height, 0.37, 10.0, 0.37) * tolerance(state.pelvis_height, 0.43, 10.0, 0.43)
-    upright = float(np.mean(np.clip((state.upright + 1.0) / 2.0, 0.0, 1.0)))
-    support = min(float(np.sum(state.touch_sensors)) / 100.0, 1.0)
-    control = 0.01 * float(np.mean(np.square(state.action)))
-    return standing * upright * (0.5 + 0.5 * support) * (0.2 + 0.8 * speed) - control
+    # "walking": move forward, along the torso's forward axis. tanh saturates, so running flat out
+    # earns little more than a steady walk.
+    progress = math.tanh(state.forward_velocity)
+    # A walking dog is on its feet: skull, torso and pelvis z axes pointing up (1 = upright) and
+    # the soles and palms touching the ground.
+    upright = float(np.mean(state.upright))
+    feet_down = float(np.mean(state.touch_sensors > 0.0))
+    # Straight ahead, not sideways; and do not waste effort.
+    sideways = abs(float(state.com_velocity[1]))
+    effort = float(np.mean(np.square(state.action)))
+    return progress + 0.5 * upright + 0.25 * feet_down - 0.1 * sideways - 0.01 * effort
