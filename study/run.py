@@ -50,17 +50,10 @@ def reward_spec_for(trial: Trial, profile: Profile):
 
     if trial.reward in NON_TEXT_REWARDS:
         return None
-    from tadpol.rewards.pocket import resolve_model
-    from tadpol.rewards.spec import STATE_FAMILIES, RewardSpec
+    from tadpol.rewards.spec import RewardSpec
 
-    options = dict(trial.reward_options)
-    if "model" in options:
-        options["model"] = resolve_model(options["model"], trial.env)  # `pocket`: the env's committed one
-    if trial.reward in STATE_FAMILIES:
-        # A state reward's code is chosen per env (its checked-in function for the prompt).
-        options["options"] = {"env": trial.env, **options.get("options", {})}
     return RewardSpec(family=trial.reward, prompt=trial.prompt, profile=profile.reward_profile,
-                      seed=trial.seed, **options)
+                      seed=trial.seed, **trial.spec_options())
 
 
 def settings_for(trial: Trial, profile: Profile):

@@ -47,7 +47,7 @@ TABLES = ("table1", "table2", "table3", "prompts", "ablation", "pocket", "refere
 # Keys a method may carry beside label/reward: RewardSpec fields and shaping weights.
 METHOD_REWARD_KEYS = ("model", "noise_level", "schedule", "kappa", "resolution", "dtype",
                       "contrastive", "options")
-METHOD_SHAPING_KEYS = ("c1", "c2", "velocity_weight")
+METHOD_SHAPING_KEYS = ("c1", "c2", "variance_warmup", "velocity_weight")
 
 
 class SweepError(TadpolError):
@@ -311,10 +311,19 @@ class Trial:
         """Stable across runs: a resumed sweep recognises its finished trials by it. A trial on
         the env's committed pocket model (`model: pocket`) is keyed by that model's weights too:
         the folder is remade in place (`make pocket`), and new weights are a new trial, never a
-        finished one (nor a checkpoint to resume)."""
+        finished one (nor a checkpoint to resume). A Text2Reward trial is keyed by its reward
+        code's sha256 likewise: a checked-in function that is rewritten is a new trial."""
         data = dataclasses.asdict(self)
         model = self.reward_options.get("model")
         from tadpol.rewards.pocket import is_pocket_name
+
+        if self.reward == "text2reward":
+            from tadpol.rewards.pocket.model import file_sha256
+            from tadpol.rewards.spec import RewardSpec
+            from tadpol.rewards.text2reward import resolve_code
+
+            data["reward_code_sha256"] = file_sha256(resolve_code(RewardSpec(
+                family="text2reward", prompt=self.prompt, **self.spec_options()))[0])
 
         if is_pocket_name(model):
             from tadpol.rewards.pocket import resolve_model
@@ -323,6 +332,20 @@ class Trial:
             data["pocket_weights_sha256"] = read_info(resolve_model(model, self.env)).weights_sha256
         blob = json.dumps(data, sort_keys=True)
         return hashlib.sha1(blob.encode()).hexdigest()[:10]
+
+    def spec_options(self) -> dict:
+        """The RewardSpec fields of a text-reward trial beside family, prompt, profile and seed:
+        the method's options, with `model: pocket` resolved to the env's committed folder, and a
+        state reward told its env (its checked-in function is chosen per env)."""
+        from tadpol.rewards.pocket import resolve_model
+        from tadpol.rewards.spec import STATE_FAMILIES
+
+        options = dict(self.reward_options)
+        if "model" in options:
+            options["model"] = resolve_model(options["model"], self.env)
+        if self.reward in STATE_FAMILIES:
+            options["options"] = {"env": self.env, **options.get("options", {})}
+        return options
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
