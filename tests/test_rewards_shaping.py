@@ -26,6 +26,20 @@ def test_variance_penalty_by_hand():
     assert hist.count == len(A) and hist.variance == pytest.approx(np.var(A))
 
 
+def test_variance_warmup_skips_the_first_steps_by_hand():
+    c1, c2, warmup = 0.5, 30.0, 3
+    out, _ = ShapingSpec(c1=c1, c2=c2, variance_warmup=warmup).apply(A)
+    expected = [A[t] - (c1 * np.exp(-c2 * np.var(A[: t + 1])) if t >= warmup else 0.0) for t in range(len(A))]
+    np.testing.assert_allclose(out, expected, rtol=1e-6)
+    np.testing.assert_allclose(out[:warmup], A[:warmup], rtol=1e-6)  # no penalty at all before it
+    # The warm-up counts steps of the episode, not of a fragment: a fragment that starts after
+    # step 1 still skips only the episode's steps 1 and 2.
+    spec = ShapingSpec(c1=c1, c2=c2, variance_warmup=warmup)
+    first, history = spec.apply(A[:1])
+    second, _ = spec.apply(A[1:], history=history)
+    np.testing.assert_allclose(np.concatenate([first, second]), expected, rtol=1e-6)
+
+
 def test_velocity_bonus_by_hand():
     np.testing.assert_allclose(velocity_bonus(V), [0.2, 0.2, 0.5, 0.7, 1.0, 1.0, 0.25])
     out, _ = ShapingSpec(velocity_weight=2.0).apply(A, V)
@@ -62,5 +76,9 @@ def test_shaping_errors():
         ShapingSpec(velocity_weight=1.0).apply(A, V[:3])
     with pytest.raises(TadpolError, match="non-negative"):
         ShapingSpec(c1=-1.0)
+    with pytest.raises(TadpolError, match="variance_warmup must be a non-negative whole number"):
+        ShapingSpec(variance_warmup=2.5)
+    with pytest.raises(TadpolError, match="variance_warmup must be a non-negative whole number"):
+        ShapingSpec(variance_warmup=-1)
     with pytest.raises(TadpolError, match="1-D"):
         ShapingSpec().apply(np.zeros((2, 2)))

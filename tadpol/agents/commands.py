@@ -25,6 +25,8 @@ def add_shaping_flags(parser: argparse.ArgumentParser) -> None:
                        help="variance penalty scale c1 (paper A.2; 0 = off)")
     group.add_argument("--variance-c2", type=float, default=1.0,
                        help="variance penalty sharpness c2 (default 1)")
+    group.add_argument("--variance-warmup", type=int, default=0,
+                       help="rewards an episode scores before the variance penalty applies (default 0)")
     group.add_argument("--velocity-weight", type=float, default=0.0,
                        help="weight of the bounded |x velocity| bonus (paper B.4 uses 1; 0 = off)")
 
@@ -32,7 +34,8 @@ def add_shaping_flags(parser: argparse.ArgumentParser) -> None:
 def shaping_from_args(args):
     from tadpol.rewards.shaping import ShapingSpec
 
-    return ShapingSpec(c1=args.variance_c1, c2=args.variance_c2, velocity_weight=args.velocity_weight)
+    return ShapingSpec(c1=args.variance_c1, c2=args.variance_c2, variance_warmup=args.variance_warmup,
+                       velocity_weight=args.velocity_weight)
 
 
 def parse_hyperparameters(pairs: list[str]) -> dict:

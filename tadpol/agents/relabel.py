@@ -19,6 +19,7 @@ Evaluation runners (`config.in_evaluation`) never relabel: they report the groun
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import time
 import uuid
@@ -247,7 +248,7 @@ def relabel_callback(spec: RewardSpec | None, shaping: ShapingSpec | None = None
 
     shaping_dict = None
     if shaping is not None:
-        shaping_dict = {"c1": shaping.c1, "c2": shaping.c2, "velocity_weight": shaping.velocity_weight}
+        shaping_dict = dataclasses.asdict(shaping)
     return functools.partial(RewardRelabeler, spec.to_dict() if spec is not None else None,
                              shaping_dict, use_service, shaping_only)
 

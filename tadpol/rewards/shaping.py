@@ -4,6 +4,9 @@ Variance penalty (paper A.2):  r_t = a_t - c1 * exp(-c2 * Var(a_0..a_t))
   a_t are the episode's alignment scores (the text rewards) up to and including step t; Var is
   the population variance (divide by the count; 0 at t = 0, so the first step pays the full c1).
   A policy that stops moving, or a prompt the model cannot align, keeps Var low and pays c1.
+  The paper does not say when the penalty starts; `variance_warmup` = W lets an episode score W
+  rewards before it applies (steps t < W pay nothing), since a variance of a few rewards says
+  nothing yet about whether the episode moves.
 Velocity bonus (paper B.4):   + w * clip(|v_x|, 0.2, 1.0)
   v_x the horizontal speed (either direction); the paper adds it unscaled (w = 1).
 
@@ -50,10 +53,14 @@ def running_variance(scores: np.ndarray, history: EpisodeHistory = EpisodeHistor
 
 
 def variance_penalty(scores: np.ndarray, c1: float, c2: float,
-                     history: EpisodeHistory = EpisodeHistory()) -> tuple[np.ndarray, EpisodeHistory]:
-    """c1 * exp(-c2 * Var(a_<=t)) per step (the amount subtracted), and the updated history."""
-    var, history = running_variance(scores, history)
-    return c1 * np.exp(-c2 * var), history
+                     history: EpisodeHistory = EpisodeHistory(), warmup: int = 0) -> tuple[np.ndarray, EpisodeHistory]:
+    """c1 * exp(-c2 * Var(a_<=t)) per step (the amount subtracted; 0 for the episode's steps
+    t < warmup), and the updated history."""
+    var, new_history = running_variance(scores, history)
+    penalty = c1 * np.exp(-c2 * var)
+    step = history.count + np.arange(len(penalty))  # each score's step within its episode
+    penalty[step < warmup] = 0.0
+    return penalty, new_history
 
 
 def velocity_bonus(velocities: np.ndarray) -> np.ndarray:
@@ -66,18 +73,25 @@ class ShapingSpec:
     """Weights of the shaping terms; all off by default (the paper's main runs use none).
 
     c1, c2: variance penalty scale and sharpness (paper A.2; no values published).
+    variance_warmup: rewards an episode scores before the variance penalty applies (the paper
+      says nothing; 0 = from the first step, where the variance of one reward is 0 and the full
+      c1 is paid).
     velocity_weight: weight of the bounded horizontal speed bonus (paper B.4 adds it with 1.0).
     """
 
     c1: float = 0.0
     c2: float = 1.0
     velocity_weight: float = 0.0
+    variance_warmup: int = 0
 
     def __post_init__(self):
         for name in ("c1", "c2", "velocity_weight"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0 or not np.isfinite(v):
                 raise TadpolError(f"shaping {name} must be a non-negative finite number, got {v!r}")
+        w = self.variance_warmup
+        if isinstance(w, bool) or not isinstance(w, int) or w < 0:
+            raise TadpolError(f"shaping variance_warmup must be a non-negative whole number of steps, got {w!r}")
 
     @property
     def enabled(self) -> bool:
@@ -95,7 +109,7 @@ class ShapingSpec:
         if a.ndim != 1:
             raise TadpolError(f"text rewards must be 1-D (one episode fragment), got shape {a.shape}")
         out = a.copy()
-        penalty, new_history = variance_penalty(a, self.c1, self.c2, history)
+        penalty, new_history = variance_penalty(a, self.c1, self.c2, history, self.variance_warmup)
         if self.c1 > 0:
             out -= penalty
         if self.velocity_weight > 0:
