@@ -42,6 +42,7 @@ METRICS = {
     "displacement": "final evaluation, mean x_T - x_0 (signed)",
     "train_displacement": "training episodes, mean x_T - x_0 (signed), last 10% of training",
     "length": "final evaluation, mean episode length",
+    "train_length": "training episodes, mean length, last 10% of training",
     "dog_run": "final evaluation, gt dog-run return",
     "dog_walk": "final evaluation, gt dog-walk return",
     "dog_stand": "final evaluation, gt dog-stand return",
@@ -64,10 +65,10 @@ def trial_metrics(run_dir: Path) -> dict:
              if last else None)
     # The stochastic policy's episodes, as trained: a deterministic evaluation of a few episodes
     # can end elsewhere (the mean action of an RPO policy is not what it was trained acting with).
-    moved = np.array([np.nan if r.get("charts/displacement_mean") is None else r["charts/displacement_mean"]
-                      for r in last], float)
-    logged = ~np.isnan(moved)
-    train_displacement = float(np.average(moved[logged], weights=weights[logged])) if logged.any() else None
+    def last_mean(key):
+        values = np.array([np.nan if r.get(key) is None else r[key] for r in last], float)
+        logged = ~np.isnan(values)
+        return float(np.average(values[logged], weights=weights[logged])) if logged.any() else None
     evaluation = summary.get("final_eval") or {}
     return {
         "best": best, "final": final,
@@ -75,7 +76,8 @@ def trial_metrics(run_dir: Path) -> dict:
         "distance": evaluation.get("eval/distance_mean"),
         "velocity": evaluation.get("eval/total_velocity_mean"),
         "displacement": evaluation.get("eval/displacement_mean"),
-        "train_displacement": train_displacement,
+        "train_displacement": last_mean("charts/displacement_mean"),
+        "train_length": last_mean("charts/episode_length_mean"),
         "length": evaluation.get("eval/episode_length_mean"),
         # TD-MPC dog runs evaluate the same episodes under each dog task's reward.
         "dog_run": evaluation.get("eval/dog-run_return_mean"),
@@ -311,7 +313,7 @@ def ablation(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str,
             for p in (sweep.prompts[env] if m.takes_prompt else [None]):
                 label = f"{env} / {m.label}" + (f" / \"{p}\"" if p else "")
                 rows.append((label, {"env": env, "method": m.label, "prompt": p}))
-    return "\n".join(_grid(rows, ["best", "final", "eval", "length", "distance"], stats)), stats
+    return "\n".join(_grid(rows, ["best", "final", "train_length", "eval", "length", "distance"], stats)), stats
 
 
 def random_policy(env: str, episodes: int = 20, seed: int = 0) -> dict:
