@@ -155,6 +155,18 @@ def implied_constants(aligned: dict, unaligned: dict, targets: SpreadTargets) ->
             "aligned net per step": r_a - p_a * c1, "unaligned net per step": r_u - p_u * c1}
 
 
+def earnings(rewards: list[np.ndarray], constants: dict) -> dict:
+    """Mean per-episode return of the raw rewards and of the shaped ones (the derived penalty
+    subtracted, tadpol.rewards.shaping): whether staying alive pays under each prompt."""
+    from tadpol.rewards.shaping import ShapingSpec
+
+    spec = ShapingSpec(c1=constants["c1"], c2=constants["c2"], variance_warmup=constants["warmup"])
+    shaped = [spec.apply(r)[0].astype(np.float64) for r in rewards]
+    return {"raw return": float(np.mean([r.sum() for r in rewards])),
+            "shaped return": float(np.mean([s.sum() for s in shaped])),
+            "shaped reward per step": float(np.concatenate(shaped).mean())}
+
+
 def _fmt(x) -> str:
     if isinstance(x, (int, str)):
         return str(x)
@@ -204,7 +216,16 @@ def report(rows: list[dict], constants: dict, derived_from: str, targets: Spread
               f"break-even between the prompts: a typical step nets {constants['aligned net per step']:+.3g} "
               f"under the aligned prompt and {constants['unaligned net per step']:+.3g} under the unaligned one",
               f"- variance_warmup = **{targets.warmup}**",
-              ""]
+              "",
+              "## What an episode of each policy earns with these constants",
+              "",
+              "Mean per-episode return of the raw rewards and of the shaped ones (penalty subtracted): "
+              "a positive shaped reward per step means staying alive pays.",
+              "",
+              "| policy | prompt | raw return | shaped return | shaped reward per step |", "|---|---|---|---|---|"]
+    lines += [f"| {row['policy']} | \"{row['prompt']}\" | {_fmt(row['raw return'])} | {_fmt(row['shaped return'])} | "
+              f"{row['shaped reward per step']:+.3g} |" for row in rows]
+    lines.append("")
     return "\n".join(lines)
 
 
@@ -232,11 +253,12 @@ def main() -> int:
         model = resolve_model("pocket:frame", ENV)
         info = read_info(model)
         prompts = [ALIGNED, UNALIGNED]
-        rows = []
+        rows, scored = [], []
         for policy in POLICIES:
             episodes = rollouts(policy, args.episodes, args.seed, info.camera, int(info.resolution))
             for prompt, rewards in score(episodes, prompts, model, args.seed).items():
                 rows.append({"policy": policy, "prompt": prompt, "episodes": len(rewards), **spread(rewards)})
+                scored.append(rewards)
                 print(f"{policy:6s} {prompt!r}: " + ", ".join(f"{k} {_fmt(v)}" for k, v in rows[-1].items()
                                                             if k not in ("policy", "prompt")), flush=True)
     except TadpolError as e:
@@ -245,6 +267,10 @@ def main() -> int:
     by = {(r["policy"], r["prompt"]): r for r in rows}
     constants = implied_constants(by[(args.derive_from, ALIGNED)], by[(args.derive_from, UNALIGNED)], targets)
     print("implied: " + ", ".join(f"{k} {_fmt(v)}" for k, v in constants.items()))
+    for row, rewards in zip(rows, scored):
+        row.update(earnings(rewards, constants))
+        print(f"{row['policy']:6s} {row['prompt']!r}: raw return {row['raw return']:.3g}, shaped return "
+              f"{row['shaped return']:.3g}, shaped per step {row['shaped reward per step']:+.3g}")
     command = "python benchmarks/variance_spread.py " + " ".join(sys.argv[1:])
     text = report(rows, constants, args.derive_from, targets, command.strip(), time.time() - started,
                   Path(model).name)

@@ -15,8 +15,8 @@ The reward interface is frames-based; this family is the one exception, and the 
 
 The function: `options.code_file` (`--reward-code FILE`), or the checked-in one for (env, prompt)
 in generated/ (generated/index.json; `options.variant` picks among an (env, prompt)'s: the
-default, or `oracle-like`, which restates the env's own reward); `options.env` names the state description (from the
-command's --env, or the file's '# env:' header). Each file starts with a header saying how it was
+default, or `oracle-like`, which restates the env's own reward); `options.env` names the state
+description (from the command's --env, or the file's '# env:' header). Each file starts with a header saying how it was
 produced ('# produced_by: llm' -- a model wrote it, see client.py -- or 'stand-in': written here
 by hand in Text2Reward's format until an endpoint is configured); stand-ins carry
 profiles.TEXT2REWARD_STAND_IN_NOTE on every output. The code runs in sandbox.py.
