@@ -125,31 +125,42 @@ def spread(rewards: list[np.ndarray]) -> dict:
     return row
 
 
+def largest_variance(row: dict, warmup: int) -> float:
+    """The largest median variance an episode reaches from the warm-up on (the variance of an
+    episode's rewards grows as it goes on: the penalty is weakest at its end)."""
+    keys = [f"var@{k}" for k in CHECKPOINTS if k >= warmup] + ["var@end"]
+    return max(row[k] for k in keys if k in row and np.isfinite(row[k]))
+
+
 def implied_constants(aligned: dict, unaligned: dict, targets: SpreadTargets) -> dict:
-    """c1, c2 from the two prompts' median variance after the warm-up (v_a, v_u) and median
-    reward (r_a, r_u).
+    """c1, c2 from the two prompts' median variances (after the warm-up: v_a, v_u; the largest an
+    episode reaches: V_a, V_u) and median rewards (r_a, r_u).
 
     c2: where the variance separates the prompts, the paper's mechanism: c2 = ln(1 /
-    aligned_penalty) / v_a turns the aligned prompt's penalty off, and the unaligned one still pays
-    at least `unaligned_penalty` of c1 (rule `variance`). Where it does not (v_u too close to
-    v_a), a c2 that turns one off turns both off; then c2 = ln(1 / unaligned_penalty) /
-    max(v_a, v_u) keeps both paying nearly c1, and the prompts differ by their rewards alone, as
-    the paper says an unaligned prompt's do (low mean): rule `mean`. Either way the penalty
-    still falls for an episode whose rewards vary more than a fresh policy's.
-    c1 = (r_a + r_u) / (p_a + p_u), with p = exp(-c2 v) what each pays: the break-even between
-    the prompts, where a typical step earns r_a - p_a c1 > 0 under the aligned prompt and the
-    same amount less than nothing under the unaligned one (staying alive pays for one only).
+    aligned_penalty) / v_a turns the aligned prompt's penalty off after the warm-up, and the
+    unaligned one still pays at least `unaligned_penalty` of c1 all episode long (at V_u): rule
+    `variance`. Where it does not, a c2 that turns one off turns both off; then c2 = ln(1 /
+    unaligned_penalty) / max(V_a, V_u) keeps both paying nearly c1 all episode long, and the
+    prompts differ by their rewards alone, as the paper says an unaligned prompt's do (low
+    mean): rule `mean`. Either way the penalty still falls for an episode whose rewards vary
+    more than a fresh policy's.
+    c1 = (r_a + r_u) / (p_a + p_u), with p = exp(-c2 V) what each pays where it pays least: the
+    break-even between the prompts, where a step earns r_a - p_a c1 > 0 under the aligned prompt
+    and the same amount less than nothing under the unaligned one (staying alive pays for one only).
     """
     key = f"var@{targets.warmup}"
     v_a, v_u = aligned[key], unaligned[key]
+    big_a, big_u = largest_variance(aligned, targets.warmup), largest_variance(unaligned, targets.warmup)
     r_a, r_u = aligned["median reward"], unaligned["median reward"]
     c2 = math.log(1.0 / targets.aligned_penalty) / v_a
     rule = "variance"
-    if math.exp(-c2 * v_u) < targets.unaligned_penalty:
-        c2, rule = math.log(1.0 / targets.unaligned_penalty) / max(v_a, v_u), "mean"
-    p_a, p_u = math.exp(-c2 * v_a), math.exp(-c2 * v_u)
+    if math.exp(-c2 * big_u) < targets.unaligned_penalty:
+        c2, rule = math.log(1.0 / targets.unaligned_penalty) / max(big_a, big_u), "mean"
+    p_a = math.exp(-c2 * (v_a if rule == "variance" else big_a))
+    p_u = math.exp(-c2 * big_u)
     c1 = (r_a + r_u) / (p_a + p_u)
     return {"warmup": targets.warmup, "rule": rule, "v_aligned": v_a, "v_unaligned": v_u,
+            "largest v_aligned": big_a, "largest v_unaligned": big_u,
             "r_aligned": r_a, "r_unaligned": r_u, "c2": c2, "c1": c1,
             "aligned pays (fraction of c1)": p_a, "unaligned pays (fraction of c1)": p_u,
             "aligned net per step": r_a - p_a * c1, "unaligned net per step": r_u - p_u * c1}
@@ -209,8 +220,9 @@ def report(rows: list[dict], constants: dict, derived_from: str, targets: Spread
                f"- rule `mean`: the variance does NOT separate the prompts (a c2 that turns the aligned "
                f"prompt's penalty down to {targets.aligned_penalty} of c1 leaves the unaligned one less than "
                f"{targets.unaligned_penalty}); the penalty can only tell them apart by their rewards. "
-               f"c2 = ln(1 / {targets.unaligned_penalty}) / max(var@{targets.warmup})")
-              + f" = **{constants['c2']:.4g}**: a typical episode pays {constants['aligned pays (fraction of c1)']:.2f} "
+               f"c2 = ln(1 / {targets.unaligned_penalty}) / (the largest median variance an episode reaches: "
+               f"aligned {constants['largest v_aligned']:.3g}, unaligned {constants['largest v_unaligned']:.3g})")
+              + f" = **{constants['c2']:.4g}**: a typical episode pays at least {constants['aligned pays (fraction of c1)']:.2f} "
               f"of c1 (aligned) and {constants['unaligned pays (fraction of c1)']:.2f} (unaligned)",
               f"- c1 = (r_aligned + r_unaligned) / (p_aligned + p_unaligned) = **{constants['c1']:.4g}**, the "
               f"break-even between the prompts: a typical step nets {constants['aligned net per step']:+.3g} "

@@ -8,7 +8,7 @@
 # The paper gives no values for c1, c2. These come from the measured within-episode spread of this
 # reward (benchmarks/variance_spread.py; the constants and the rule that picked them are in
 # results/local/variance_spread.md): the variance after the warm-up does not separate the two
-# prompts there, so c2 keeps the penalty near c1 for a fresh policy's episodes and c1 is the
+# prompts there, so c2 keeps the penalty near c1 all through a fresh policy's episodes and c1 is the
 # break-even between the prompts' typical rewards. variance_warmup: the variance of one reward is
 # 0, and the first few say nothing yet about whether an episode moves.
 # The paper profile runs the same pocket model: the constants are measured on it, not on Stable
@@ -22,7 +22,7 @@ methods:
   - {label: "TADPol (paper): one frame, raw", reward: tadpol, model: "pocket:frame", noise_level: 450,
      schedule: per-episode}
   - {label: "TADPol (paper): one frame, raw + variance penalty", reward: tadpol, model: "pocket:frame",
-     noise_level: 450, schedule: per-episode, c1: 0.5832, c2: 2015.0, variance_warmup: 5}
+     noise_level: 450, schedule: per-episode, c1: 0.5735, c2: 184.7, variance_warmup: 5}
 prompts:
   hopper: ["a one-legged stick figure jumping forward over a grid floor", "falling down"]
 profiles:

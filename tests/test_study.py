@@ -198,6 +198,9 @@ def test_tiny_sweep_end_to_end_and_table_equals_the_trials(tmp_path, env):
         by_hand = (sum(r["charts/displacement_mean"] * r["charts/episodes"] for r in tail)
                    / sum(r["charts/episodes"] for r in tail))
         assert own["train_displacement"] == pytest.approx(by_hand)
+        length_by_hand = (sum(r["charts/episode_length_mean"] * r["charts/episodes"] for r in tail)
+                          / sum(r["charts/episodes"] for r in tail))
+        assert own["train_length"] == pytest.approx(length_by_hand)
         for metric in ("best", "eval"):
             cell = stats[(stats.env == row.env) & (stats.method == row.method)
                          & (stats.metric == metric)]
