@@ -50,7 +50,7 @@ TABLES = ("table1", "table2", "table3", "prompts", "ablation", "pocket", "refere
 # (tadpol.rewards.presets; the method's own keys override its fields) and shaping weights.
 METHOD_REWARD_KEYS = ("model", "noise_level", "schedule", "kappa", "resolution", "dtype",
                       "contrastive", "options", "noise_level_range", "reward_preset")
-METHOD_SHAPING_KEYS = ("c1", "c2", "velocity_weight")
+METHOD_SHAPING_KEYS = ("c1", "c2", "variance_warmup", "velocity_weight")
 # Keys that place a method in a table rather than define its reward: where it runs and which of
 # the paper's published columns it is compared with.
 METHOD_PLACEMENT_KEYS = ("envs", "profiles", "pocket_variant", "paper_column")
@@ -329,12 +329,21 @@ class Trial:
         """Stable across runs: a resumed sweep recognises its finished trials by it. A trial on
         the env's committed pocket model (`model: pocket`) is keyed by that model's weights too:
         the folder is remade in place (`make pocket`), and new weights are a new trial, never a
-        finished one (nor a checkpoint to resume)."""
+        finished one (nor a checkpoint to resume). A Text2Reward trial is keyed by its reward
+        code's sha256 likewise: a checked-in function that is rewritten is a new trial."""
         data = dataclasses.asdict(self)
         if not self.env_options:
             del data["env_options"]  # the ids of trials made before the field existed stay theirs
         model = self.reward_options.get("model")
         from tadpol.rewards.pocket import is_pocket_name
+
+        if self.reward == "text2reward":
+            from tadpol.rewards.pocket.model import file_sha256
+            from tadpol.rewards.spec import RewardSpec
+            from tadpol.rewards.text2reward import resolve_code
+
+            data["reward_code_sha256"] = file_sha256(resolve_code(RewardSpec(
+                family="text2reward", prompt=self.prompt, **self.spec_options()))[0])
 
         if is_pocket_name(model):
             from tadpol.rewards.pocket import resolve_model
@@ -343,6 +352,23 @@ class Trial:
             data["pocket_weights_sha256"] = read_info(resolve_model(model, self.env)).weights_sha256
         blob = json.dumps(data, sort_keys=True)
         return hashlib.sha1(blob.encode()).hexdigest()[:10]
+
+    def spec_options(self) -> dict:
+        """The RewardSpec fields of a text-reward trial beside family, prompt, profile and seed:
+        the method's options over its reward preset's fields, with `model: pocket` resolved to the
+        env's committed folder, and a state reward told its env (its checked-in function is chosen
+        per env)."""
+        from tadpol.rewards.pocket import resolve_model
+        from tadpol.rewards.presets import with_preset
+        from tadpol.rewards.spec import STATE_FAMILIES
+
+        options = dict(self.reward_options)
+        options = with_preset(options.pop("reward_preset", None), self.reward, options)
+        if "model" in options:
+            options["model"] = resolve_model(options["model"], self.env)
+        if self.reward in STATE_FAMILIES:
+            options["options"] = {"env": self.env, **options.get("options", {})}
+        return options
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
