@@ -487,3 +487,16 @@ def test_the_curves_csv_holds_what_the_curves_png_draws(tmp_path):
                 means = [np.mean([w[column] for w in written if w[0] == env and w[3] == label and w[5] == s])
                          for s in steps]
                 np.testing.assert_allclose(xy, np.column_stack([steps, means]))
+
+
+def test_the_variance_penalty_sweep_runs_the_constants_its_measurement_derived():
+    """The sweep's c1, c2 and warm-up are the ones results/local/variance_spread.md derived (its
+    bold numbers), not constants typed in beside it."""
+    import re
+
+    text = (ROOT / "results" / "local" / "variance_spread.md").read_text()
+    derived = {name: float(re.search(rf"{name} = .*?\*\*([0-9.]+)\*\*", text).group(1))
+               for name in ("c2", "c1", "variance_warmup")}
+    sweep = load_sweep(ROOT / "sweeps" / "variance-penalty.yaml")
+    penalised = [m for m in sweep.methods if "c1" in m.shaping]
+    assert penalised and all(m.shaping == derived for m in penalised), (derived, penalised)
