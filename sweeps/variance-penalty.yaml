@@ -26,7 +26,5 @@ methods:
 prompts:
   hopper: ["a one-legged stick figure jumping forward over a grid floor", "falling down"]
 profiles:
-  # local: 4096 env steps (two RPO rollouts) is a smoke run of these constants, not enough to learn
-  # the contrast; a longer budget (e.g. 32768) is what the ablation needs.
-  local: {steps: 4096, seeds: [0]}
+  local: {steps: 16384, seeds: [0]}
   paper: {steps: 1000000, seeds: [1, 2, 3]}
