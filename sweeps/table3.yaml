@@ -13,10 +13,15 @@ methods:
   - {label: "Text2Reward (oracle-like stand-in)", reward: text2reward, options: {variant: oracle-like},
      profiles: [local]}
   - {label: "TADPol (paper): one frame, raw", reward: tadpol, noise_level: 450, schedule: per-episode,
-     paper_column: TADPol}
+     pocket_variant: frame, paper_column: TADPol}
   # The authors' released code: t ~ U[400, 500) per episode, fresh source noise every step, the
   # symlog sum of the prompt's effect on the prediction and on the error.
-  - {label: "TADPol (authors' code)", reward: tadpol, reward_preset: authors}
+  - {label: "TADPol (authors' code)", reward: tadpol, reward_preset: authors, pocket_variant: frame}
+  # Beyond the paper, locally: the dog's pocket model (two frames; its captions know "a dog
+  # walking") with the contrastive reward through a sigmoid, the form that moves agents in miniature.
+  - {label: "TADPol variant: dog pocket model, two frames, contrastive sigmoid", reward: tadpol,
+     noise_level: 450, schedule: per-episode, contrastive: true, options: {contrastive_form: sigmoid},
+     pocket_variant: pair, profiles: [local]}
 prompts:
   dog-run: "a dog walking"
 profiles:

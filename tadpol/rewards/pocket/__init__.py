@@ -26,8 +26,13 @@ COMMITTED_DIR = Path(__file__).resolve().parents[3] / "models" / "pocket"
 DEFAULT_VARIANT = "pair"
 
 
+# Envs that share another's pocket model: the dog's tasks differ in their reward only (same body,
+# grass floor and views), so its one model, filed under dog-stand, serves all of them.
+SHARES_MODEL_OF = {"dog-walk": "dog-stand", "dog-trot": "dog-stand", "dog-run": "dog-stand"}
+
+
 def committed_path(env: str, variant: str = DEFAULT_VARIANT) -> Path:
-    return COMMITTED_DIR / f"{env}-{variant}"
+    return COMMITTED_DIR / f"{SHARES_MODEL_OF.get(env, env)}-{variant}"
 
 
 def model_for(env: str, variant: str = DEFAULT_VARIANT) -> str | None:
