@@ -1,0 +1,66 @@
+"""The README's claims about the project, checked against the project: its first two commands are
+the ones CI and a newcomer run, every make target and subcommand it names exists, every file it
+links to is there, and it stays an entry point (under 10 KB)."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+README = (ROOT / "README.md").read_text()
+DOCS = ["README.md", "results/README.md", "sweeps/README.md"]
+
+
+def test_it_starts_with_the_two_commands_and_ci_runs_the_second():
+    first_block = README.split("```")[1]
+    commands = [line.split("#")[0].strip() for line in first_block.splitlines()[1:] if line.strip()]
+    assert commands == ["make table1", "make test"]
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert re.search(r"^make test\b", ci, re.M), "CI must call the README's test command"
+
+
+def test_it_is_an_entry_point_not_a_notebook():
+    assert len(README.encode()) < 10 * 1024
+
+
+def test_every_make_target_it_names_exists():
+    makefile = (ROOT / "Makefile").read_text()
+    targets = set(re.findall(r"^([a-z0-9][a-z0-9-]*):", makefile, re.M))
+    named = set(re.findall(r"\bmake ([a-z0-9][a-z0-9-]*)", README))
+    assert named and named <= targets, named - targets
+
+
+@pytest.mark.parametrize("program, pattern", [
+    ([sys.executable, "-m", "study"], r"python -m study ([a-z0-9-]+)"),
+    ([sys.executable, "-m", "tadpol.cli"], r"(?:^|`)tadpol ([a-z0-9-]+)"),
+])
+@pytest.mark.slow
+def test_every_subcommand_it_names_exists(program, pattern):
+    named = set(re.findall(pattern, README, re.M))
+    assert named
+    for name in sorted(named):
+        done = subprocess.run([*program, name, "--help"], capture_output=True, text=True, timeout=120,
+                              cwd=ROOT)
+        assert done.returncode == 0, (name, done.stderr[-500:])
+
+
+@pytest.mark.parametrize("doc", DOCS)
+def test_every_relative_link_points_at_a_file_in_the_repository(doc):
+    path = ROOT / doc
+    links = re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", path.read_text())
+    relative = [link for link in links if not re.match(r"[a-z]+://", link)]
+    for link in relative:
+        target = (path.parent / link).resolve()
+        assert target.is_relative_to(ROOT), f"{doc} links outside the repository: {link}"
+        assert target.exists(), f"{doc} links to a missing file: {link}"
+
+
+@pytest.mark.parametrize("doc", DOCS)
+def test_the_project_speaks_of_itself_alone(doc):
+    text = (ROOT / doc).read_text()
+    assert not re.search(r"\bissue \d+|\.\./shared|this VM|/work/|/tmp/", text, re.I), doc
