@@ -166,3 +166,28 @@ def test_reward_constant_settings_render_nothing_and_keep_other_kinds_identity()
     assert sorted(text.identity()["reward_spec"]) == sorted(
         ["family", "prompt", "model", "noise_level", "schedule", "kappa", "resolution", "dtype", "device",
          "seed", "contrastive", "profile", "options"])
+
+
+def test_tdmpc_takes_the_env_options_it_is_given(tmp_path):
+    from tadpol.agents.tdmpc.train import settings_from_args
+    from tadpol.cli import build_parser
+
+    args = build_parser().parse_args(["train", "--agent", "tdmpc", "--env", "hopper", "--reward", "gt",
+                                      "--steps", "5000", "--env-option", "version=v4",
+                                      "--env-option", "max_episode_steps=300", "--out", str(tmp_path / "run")])
+    options = settings_from_args(args).env_options
+    assert options["version"] == "v4" and int(options["max_episode_steps"]) == 300
+
+
+def test_video_refuses_with_reward_for_a_tdmpc_run(tmp_path, capsys):
+    from tadpol.agents.tdmpc.train import tdmpc_settings
+    from tadpol.agents.train import write_config
+
+    run = tmp_path / "tdmpc"
+    run.mkdir()
+    write_config(run, tdmpc_settings(env="hopper", reward="gt", prompt=None, steps=5000))
+    (run / "checkpoints").mkdir()
+    before = _snapshot(run)
+    _fails(capsys, ["video", str(run), "--out", str(tmp_path / "v.mp4"), "--with-reward"],
+           "--with-reward", "TD-MPC run")
+    assert _snapshot(run) == before and not list(tmp_path.glob("v.*"))

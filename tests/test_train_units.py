@@ -184,3 +184,12 @@ def test_hp_flags_are_typed_from_the_dataclass():
         parse_hyperparameters(["alpha=0.1"])
     with pytest.raises(TadpolError, match="takes a int"):
         parse_hyperparameters(["num_envs=two"])
+    # One parser for every agent: TD-MPC's fields, typed from its own preset (1e5 is a whole int).
+    from tadpol.agents.tdmpc.config import TDMPC_V1
+
+    assert parse_hyperparameters(["seed_steps=1e3", "horizon=3", "lr=0.001"], TDMPC_V1) == {
+        "seed_steps": 1000, "horizon": 3, "lr": 0.001}
+    with pytest.raises(TadpolError, match="NAME=VALUE with NAME one of"):
+        parse_hyperparameters(["rpo_alpha=0.1"], TDMPC_V1)
+    with pytest.raises(TadpolError, match="takes a int"):
+        parse_hyperparameters(["horizon=2.5"], TDMPC_V1)

@@ -37,31 +37,42 @@ def shaping_from_args(args):
                        velocity_weight=args.velocity_weight)
 
 
-def parse_hyperparameters(pairs: list[str]) -> dict:
-    """`--hp NAME=VALUE` pairs -> overrides, typed like RPOPreset's fields."""
-    from tadpol.agents.rpo.config import RPOPreset
+def parse_hyperparameters(pairs: list[str], defaults=None) -> dict:
+    """`--hp NAME=VALUE` pairs -> overrides of the preset dataclass `defaults` (an instance; RPO's
+    RPOPreset() when None), each typed like its field's default: true/false for a bool, a
+    comma- or space-separated list for a tuple, 1e5 accepted for a whole int."""
+    if defaults is None:
+        from tadpol.agents.rpo.config import RPOPreset
 
-    fields = {f.name: f for f in dataclasses.fields(RPOPreset)}
+        defaults = RPOPreset()
+    fields = [f.name for f in dataclasses.fields(defaults)]
     out = {}
     for pair in pairs:
         name, sep, text = pair.partition("=")
         name = name.strip().replace("-", "_")
         if not sep or name not in fields:
             raise TadpolError(f"--hp {pair!r}: give NAME=VALUE with NAME one of {', '.join(fields)}")
-        default = getattr(RPOPreset(), name)
+        default = getattr(defaults, name)
         try:
-            if isinstance(default, bool):
-                if text.lower() not in ("true", "false", "1", "0"):
-                    raise ValueError
-                value = text.lower() in ("true", "1")
-            elif isinstance(default, tuple):
-                value = tuple(int(v) for v in text.replace(",", " ").split())
-            else:
-                value = type(default)(text)
+            out[name] = _typed_like(default, text.strip())
         except ValueError:
             raise TadpolError(f"--hp {pair!r}: {name} takes a {type(default).__name__}") from None
-        out[name] = value
     return out
+
+
+def _typed_like(default, text: str):
+    if isinstance(default, bool):
+        if text.lower() not in ("true", "false", "1", "0"):
+            raise ValueError(text)
+        return text.lower() in ("true", "1")
+    if isinstance(default, tuple):
+        return tuple(int(v) for v in text.replace(",", " ").split())
+    if isinstance(default, int):
+        number = float(text)
+        if not number.is_integer():
+            raise ValueError(text)
+        return int(number)
+    return type(default)(text)
 
 
 # --- registration -------------------------------------------------------------------------------------
@@ -220,6 +231,9 @@ def run_video(args) -> int:
     if read_settings(args.run_dir).agent == "tdmpc":
         from tadpol.agents.tdmpc.train import render_tdmpc_video
 
+        if args.with_reward:
+            raise TadpolError(f"--with-reward draws an RPO run's per-frame rewards; {args.run_dir} is a "
+                              "TD-MPC run, whose video has none: leave the flag out")
         info = render_tdmpc_video(args.run_dir, args.out, steps=args.steps, seed=args.seed,
                                   fps=args.fps, size=args.size)
     else:

@@ -84,25 +84,6 @@ def seed_steps_problem(settings) -> str | None:
             f"= {seeds} env steps)")
 
 
-def parse_overrides(pairs: list[str]) -> dict:
-    """`--hp NAME=VALUE` pairs -> TDMPCPreset overrides (names and types checked)."""
-    from tadpol.agents.tdmpc.config import PRESET_FIELDS, TDMPC_V1
-
-    out = {}
-    for pair in pairs:
-        name, sep, text = pair.partition("=")
-        name = name.strip().replace("-", "_")
-        if not sep or name not in PRESET_FIELDS:
-            raise TadpolError(f"--hp {pair!r}: give NAME=VALUE with NAME one of {', '.join(PRESET_FIELDS)}")
-        default = getattr(TDMPC_V1, name)
-        try:
-            value = type(default)(float(text)) if isinstance(default, int) else type(default)(text)
-        except ValueError:
-            raise TadpolError(f"--hp {pair!r}: {name} takes a {type(default).__name__}") from None
-        out[name] = value
-    return out
-
-
 def hyperparameters_of(settings):
     from tadpol.agents.tdmpc.config import TDMPCPreset
 
@@ -312,16 +293,18 @@ CLI_DEFAULT_PRESET = "cleanrl"
 def settings_from_args(args):
     """tadpol.agents.commands.settings_from_args for `--agent tdmpc` (same flags; `--preset`
     names a TD-MPC preset, the PPO default `cleanrl` meaning `small`; `--hp` TD-MPC fields)."""
-    from tadpol.agents.commands import reward_spec_of_args, shaping_from_args
+    from tadpol.agents.commands import (env_options_from_args, parse_hyperparameters, reward_spec_of_args,
+                                        shaping_from_args)
+    from tadpol.agents.tdmpc.config import TDMPC_V1
     from tadpol.envs.commands import render_options
 
     spec = reward_spec_of_args(args)
     preset = "small" if args.preset == CLI_DEFAULT_PRESET else args.preset
     return tdmpc_settings(
         env=args.env, reward=args.reward, prompt=args.prompt, steps=args.steps, seed=args.seed,
-        preset=preset, overrides=parse_overrides(args.hp), reward_spec=spec,
+        preset=preset, overrides=parse_hyperparameters(args.hp, TDMPC_V1), reward_spec=spec,
         shaping=shaping_from_args(args), render=render_options(args),
-        use_service=args.use_service, eval_every=args.eval_every,
+        env_options=env_options_from_args(args), use_service=args.use_service, eval_every=args.eval_every,
         eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every)
 
 
