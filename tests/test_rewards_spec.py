@@ -168,3 +168,29 @@ def test_a_noise_level_range_round_trips_and_specs_without_one_keep_their_dict()
     assert RewardSpec.from_dict(d) == spec and hash(RewardSpec.from_dict(d)) == hash(spec)
     # Written before the field existed, a run's settings hold no such key: they must stay equal.
     assert "noise_level_range" not in RewardSpec("tadpol", "a dog walking").to_dict()
+
+
+def test_tables_say_which_noise_form_and_kappa_each_diffusion_reward_ran():
+    from tadpol.rewards.pocket import model_for
+    from tadpol.rewards.pocket.model import read_info
+    from tadpol.rewards.presets import with_preset
+    from tadpol.rewards.profiles import describe_reward_form
+    from tadpol.rewards.tadpol_reward import DEFAULT_KAPPA
+
+    # The paper profile's Stable Diffusion: no kappa from the paper, the reasoned default.
+    paper = RewardSpec(family="tadpol", prompt="a hopper", profile="paper", noise_level=450)
+    text = describe_reward_form(paper)
+    assert text.startswith("t = 450, source noise per-episode; exp(-kappa * mse)")
+    assert f"kappa {DEFAULT_KAPPA:g}: the paper gives none; reasoned, not measured" in text
+    # A pocket model: its card's kappa, named as such.
+    folder = model_for("hopper", "frame")
+    pocket = RewardSpec(family="tadpol", prompt="hopping forward", profile="local", model=folder)
+    assert f"kappa {read_info(folder).default_kappa:g} (the pocket model's card" in describe_reward_form(pocket)
+    # The authors' preset: the drawn level and the contrastive form, no kappa.
+    authors = RewardSpec(family="tadpol", prompt="a hopper", profile="paper",
+                         **with_preset("authors", "tadpol", {}))
+    assert describe_reward_form(authors) == (
+        "t drawn per episode in [400, 500), source noise per-frame; contrastive (authors: how much the "
+        "prompt lowers the error beyond the empty prompt), no kappa")
+    assert describe_reward_form(None) is None
+    assert describe_reward_form(RewardSpec(family="clip", prompt="x", profile="paper")) is None

@@ -144,13 +144,21 @@ def describe_model(spec: RewardSpec | None) -> str:
 
 
 def describe_reward_form(spec: RewardSpec | None) -> str | None:
-    """For a diffusion reward, the form it pays and where its constant comes from: the paper's
-    exp(-kappa * mse) with the kappa that ran (the spec's, the model's card or marker, or the
-    default reasoned in tadpol.rewards.tadpol_reward), or a contrastive form; None otherwise."""
+    """For a diffusion reward, its noise and the form it pays, with where its constant comes from:
+    the paper's exp(-kappa * mse) with the kappa that ran (the spec's, the model's card or marker,
+    or the default reasoned in tadpol.rewards.tadpol_reward), or a contrastive form; None for
+    every other family."""
     from tadpol.rewards.spec import DIFFUSION_FAMILIES
 
     if spec is None or spec.family not in DIFFUSION_FAMILIES:
         return None
+    low_high = spec.noise_level_range
+    noise = (f"t drawn per episode in [{low_high[0]}, {low_high[1]})" if low_high
+             else f"t = {spec.noise_level}") + f", source noise {spec.schedule}"
+    return f"{noise}; {_form(spec)}"
+
+
+def _form(spec: RewardSpec) -> str:
     if spec.contrastive:
         form = spec.options.get("contrastive_form", "symlog")
         return f"contrastive ({form}: how much the prompt lowers the error beyond the empty prompt), no kappa"
@@ -169,7 +177,6 @@ def describe_reward_form(spec: RewardSpec | None) -> str | None:
     if marker is not None and "default_kappa" in marker:
         return (f"exp(-kappa * mse), kappa {marker['default_kappa']:g} (the {kind} model's marker: an "
                 "untrained UNet's error is ~1)")
-
     return (f"exp(-kappa * mse), kappa {DEFAULT_KAPPA:g}: the paper gives none; reasoned, not "
             "measured, as 1 / the typical error of Stable Diffusion at t = 450 "
             "(tadpol/rewards/tadpol_reward.py); `tadpol score --reward tadpol` on real frames prints "
