@@ -274,18 +274,23 @@ def env_version_note(sweep: Sweep, envs) -> str | None:
 
 
 def method_notes(sweep: Sweep, profile: Profile) -> list[str]:
-    """What each text-reward method scores with beyond its model: its form and kappa, from the
-    specs (tadpol.rewards.profiles.describe_reward_form)."""
+    """What each text-reward method scores with beyond its model: its noise, form and kappa, from
+    the specs (tadpol.rewards.profiles.describe_reward_form); per env where they differ."""
     from study.run import reward_spec_for
     from tadpol.rewards.profiles import describe_reward_form
 
-    forms: dict[str, set] = {}
+    forms: dict[str, dict[str, str]] = {}
     for trial in sweep.trials(profile):
-        spec = reward_spec_for(trial, profile)
-        form = describe_reward_form(spec)
+        form = describe_reward_form(reward_spec_for(trial, profile))
         if form:
-            forms.setdefault(trial.method, set()).add(form)
-    return [f"**{m}**: " + "; ".join(sorted(f)) for m, f in forms.items()]
+            forms.setdefault(trial.method, {})[trial.env] = form
+    lines = []
+    for method, by_env in forms.items():
+        if len(set(by_env.values())) == 1:
+            lines.append(f"**{method}**: {next(iter(by_env.values()))}")
+        else:
+            lines.append(f"**{method}**: " + "; ".join(f"{env_id(sweep, e)}: {f}" for e, f in by_env.items()))
+    return lines
 
 
 def survival_notes(sweep: Sweep, profile: Profile, stats: pd.DataFrame) -> list[str]:
@@ -307,7 +312,7 @@ def survival_notes(sweep: Sweep, profile: Profile, stats: pd.DataFrame) -> list[
         for m in sweep.methods:
             value = _stat_mean(stats, "best", env=env, method=m.label)
             if m.takes_prompt and m.runs_on(env, profile) and value:
-                parts.append(f"{m.label} {value:.1f} ({alive / value:.0%} of it from survival alone)")
+                parts.append(f"{m.label} {value:.1f} (survival alone reaches {alive / value:.0%} of it)")
         if parts:
             lines.append(f"{env_id(sweep, env)}: best return of survival alone {alive:.1f}; " + "; ".join(parts))
     return lines

@@ -191,6 +191,6 @@ def test_tables_say_which_noise_form_and_kappa_each_diffusion_reward_ran():
                          **with_preset("authors", "tadpol", {}))
     assert describe_reward_form(authors) == (
         "t drawn per episode in [400, 500), source noise per-frame; contrastive (authors: how much the "
-        "prompt lowers the error beyond the empty prompt), no kappa")
+        "prompt lowers the error beyond the empty prompt), no kappa; scale 200 (the authors' later code's)")
     assert describe_reward_form(None) is None
     assert describe_reward_form(RewardSpec(family="clip", prompt="x", profile="paper")) is None

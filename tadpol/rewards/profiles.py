@@ -158,10 +158,24 @@ def describe_reward_form(spec: RewardSpec | None) -> str | None:
     return f"{noise}; {_form(spec)}"
 
 
+def _contrastive_scale(spec: RewardSpec) -> str:
+    if spec.options.get("contrastive_scale") is not None:
+        return f"{spec.options['contrastive_scale']:g} (set by the sweep)"
+    if model_kind(spec) == "pocket":
+        from tadpol.rewards.pocket.model import read_info
+
+        return (f"{read_info(spec.resolved_model).default_contrastive_scale:g} (the pocket model's card: "
+                "1 / its median caption effect)")
+    from tadpol.rewards.tadpol_reward import DEFAULT_CONTRASTIVE_SCALE
+
+    return f"{DEFAULT_CONTRASTIVE_SCALE:g} (the authors' later code's)"
+
+
 def _form(spec: RewardSpec) -> str:
     if spec.contrastive:
         form = spec.options.get("contrastive_form", "symlog")
-        return f"contrastive ({form}: how much the prompt lowers the error beyond the empty prompt), no kappa"
+        return (f"contrastive ({form}: how much the prompt lowers the error beyond the empty prompt), "
+                f"no kappa; scale {_contrastive_scale(spec)}")
     if spec.kappa is not None:
         return f"exp(-kappa * mse), kappa {spec.kappa:g} (set by the sweep)"
     kind = model_kind(spec)
