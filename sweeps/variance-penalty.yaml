@@ -26,5 +26,7 @@ methods:
 prompts:
   hopper: ["a one-legged stick figure jumping forward over a grid floor", "falling down"]
 profiles:
-  local: {steps: 16384, seeds: [0]}
+  # local: 4096 env steps (two RPO rollouts) is a smoke run of these constants on two shared
+  # cores, not enough to learn the contrast; a longer budget (e.g. 32768) is what the ablation needs.
+  local: {steps: 4096, seeds: [0]}
   paper: {steps: 1000000, seeds: [1, 2, 3]}
