@@ -7,8 +7,15 @@ import os
 import numpy as np
 import pytest
 
-from tadpol.rewards.pocket.captions import (DOG_HIND_LEGS, DOG_LYING, DOG_ROLLING, DOG_STANDING, DOG_WALKING,
-                                            RootState, rules_for)
+from tadpol.rewards.pocket.captions import (
+    DOG_HIND_LEGS,
+    DOG_LYING,
+    DOG_ROLLING,
+    DOG_STANDING,
+    DOG_WALKING,
+    RootState,
+    rules_for,
+)
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 RULES = rules_for("dog-stand")
@@ -102,7 +109,9 @@ def test_the_profile_view_turns_with_the_dog(dog):
     finally:
         side.close()
     # The dog's pixels: its skin is red over the green floor and the blue sky.
-    dog_mask = lambda frame: frame[..., 0] > frame[..., 1] + 30
+    def dog_mask(frame):
+        return frame[..., 0] > frame[..., 1] + 30
+
     def overlap(a, b):
         return (dog_mask(a) & dog_mask(b)).sum() / (dog_mask(a) | dog_mask(b)).sum()
     assert dog_mask(frames[0.0][0]).sum() > 20  # the dog is in view

@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 
 import tadpol.envs  # noqa: F401  (GL backend first)
+
+# isort: split
 import torch
 from ray.rllib.callbacks.callbacks import RLlibCallback
 

@@ -187,10 +187,12 @@ def register(subparsers) -> None:
     pocket.add_argument("--validation-frames", type=int, default=d.validation_frames,
                         help="frames from validation seeds; the weights kept are the checkpoint with the best "
                         "validation score on them (0: the last step's)")
-    pocket.add_argument("--validate-every", type=int, default=d.validate_every, help="training steps between validations")
+    pocket.add_argument("--validate-every", type=int, default=d.validate_every,
+                        help="training steps between validations")
     pocket.add_argument("--selection", default=d.selection,
                         help="validation score the kept weights maximise: 'accuracy' (caption accuracy) or "
-                        "'accuracy+measures' (its mean with the contrastive reward's rank correlations with the rules' measures)")
+                        "'accuracy+measures' (its mean with the contrastive reward's rank correlations with the "
+                        "rules' measures)")
     pocket.add_argument("--ema-decay", type=float, default=d.ema_decay,
                         help="the weights validated and saved are this exponential moving average of the "
                         "trained ones (0: the trained weights themselves)")
@@ -402,7 +404,8 @@ def run_models_pocket(args) -> int:
     from tadpol.rewards.pocket.train import PocketRecipe, make_pocket
 
     recipe = PocketRecipe(env=args.env, variant=args.variant, budget_s=args.budget_s, n_frames=args.frames,
-                          max_steps=args.max_steps, frame_gap=args.frame_gap, resolution=args.resolution, seed=args.seed,
+                          max_steps=args.max_steps, frame_gap=args.frame_gap, resolution=args.resolution,
+                          seed=args.seed,
                           camera=args.camera, validation_frames=args.validation_frames,
                           validate_every=args.validate_every, selection=args.selection, ema_decay=args.ema_decay,
                           workers=args.workers,

@@ -172,10 +172,13 @@ class DogCaptionRules:
         level = f"|pitch| < {self.upright} and |roll| < {self.upright} rad"
         return [
             f"`{DOG_HIND_LEGS}`: torso pitch > {self.hind_pitch} rad and torso height > {self.hind_height * h:.3f} m",
-            f"`{DOG_ROLLING}`: |torso roll| > {self.rolled} rad (on its side or back) and torso height < {self.hind_height * h:.3f} m",
+            f"`{DOG_ROLLING}`: |torso roll| > {self.rolled} rad (on its side or back) "
+            f"and torso height < {self.hind_height * h:.3f} m",
             f"`{DOG_LYING}`: {level} and torso height < {self.lying_height * h:.3f} m",
-            f"`{DOG_WALKING}`: {level}, torso height > {self.standing_height * h:.3f} m and forward velocity > {self.walking_speed} m/s",
-            f"`{DOG_STANDING}`: {level}, torso height > {self.standing_height * h:.3f} m and |forward velocity| < {self.still_speed} m/s",
+            f"`{DOG_WALKING}`: {level}, torso height > {self.standing_height * h:.3f} m "
+            f"and forward velocity > {self.walking_speed} m/s",
+            f"`{DOG_STANDING}`: {level}, torso height > {self.standing_height * h:.3f} m "
+            f"and |forward velocity| < {self.still_speed} m/s",
             "no caption (unconditional only): anything else (fallen askew, crouching, between the speeds)",
         ]
 

@@ -6,7 +6,8 @@ The recipe (every number in one dataclass): frames from the behaviour sources of
 from captions.py, Stable Diffusion's scaled-linear betas, epsilon prediction, t drawn in
 [t_min, t_max) only (a reward model is queried at t = 300..600, never asked to sample),
 class-balanced batches, the caption dropped to the null label with probability `cfg_dropout` so
-the same network gives the unconditional prediction, AdamW with a cosine decay over the steps (or the time budget, whichever ends first).
+the same network gives the unconditional prediction, AdamW with a cosine decay over the steps (or the
+time budget, whichever ends first).
 
 The weights kept are the checkpoint with the best validation score on validation frames (episodes
 from seeds of their own, never the training or the benchmark's held-out seeds), scored the way the
@@ -39,8 +40,16 @@ from tadpol.errors import TadpolError
 from tadpol.rewards.pocket.captions import rules_for
 from tadpol.rewards.pocket.data import FrameSet, collect_parallel, sources_for
 from tadpol.rewards.pocket.evaluate import balanced_rows, measure_correlations
-from tadpol.rewards.pocket.model import (BLOCK_CHANNELS, RESOLUTION_MULTIPLE, VARIANTS, PocketInfo,
-                                         build_scheduler, build_unet, model_pixels, save)
+from tadpol.rewards.pocket.model import (
+    BLOCK_CHANNELS,
+    RESOLUTION_MULTIPLE,
+    VARIANTS,
+    PocketInfo,
+    build_scheduler,
+    build_unet,
+    model_pixels,
+    save,
+)
 
 
 @dataclass
@@ -82,7 +91,8 @@ class PocketRecipe:
                 raise TadpolError(f"pocket recipe: {name} must be at least 1")
         if self.resolution % RESOLUTION_MULTIPLE:
             raise TadpolError(f"pocket recipe: resolution must be a multiple of {RESOLUTION_MULTIPLE} "
-                              f"(the UNet halves it {RESOLUTION_MULTIPLE.bit_length() - 1} times), got {self.resolution}")
+                              f"(the UNet halves it {RESOLUTION_MULTIPLE.bit_length() - 1} times), "
+                              f"got {self.resolution}")
         if not 0 <= self.t_min < self.t_max <= 1000:
             raise TadpolError(f"pocket recipe: need 0 <= t_min < t_max <= 1000, got {self.t_min}, {self.t_max}")
         if self.validation_frames < 0:
@@ -135,7 +145,8 @@ class Examples:
         return torch.cat([self.pixels[self.previous[idx]], self.pixels[idx]], dim=1)
 
 
-VALIDATION_SEED_OFFSET = 5000  # validation episodes: collect seeds (5000 + seed) * 1000 + i (held-out tests: 10000 + seed)
+# Validation episodes: collect seeds (5000 + seed) * 1000 + i (held-out tests: 10000 + seed).
+VALIDATION_SEED_OFFSET = 5000
 
 
 # What the kept weights maximise on the validation frames:
@@ -196,7 +207,8 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
     data = collect_parallel(recipe.env, recipe.n_frames, recipe.seed, size=recipe.resolution, workers=recipe.workers,
                             camera=recipe.camera)
     counts = data.counts()
-    progress(f"  {len(data)} frames in {time.time() - started:.0f} s: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    progress(f"  {len(data)} frames in {time.time() - started:.0f} s: "
+             + ", ".join(f"{k} {v}" for k, v in counts.items()))
     present = [i for i in range(len(captions)) if counts[captions[i]] > 0]
     if len(present) < 2:
         raise TadpolError(f"the collected frames hold fewer than two captions ({counts}); collect more frames")
@@ -280,7 +292,8 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
             break
         # Progress through whichever limit binds first: the cosine ends where training ends.
         frac = max(elapsed / recipe.budget_s, step / recipe.max_steps)
-        lr = recipe.lr * (recipe.lr_final_fraction + (1 - recipe.lr_final_fraction) * 0.5 * (1 + math.cos(math.pi * frac)))
+        decay = (1 - recipe.lr_final_fraction) * 0.5 * (1 + math.cos(math.pi * frac))
+        lr = recipe.lr * (recipe.lr_final_fraction + decay)
         for g in opt.param_groups:
             g["lr"] = lr
         x0, labels = batch()
@@ -322,10 +335,12 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
     info = PocketInfo(env=recipe.env, variant=recipe.variant, captions=list(captions),
                       aliases=dict(rules.aliases), resolution=recipe.resolution, frame_gap=recipe.frame_gap,
                       camera=recipe.camera,
-                      default_kappa=round(1.0 / typical, 3), default_contrastive_scale=round(1.0 / max(effect, 1e-12), 1),
+                      default_kappa=round(1.0 / typical, 3),
+                      default_contrastive_scale=round(1.0 / max(effect, 1e-12), 1),
                       command=recipe.command(), seed=recipe.seed,
                       extra={"steps": step, "train_s": round(train_s, 1), "collect_s": round(collect_s, 1),
-                             "final_loss": round(float(np.mean(losses[-100:])), 6), "typical_mse_t450": typical, "typical_caption_effect_t450": effect,
+                             "final_loss": round(float(np.mean(losses[-100:])), 6), "typical_mse_t450": typical,
+                             "typical_caption_effect_t450": effect,
                              "parameters": n_params, "frames": counts, "recipe": asdict(recipe),
                              "selected_step": best[1] if validation is not None else step,
                              "selection": recipe.selection if validation is not None else None,
@@ -346,7 +361,8 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
     return out
 
 
-def typical_errors(unet, alphas, x_all, labels, null: int, seed: int, n: int = 512, t: int = 450) -> tuple[float, float]:
+def typical_errors(unet, alphas, x_all, labels, null: int, seed: int, n: int = 512,
+                   t: int = 450) -> tuple[float, float]:
     """On n captioned training examples at noise level t: the median error with their own caption,
     and the median caption effect |mse_uncond - mse_cond| (the scales of kappa and of the
     contrastive reward)."""
@@ -369,8 +385,9 @@ def typical_errors(unet, alphas, x_all, labels, null: int, seed: int, n: int = 5
 def model_card(recipe: PocketRecipe, info: PocketInfo, rules, log, data: FrameSet) -> str:
     counts = data.counts()
     measure_names = [m.name for m in rules.selection_measures]
-    suite = ("DeepMind Control's dog (tadpol/envs/dog.py), action repeat 2, grass floor" if recipe.env.startswith("dog-")
-             else "Gymnasium v5, unhealthy termination off")
+    suite = ("DeepMind Control's dog (tadpol/envs/dog.py), action repeat 2, grass floor"
+             if recipe.env.startswith("dog-") else "Gymnasium v5, unhealthy termination off")
+    inputs = f"frame t - {recipe.frame_gap} beside frame t" if recipe.variant == "pair" else "one frame"
     lines = [
         f"# Pocket TADPol reward model: {recipe.env}, {recipe.variant}",
         "",
@@ -380,7 +397,7 @@ def model_card(recipe: PocketRecipe, info: PocketInfo, rules, log, data: FrameSe
         f"- made by: `{info.command}` (seed {recipe.seed}); remake all with `make pocket`",
         "- weights: `unet/diffusion_pytorch_model.safetensors`, sha256 `{weights_sha256}`",  # filled by save()
         f"- architecture: diffusers `UNet2DModel`, pixel space {recipe.resolution}x{recipe.resolution}, "
-        f"{VARIANTS[recipe.variant] * 3} input channels ({'frame t - %d beside frame t' % recipe.frame_gap if recipe.variant == 'pair' else 'one frame'}), "
+        f"{VARIANTS[recipe.variant] * 3} input channels ({inputs}), "
         f"channels {BLOCK_CHANNELS}, no attention, one class embedding per caption plus the empty caption; "
         f"{info.extra['parameters']:,} parameters",
         f"- noise: Stable Diffusion's scaled-linear betas (0.00085..0.012, 1000 steps), epsilon prediction, "
@@ -412,14 +429,15 @@ def model_card(recipe: PocketRecipe, info: PocketInfo, rules, log, data: FrameSe
         *[f"- {r}" for r in rules.describe()],
         "",
         "Prompts accepted: the captions above, and the aliases "
-        + (", ".join(f"'{a}' -> '{c}'" for a, c in info.aliases.items()) or "(none)") + "; any other prompt is refused.",
+        + (", ".join(f"'{a}' -> '{c}'" for a, c in info.aliases.items()) or "(none)")
+        + "; any other prompt is refused.",
         "",
         *validation_table(info, measure_names),
         "## Loss (moving average)",
         "",
         "| step | seconds | loss |",
         "|---|---|---|",
-        *[f"| {s} | {sec:.0f} | {l:.5f} |" for s, sec, l in log[:: max(1, len(log) // 20)]],
+        *[f"| {s} | {sec:.0f} | {loss:.5f} |" for s, sec, loss in log[:: max(1, len(log) // 20)]],
         "",
     ]
     return "\n".join(lines)
