@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -289,12 +290,21 @@ def rollout_frames(args, with_states: bool = False, specs=()):
 
 
 def run_score(args) -> int:
-    import pandas as pd
+    """`tadpol score`: check the command line, build the reward specs, get the frames, score them,
+    write the table, print its summary."""
+    check_score_args(args)
+    specs = score_specs(args)
+    state_based = specs[0][2].input_kind == "state"
+    scored = frames_to_score(args, specs, state_based)
+    table = score_table(args, specs, state_based, scored)
+    note = write_scores(args, table, specs[0][2], scored.source)
+    print_score_summary(args, table, specs[0][2], state_based, scored, note)
+    return 0
 
-    from tadpol.io import atomic_path
-    from tadpol.rewards.profiles import stand_in_note
-    from tadpol.service import RewardClient
 
+def check_score_args(args) -> None:
+    """Refuse an inconsistent command line before anything is built; with --policy, take --env from
+    the run's settings."""
     if not args.prompt:
         raise TadpolError("give at least one --prompt")
     if args.policy is not None:
@@ -312,27 +322,53 @@ def run_score(args) -> int:
         raise TadpolError(f"--out {args.out} must end in .csv")
     if args.plot is not None and args.plot.suffix.lower() != ".png":
         raise TadpolError(f"--plot {args.plot} must end in .png")
+
+
+def score_specs(args) -> list[tuple]:
+    """(prompt, noise seed, reward spec) for every prompt and noise seed, each built (and so
+    validated) before any frame is rendered or scored."""
     noise_seeds = args.noise_seed or [args.seed]
-    # Every spec is built (and so validated) before any frame is rendered or scored.
     specs = [(p, s, reward_spec_from_args(args, p, s)) for p in args.prompt for s in noise_seeds]
-    state_based = specs[0][2].input_kind == "state"
-    if state_based and args.env is None:
+    if specs[0][2].input_kind == "state" and args.env is None:
         raise TadpolError(f"the {args.reward} reward scores the env's state, which a video or image folder "
                           "does not have; score a rollout with --env NAME --steps N")
+    return specs
 
-    states = None
-    if args.env is not None:
-        if state_based:
-            frames, episode_ids, steps, extra, states = rollout_frames(args, with_states=True)
-        else:
-            frames, episode_ids, steps, extra = rollout_frames(args, specs=[s for _, _, s in specs])
-        actor = f"the policy of {args.policy}" if args.policy else "random actions"
-        source = f"env {args.env}, {actor}, seed {args.seed}"
-    else:
+
+@dataclass
+class ScoreInput:
+    """What is scored: frames (or, for a state-based reward, states) with their place in the episodes."""
+
+    frames: np.ndarray
+    episode_ids: np.ndarray
+    steps: np.ndarray
+    extra: list[dict]          # per-row columns beside the reward (a rollout's metrics)
+    states: list | None        # per-step state dicts (state-based rewards only)
+    source: str                # where the frames came from, in words
+
+
+def frames_to_score(args, specs, state_based: bool) -> ScoreInput:
+    """A rollout of --env (rendered from the view the specs need), or the frames of INPUT."""
+    if args.env is None:
         frames = read_input_frames(Path(args.input))
-        episode_ids, steps = np.zeros(len(frames), np.int64), np.arange(len(frames))
-        extra = [{} for _ in frames]
-        source = str(args.input)
+        return ScoreInput(frames=frames, episode_ids=np.zeros(len(frames), np.int64), steps=np.arange(len(frames)),
+                          extra=[{} for _ in frames], states=None, source=str(args.input))
+    states = None
+    if state_based:
+        frames, episode_ids, steps, extra, states = rollout_frames(args, with_states=True)
+    else:
+        frames, episode_ids, steps, extra = rollout_frames(args, specs=[s for _, _, s in specs])
+    actor = f"the policy of {args.policy}" if args.policy else "random actions"
+    return ScoreInput(frames=frames, episode_ids=episode_ids, steps=steps, extra=extra, states=states,
+                      source=f"env {args.env}, {actor}, seed {args.seed}")
+
+
+def score_table(args, specs, state_based: bool, scored: ScoreInput):
+    """One row per frame and (prompt, noise seed): its reward, the noise level drawn for its episode
+    where the spec draws one, and the frame's extra columns."""
+    import pandas as pd
+
+    from tadpol.service import RewardClient
 
     if args.service and not state_based:  # a state-based reward is cheap Python: always in-process
         from tadpol.cluster import init_ray
@@ -340,6 +376,7 @@ def run_score(args) -> int:
         init_ray(include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
     from tadpol.rewards.noise import noise_levels
 
+    episode_ids, steps = scored.episode_ids, scored.steps
     rows = []
     for prompt, noise_seed, spec in specs:
         # A level drawn per episode is part of what each row was scored with.
@@ -347,23 +384,28 @@ def run_score(args) -> int:
         if state_based:
             from tadpol.rewards import build
 
-            rewards = build(spec).score_states(states, episode_ids, steps)
+            rewards = build(spec).score_states(scored.states, episode_ids, steps)
         else:
-            rewards = RewardClient(spec, use_service=args.service).score(frames, episode_ids, steps)
+            rewards = RewardClient(spec, use_service=args.service).score(scored.frames, episode_ids, steps)
         for i, reward in enumerate(rewards):
             rows.append({"frame": i, "episode_id": int(episode_ids[i]), "step": int(steps[i]),
                          "prompt": prompt, "noise_seed": noise_seed, "reward": float(reward),
                          **({"noise_level": int(levels[i])} if levels is not None else {}),
-                         **extra[i]})
-    table = pd.DataFrame(rows)
-    note = stand_in_note(specs[0][2])
-    spec_summary = specs[0][2].to_dict()
+                         **scored.extra[i]})
+    return pd.DataFrame(rows)
+
+
+def write_scores(args, table, spec, source: str) -> str | None:
+    """The csv (a header row, then rows; a stand-in's note as a plain column, so the csv alone says
+    it), what made it in <out>.json beside it, and --plot's figure. Returns the stand-in note."""
+    from tadpol.io import atomic_path, write_json
+    from tadpol.rewards.profiles import stand_in_note
+
+    note = stand_in_note(spec)
+    spec_summary = spec.to_dict()
     spec_summary.pop("prompt"), spec_summary.pop("seed")
     if note:
-        table["note"] = note  # the csv alone says it: a plain column, any csv reader keeps it
-    # Plain csv (a header row, then rows); what made it goes beside it, in <out>.json.
-    from tadpol.io import write_json
-
+        table["note"] = note
     with atomic_path(args.out) as tmp:
         table.to_csv(tmp, index=False)
     write_json(Path(args.out).with_suffix(".json"),
@@ -372,13 +414,17 @@ def run_score(args) -> int:
         from tadpol.rewards.plots import plot_reward_landscape
 
         plot_reward_landscape(table, args.plot, title=f"{args.reward} reward, {source}", note=note)
+    return note
+
+
+def print_score_summary(args, table, spec, state_based: bool, scored: ScoreInput, note: str | None) -> None:
+    """Each (prompt, noise seed)'s reward statistics, TADPol's kappa line, and what was written."""
     summary = table.groupby(["prompt", "noise_seed"])["reward"].agg(["mean", "std", "min", "max"])
     print(summary.to_string(float_format=lambda v: f"{v:.4g}"))
-    if specs[0][2].family == "tadpol" and not state_based:
-        print(kappa_line(specs[0][2], frames, episode_ids, steps))
+    if spec.family == "tadpol" and not state_based:
+        print(kappa_line(spec, scored.frames, scored.episode_ids, scored.steps))
     print(f"wrote {args.out} ({len(table)} rows){' and ' + str(args.plot) if args.plot else ''}"
           + (f"  [{note}]" if note else ""))
-    return 0
 
 
 def kappa_line(spec, frames, episode_ids, steps) -> str:

@@ -31,7 +31,7 @@ import os
 import shutil
 import tempfile
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -201,7 +201,30 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
     if recipe.threads:
         torch.set_num_threads(recipe.threads)
     rules = rules_for(recipe.env)
-    captions = rules.captions
+    started = time.time()
+    data = collect_data(recipe, rules, progress)
+    validation = validation_set(recipe, progress) if recipe.validation_frames else None
+    collect_s = time.time() - started
+    examples = Examples(data, recipe.variant, recipe.frame_gap, recipe.resolution)
+    model = build_model(recipe, len(rules.captions))
+    run = train_loop(recipe, model, Batches(recipe, data, examples, rules.captions), validation, rules, progress)
+    keep_weights(recipe, model, run, validation, rules, progress)
+    info = calibrate(recipe, rules, model, run, examples, data, collect_s)
+    save_folder(out, model.unet, info, model_card(recipe, info, rules, run.log, data))
+    progress(f"saved {out} ({run.steps} steps, {run.train_s:.0f} s, loss {info.extra['final_loss']:.5f}, "
+             f"kappa {info.default_kappa})")
+    return out
+
+
+def captioned_labels(data: FrameSet, captions) -> list[int]:
+    """The labels of the captions that at least one collected frame carries."""
+    counts = data.counts()
+    return [i for i in range(len(captions)) if counts[captions[i]] > 0]
+
+
+def collect_data(recipe: PocketRecipe, rules, progress) -> FrameSet:
+    """The training frames, captioned by the env's rules; refused when fewer than two captions occur
+    (nothing to tell apart)."""
     started = time.time()
     progress(f"collecting {recipe.n_frames} {recipe.env} frames ({', '.join(sources_for(recipe.env))}) ...")
     data = collect_parallel(recipe.env, recipe.n_frames, recipe.seed, size=recipe.resolution, workers=recipe.workers,
@@ -209,94 +232,129 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
     counts = data.counts()
     progress(f"  {len(data)} frames in {time.time() - started:.0f} s: "
              + ", ".join(f"{k} {v}" for k, v in counts.items()))
-    present = [i for i in range(len(captions)) if counts[captions[i]] > 0]
-    if len(present) < 2:
+    if len(captioned_labels(data, rules.captions)) < 2:
         raise TadpolError(f"the collected frames hold fewer than two captions ({counts}); collect more frames")
+    return data
 
-    validation = None
-    if recipe.validation_frames:
-        progress(f"collecting {recipe.validation_frames} validation frames (seeds of their own) ...")
-        vdata = collect_parallel(recipe.env, recipe.validation_frames, VALIDATION_SEED_OFFSET + recipe.seed,
-                                 size=recipe.resolution, workers=recipe.workers, camera=recipe.camera)
-        rows = balanced_rows(vdata, recipe.validation_per_caption, recipe.seed)
-        vx0 = Examples(vdata, recipe.variant, recipe.frame_gap, recipe.resolution)[rows]
-        veps = torch.randn(vx0.shape, generator=torch.Generator().manual_seed(recipe.seed + 4))
-        states = {q: vdata[q][rows] for q in ("height", "angle", "vx", "roll")}
-        validation = (vx0, vdata.label[rows], states, veps)
-        progress(f"  {len(rows)} class-balanced validation examples: {vdata.counts()}")
-    collect_s = time.time() - started
 
-    x_all = Examples(data, recipe.variant, recipe.frame_gap, recipe.resolution)
-    by_label = {i: np.flatnonzero(data.label == i) for i in present}
-    uncaptioned = np.flatnonzero(data.label < 0)
-    null = len(captions)
+@dataclass
+class ValidationSet:
+    """Class-balanced validation examples and what they are scored with."""
 
-    unet = build_unet(recipe.variant, recipe.resolution, len(captions), recipe.seed)
+    x0: object                      # model inputs float32 [n, 3 * frames, R, R]
+    labels: np.ndarray              # each example's caption label
+    states: dict[str, np.ndarray]   # the examples' root-state columns by name (the rules' measures read them)
+    eps: object                     # one source-noise draw per example, shared by every caption it is scored under
+
+
+def validation_set(recipe: PocketRecipe, progress) -> ValidationSet:
+    """Frames from episodes of validation seeds of their own (never the training or the held-out
+    test seeds), `validation_per_caption` of each caption, with a fixed draw of source noise."""
+    import torch
+
+    progress(f"collecting {recipe.validation_frames} validation frames (seeds of their own) ...")
+    vdata = collect_parallel(recipe.env, recipe.validation_frames, VALIDATION_SEED_OFFSET + recipe.seed,
+                             size=recipe.resolution, workers=recipe.workers, camera=recipe.camera)
+    rows = balanced_rows(vdata, recipe.validation_per_caption, recipe.seed)
+    vx0 = Examples(vdata, recipe.variant, recipe.frame_gap, recipe.resolution)[rows]
+    veps = torch.randn(vx0.shape, generator=torch.Generator().manual_seed(recipe.seed + 4))
+    states = {q: vdata[q][rows] for q in ("height", "angle", "vx", "roll")}
+    progress(f"  {len(rows)} class-balanced validation examples: {vdata.counts()}")
+    return ValidationSet(x0=vx0, labels=vdata.label[rows], states=states, eps=veps)
+
+
+class Batches:
+    """Class-balanced training batches: each captioned example's caption drawn uniformly among the
+    captions present, `uncaptioned_fraction` of the batch from frames with no caption (as the null
+    label), and every label dropped to null with probability `cfg_dropout`."""
+
+    def __init__(self, recipe: PocketRecipe, data: FrameSet, examples: Examples, captions):
+        self.recipe = recipe
+        self.examples = examples
+        self.present = captioned_labels(data, captions)
+        self.by_label = {i: np.flatnonzero(data.label == i) for i in self.present}
+        self.uncaptioned = np.flatnonzero(data.label < 0)
+        self.null = len(captions)
+        self.rng = np.random.default_rng(recipe.seed + 1)
+
+    def __call__(self):
+        import torch
+
+        recipe, rng = self.recipe, self.rng
+        n_unc = int(round(recipe.batch_size * recipe.uncaptioned_fraction)) if len(self.uncaptioned) else 0
+        n_cap = recipe.batch_size - n_unc
+        cls = rng.choice(self.present, size=n_cap)
+        idx = [int(rng.choice(self.by_label[c])) for c in cls]
+        labels = list(cls)
+        if n_unc:
+            idx += list(rng.choice(self.uncaptioned, size=n_unc))
+            labels += [self.null] * n_unc
+        labels = np.asarray(labels)
+        labels[rng.random(len(labels)) < recipe.cfg_dropout] = self.null
+        return self.examples[np.asarray(idx)], torch.from_numpy(labels).long()
+
+
+@dataclass
+class PocketModel:
+    """The network being trained and what trains it."""
+
+    unet: object
+    averaged: object | None   # the exponential moving average of unet's weights (None: ema_decay 0)
+    alphas: object            # the noise schedule's cumulative alphas, float32 [1000]
+    opt: object
+    n_params: int
+
+
+def build_model(recipe: PocketRecipe, n_captions: int) -> PocketModel:
+    """The UNet initialised from the recipe's seed, its weight average, the schedule, the optimiser."""
+    import torch
+
+    unet = build_unet(recipe.variant, recipe.resolution, n_captions, recipe.seed)
     # The averaged weights are the ones validated and kept: between checkpoints 50 steps apart the
     # raw weights swing (validation forward~vx 0.58 -> 0.38 -> 0.55 at steps 200, 250, 300 of the
     # hopper pair recipe at lr 2e-3), an average over ~100 steps does not.
     averaged = copy.deepcopy(unet).eval().requires_grad_(False) if recipe.ema_decay else None
-    scheduler = build_scheduler()
-    alphas = scheduler.alphas_cumprod.float()
+    alphas = build_scheduler().alphas_cumprod.float()
     opt = torch.optim.AdamW(unet.parameters(), lr=recipe.lr, weight_decay=recipe.weight_decay)
-    rng = np.random.default_rng(recipe.seed + 1)
+    return PocketModel(unet=unet, averaged=averaged, alphas=alphas, opt=opt,
+                       n_params=sum(p.numel() for p in unet.parameters()))
+
+
+@dataclass
+class TrainingRun:
+    """What the training loop leaves behind."""
+
+    steps: int = 0
+    train_s: float = 0.0
+    losses: list[float] = field(default_factory=list)   # every step's loss
+    log: list[tuple] = field(default_factory=list)      # (step, seconds, loss moving average) every 100 steps
+    curve: list[dict] = field(default_factory=list)     # the validation curve: one dict per check
+    best: tuple = (-math.inf, 0, None, None)            # (score, step, weights, that check)
+
+
+def train_loop(recipe: PocketRecipe, model: PocketModel, batches: Batches, validation: ValidationSet | None, rules,
+               progress) -> TrainingRun:
+    """Epsilon-prediction steps until max_steps or the time budget, with the learning rate on a cosine
+    over whichever binds first, the weight average updated every step, and a validation check every
+    `validate_every` steps."""
+    import torch
+
+    unet, alphas, opt = model.unet, model.alphas, model.opt
     gen = torch.Generator().manual_seed(recipe.seed + 2)
-    n_params = sum(p.numel() for p in unet.parameters())
-    progress(f"training a {n_params:,}-parameter UNet ({recipe.variant}) for up to {recipe.budget_s:.0f} s ...")
-
-    def batch():
-        n_unc = int(round(recipe.batch_size * recipe.uncaptioned_fraction)) if len(uncaptioned) else 0
-        n_cap = recipe.batch_size - n_unc
-        cls = rng.choice(present, size=n_cap)
-        idx = [int(rng.choice(by_label[c])) for c in cls]
-        labels = list(cls)
-        if n_unc:
-            idx += list(rng.choice(uncaptioned, size=n_unc))
-            labels += [null] * n_unc
-        labels = np.asarray(labels)
-        labels[rng.random(len(labels)) < recipe.cfg_dropout] = null
-        return x_all[np.asarray(idx)], torch.from_numpy(labels).long()
-
-    measure_names = [m.name for m in rules.selection_measures]
-    # The validation curve: one dict per check; the best: (score, step, weights, that check).
-    curve, best = [], (-math.inf, 0, None, None)
-
-    def update_average() -> None:
-        # EMA with the usual warm-up, min(decay, (1 + step) / (10 + step)): early weights fade fast.
-        decay = min(recipe.ema_decay, (1 + step) / (10 + step))
-        with torch.no_grad():
-            for a, w in zip(averaged.parameters(), unet.parameters()):
-                a.lerp_(w, 1 - decay)
-
-    def validate(at_step: int) -> None:
-        nonlocal best
-        judged = averaged if averaged is not None else unet
-        judged.eval()
-        x0, labels, states, eps = validation
-        m = validation_metrics(judged, alphas, x0, labels, states, rules, recipe.validation_noise_level, eps)
-        unet.train()
-        check = {"step": at_step, **{k: round(m[k], 4) for k in ("accuracy", *measure_names)},
-                 "score": round(m["score"][recipe.selection], 4)}
-        curve.append(check)
-        if check["score"] > best[0]:  # ties keep the earlier checkpoint
-            best = (check["score"], at_step, copy.deepcopy(judged.state_dict()), check)
-        progress(f"  step {at_step:5d}  validation accuracy {check['accuracy']:.3f}, contrastive "
-                 + ", ".join(f"{k} {check[k]:.2f}" for k in measure_names)
-                 + f": {recipe.selection} {check['score']:.3f} (best {best[0]:.3f} at step {best[1]})")
-
-    losses, log, t0, step, loss_ema = [], [], time.time(), 0, None
+    progress(f"training a {model.n_params:,}-parameter UNet ({recipe.variant}) for up to {recipe.budget_s:.0f} s ...")
+    run, t0, loss_ema = TrainingRun(), time.time(), None
     unet.train()
-    while step < recipe.max_steps:
+    while run.steps < recipe.max_steps:
         elapsed = time.time() - t0
         if elapsed >= recipe.budget_s:
             break
         # Progress through whichever limit binds first: the cosine ends where training ends.
-        frac = max(elapsed / recipe.budget_s, step / recipe.max_steps)
+        frac = max(elapsed / recipe.budget_s, run.steps / recipe.max_steps)
         decay = (1 - recipe.lr_final_fraction) * 0.5 * (1 + math.cos(math.pi * frac))
         lr = recipe.lr * (recipe.lr_final_fraction + decay)
         for g in opt.param_groups:
             g["lr"] = lr
-        x0, labels = batch()
+        x0, labels = batches()
         t = torch.randint(recipe.t_min, recipe.t_max, (len(x0),), generator=gen)
         eps = torch.randn(x0.shape, generator=gen)
         a = alphas[t].view(-1, 1, 1, 1)
@@ -305,47 +363,94 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        step += 1
-        if averaged is not None:
-            update_average()
+        run.steps += 1
+        if model.averaged is not None:
+            update_average(model, recipe.ema_decay, run.steps)
         value = float(loss.detach())
-        losses.append(value)
+        run.losses.append(value)
         loss_ema = value if loss_ema is None else 0.98 * loss_ema + 0.02 * value
-        if step % 100 == 0:
-            log.append((step, round(time.time() - t0, 1), loss_ema))
-            progress(f"  step {step:5d}  {time.time() - t0:6.0f} s  loss {loss_ema:.5f}  lr {lr:.2e}")
-        if validation is not None and step % recipe.validate_every == 0:
-            validate(step)
-    train_s = time.time() - t0
-    if step == 0:
+        if run.steps % 100 == 0:
+            run.log.append((run.steps, round(time.time() - t0, 1), loss_ema))
+            progress(f"  step {run.steps:5d}  {time.time() - t0:6.0f} s  loss {loss_ema:.5f}  lr {lr:.2e}")
+        if validation is not None and run.steps % recipe.validate_every == 0:
+            validate(recipe, model, validation, rules, run, progress)
+    run.train_s = time.time() - t0
+    if run.steps == 0:
         raise TadpolError("the time budget ended before the first training step")
-    if validation is not None:
-        if not curve or curve[-1]["step"] != step:  # the last weights are a candidate too
-            validate(step)
-        unet.load_state_dict(best[2])
-        progress(f"kept the weights of step {best[1]} (validation {recipe.selection} {best[0]:.3f})")
-    elif averaged is not None:
-        unet.load_state_dict(averaged.state_dict())
-    unet.eval().requires_grad_(False)
+    return run
 
-    # kappa = 1 / the typical error on the training frames with their own captions at t = 450 (see
-    # tadpol_reward.kappa_for_typical_mse): where exp(-kappa * mse) is most sensitive. Likewise the
-    # contrastive scale = 1 / the typical caption effect: where sigmoid(scale * d) is most sensitive.
-    typical, effect = typical_errors(unet, alphas, x_all, data.label, null, recipe.seed)
-    info = PocketInfo(env=recipe.env, variant=recipe.variant, captions=list(captions),
+
+def update_average(model: PocketModel, ema_decay: float, step: int) -> None:
+    """EMA with the usual warm-up, min(decay, (1 + step) / (10 + step)): early weights fade fast."""
+    import torch
+
+    decay = min(ema_decay, (1 + step) / (10 + step))
+    with torch.no_grad():
+        for a, w in zip(model.averaged.parameters(), model.unet.parameters()):
+            a.lerp_(w, 1 - decay)
+
+
+def validate(recipe: PocketRecipe, model: PocketModel, validation: ValidationSet, rules, run: TrainingRun,
+             progress) -> None:
+    """Score the judged weights (the average, or the trained ones without one) at the run's step: a
+    point of the curve, and the best checkpoint if it beats the earlier ones (ties keep the earlier)."""
+    judged = model.averaged if model.averaged is not None else model.unet
+    judged.eval()
+    v = validation
+    m = validation_metrics(judged, model.alphas, v.x0, v.labels, v.states, rules, recipe.validation_noise_level, v.eps)
+    model.unet.train()
+    measure_names = [measure.name for measure in rules.selection_measures]
+    check = {"step": run.steps, **{k: round(m[k], 4) for k in ("accuracy", *measure_names)},
+             "score": round(m["score"][recipe.selection], 4)}
+    run.curve.append(check)
+    if check["score"] > run.best[0]:
+        run.best = (check["score"], run.steps, copy.deepcopy(judged.state_dict()), check)
+    progress(f"  step {run.steps:5d}  validation accuracy {check['accuracy']:.3f}, contrastive "
+             + ", ".join(f"{k} {check[k]:.2f}" for k in measure_names)
+             + f": {recipe.selection} {check['score']:.3f} (best {run.best[0]:.3f} at step {run.best[1]})")
+
+
+def keep_weights(recipe: PocketRecipe, model: PocketModel, run: TrainingRun, validation: ValidationSet | None, rules,
+                 progress) -> None:
+    """Load the weights kept into model.unet, frozen: the best validated checkpoint (the last step's
+    weights are a candidate too), else the average, else the trained weights."""
+    if validation is not None:
+        if not run.curve or run.curve[-1]["step"] != run.steps:
+            validate(recipe, model, validation, rules, run, progress)
+        model.unet.load_state_dict(run.best[2])
+        progress(f"kept the weights of step {run.best[1]} (validation {recipe.selection} {run.best[0]:.3f})")
+    elif model.averaged is not None:
+        model.unet.load_state_dict(model.averaged.state_dict())
+    model.unet.eval().requires_grad_(False)
+
+
+def calibrate(recipe: PocketRecipe, rules, model: PocketModel, run: TrainingRun, examples: Examples, data: FrameSet,
+              collect_s: float) -> PocketInfo:
+    """The model's description, with its default reward scales measured on the kept weights.
+
+    kappa = 1 / the typical error on the training frames with their own captions at t = 450 (see
+    tadpol_reward.kappa_for_typical_mse): where exp(-kappa * mse) is most sensitive. Likewise the
+    contrastive scale = 1 / the typical caption effect: where sigmoid(scale * d) is most sensitive."""
+    validated = recipe.validation_frames > 0
+    typical, effect = typical_errors(model.unet, model.alphas, examples, data.label, len(rules.captions), recipe.seed)
+    return PocketInfo(env=recipe.env, variant=recipe.variant, captions=list(rules.captions),
                       aliases=dict(rules.aliases), resolution=recipe.resolution, frame_gap=recipe.frame_gap,
                       camera=recipe.camera,
                       default_kappa=round(1.0 / typical, 3),
                       default_contrastive_scale=round(1.0 / max(effect, 1e-12), 1),
                       command=recipe.command(), seed=recipe.seed,
-                      extra={"steps": step, "train_s": round(train_s, 1), "collect_s": round(collect_s, 1),
-                             "final_loss": round(float(np.mean(losses[-100:])), 6), "typical_mse_t450": typical,
+                      extra={"steps": run.steps, "train_s": round(run.train_s, 1), "collect_s": round(collect_s, 1),
+                             "final_loss": round(float(np.mean(run.losses[-100:])), 6), "typical_mse_t450": typical,
                              "typical_caption_effect_t450": effect,
-                             "parameters": n_params, "frames": counts, "recipe": asdict(recipe),
-                             "selected_step": best[1] if validation is not None else step,
-                             "selection": recipe.selection if validation is not None else None,
-                             "validation_kept": best[3], "validation_curve": curve})
-    card = model_card(recipe, info, rules, log, data)
+                             "parameters": model.n_params, "frames": data.counts(), "recipe": asdict(recipe),
+                             "selected_step": run.best[1] if validated else run.steps,
+                             "selection": recipe.selection if validated else None,
+                             "validation_kept": run.best[3], "validation_curve": run.curve})
+
+
+def save_folder(out: Path, unet, info: PocketInfo, card: str) -> None:
+    """Write the model folder beside `out`, then rename it into place: an interrupted save never
+    leaves a half folder, and an earlier model at `out` is replaced whole."""
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     os.chmod(tmp, 0o755)  # mkdtemp makes it private; the model folder is for everyone to read
@@ -356,9 +461,6 @@ def make_pocket(recipe: PocketRecipe, out: str | os.PathLike, overwrite: bool = 
         os.replace(tmp, out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    progress(f"saved {out} ({step} steps, {train_s:.0f} s, loss {info.extra['final_loss']:.5f}, "
-             f"kappa {info.default_kappa})")
-    return out
 
 
 def typical_errors(unet, alphas, x_all, labels, null: int, seed: int, n: int = 512,
