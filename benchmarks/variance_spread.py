@@ -222,7 +222,8 @@ def report(rows: list[dict], constants: dict, derived_from: str, targets: Spread
                f"{targets.unaligned_penalty}); the penalty can only tell them apart by their rewards. "
                f"c2 = ln(1 / {targets.unaligned_penalty}) / (the largest median variance an episode reaches: "
                f"aligned {constants['largest v_aligned']:.3g}, unaligned {constants['largest v_unaligned']:.3g})")
-              + f" = **{constants['c2']:.4g}**: a typical episode pays at least {constants['aligned pays (fraction of c1)']:.2f} "
+              + f" = **{constants['c2']:.4g}**: a typical episode pays at least "
+              f"{constants['aligned pays (fraction of c1)']:.2f} "
               f"of c1 (aligned) and {constants['unaligned pays (fraction of c1)']:.2f} (unaligned)",
               f"- c1 = (r_aligned + r_unaligned) / (p_aligned + p_unaligned) = **{constants['c1']:.4g}**, the "
               f"break-even between the prompts: a typical step nets {constants['aligned net per step']:+.3g} "

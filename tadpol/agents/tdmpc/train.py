@@ -293,8 +293,12 @@ CLI_DEFAULT_PRESET = "cleanrl"
 def settings_from_args(args):
     """tadpol.agents.commands.settings_from_args for `--agent tdmpc` (same flags; `--preset`
     names a TD-MPC preset, the PPO default `cleanrl` meaning `small`; `--hp` TD-MPC fields)."""
-    from tadpol.agents.commands import (env_options_from_args, parse_hyperparameters, reward_spec_of_args,
-                                        shaping_from_args)
+    from tadpol.agents.commands import (
+        env_options_from_args,
+        parse_hyperparameters,
+        reward_spec_of_args,
+        shaping_from_args,
+    )
     from tadpol.agents.tdmpc.config import TDMPC_V1
     from tadpol.envs.commands import render_options
 
