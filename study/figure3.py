@@ -63,7 +63,8 @@ def figure3(profile_name: str, results: Path, steps: int = 200, noise_seeds=(0, 
     policy = run_dir if is_finished(run_dir) else None
     actor = f"Table 2's TADPol policy (seed {tadpol_trial.seed})" if policy else "random actions"
 
-    options = SimpleNamespace(env=tadpol_trial.env, steps=steps, seed=seed, policy=policy,
+    options = SimpleNamespace(env=tadpol_trial.env, env_options=tadpol_trial.env_options, steps=steps,
+                              seed=seed, policy=policy,
                               size=profile.frame_size, quality="fast", camera=None, floor=None)
     frames, episode_ids, step_ids, extra = rollout_frames(options, specs=[clip_spec, *tadpol_specs])
     series = [(CLIP_METHOD, None, clip_spec)] + [(TADPOL_METHOD, s, spec) for s, spec in

@@ -254,7 +254,9 @@ def rollout_frames(args, with_states: bool = False, specs=()):
         raise TadpolError(f"--steps must be positive with --env, got {args.steps}")
     from tadpol.rewards.pocket import with_model_view
 
-    env = make(args.env, **with_model_view(render_options(args), specs), render=True)
+    # A caller replaying a trial passes its env options (e.g. the task version it trained on).
+    env_options = dict(getattr(args, "env_options", None) or {})
+    env = make(args.env, **with_model_view(render_options(args), specs), **env_options, render=True)
     rng = np.random.default_rng(args.seed)
     frames, episode_ids, steps, extra, states = [], [], [], [], []
     if args.policy is not None:
