@@ -166,9 +166,12 @@ def test_gpu_hours_are_flops_over_peak_times_utilisation(tmp_path):
     assert "assumed, no GPU measurement in results/" in plan.utilisation.source
     (service,) = plan.services.values()
     flops = service.cost.stage_flops
-    # 3 envs x 3 seeds of TADPol at 1M env steps, one frame per step, one UNet pass per frame.
-    assert service.frames == 9_000_000
-    by_hand = 9_000_000 * (flops["vae"] + flops["unet"]) / (989.5e12 * cost.ASSUMED_UTILISATION) / 3600
+    # 3 envs x 3 seeds at 1M env steps of each TADPol method, one frame per step: the paper's
+    # (one UNet pass per frame) and the authors' code's (contrastive: the empty prompt's pass too).
+    assert service.frames == 18_000_000
+    paper_flops = 9_000_000 * (flops["vae"] + flops["unet"])
+    authors_flops = 9_000_000 * (flops["vae"] + 2 * flops["unet"])
+    by_hand = (paper_flops + authors_flops) / (989.5e12 * cost.ASSUMED_UTILISATION) / 3600
     assert plan.gpu_hours == pytest.approx(by_hand, rel=1e-9)
     assert plan.scoring_hours == pytest.approx(by_hand, rel=1e-9)  # one service on one GPU
 
@@ -201,20 +204,23 @@ def test_the_runs_of_a_sweep_set_its_stepping_rate(tmp_path):
                                                   for v in (50.0, 60.0, 70.0)))
     plan = cost.cost_plan(sweep, profile, trials, tmp_path, cost.Cluster.create())
     rates = {(t.trial.method, t.trial.env): t.rate.train for t in plan.trials}
-    assert rates[("TADPol", "hopper")] == 60.0  # the median, for every seed of that env and method
-    assert rates[("TADPol", "walker2d")] == cost.ASSUMED_ENV_STEPS_PER_S  # no runs, no benchmarks here
+    paper_form = "TADPol (paper): one frame, raw"
+    assert ran.method == paper_form
+    assert rates[(paper_form, "hopper")] == 60.0  # the median, for every seed of that env and method
+    assert rates[(paper_form, "walker2d")] == cost.ASSUMED_ENV_STEPS_PER_S  # no runs, no benchmarks here
 
 
-def test_table3_is_twelve_million_env_steps(tmp_path):
+def test_table3_is_fifteen_million_env_steps(tmp_path):
     from study.plan import plan
 
     text = plan(SWEEPS / "table3.yaml", "paper", tmp_path)
-    # The TD-MPC paper's Table 3: 4 methods x 3 seeds x 1M env steps.
-    assert "12,000,000 env steps in all" in text
+    # The paper's Table 3, 4 methods, and the authors' code's TADPol: 5 x 3 seeds x 1M env steps
+    # (the local-only rows, Text2Reward's oracle-like stand-in and the dog pocket model, do not run).
+    assert "15,000,000 env steps in all" in text
     costs = _cost_plan("table3", tmp_path)
-    assert costs.env_steps == 12_000_000
+    assert costs.env_steps == 15_000_000
     # The dog repeats each action twice: 500k frames per trial; Text2Reward scores states, no frames.
-    assert costs.frames_by_model() == {"Stable Diffusion 2.1 base": 1_500_000, "OpenCLIP ViT-bigG-14": 1_500_000,
+    assert costs.frames_by_model() == {"Stable Diffusion 2.1 base": 3_000_000, "OpenCLIP ViT-bigG-14": 1_500_000,
                                        "LIV (CLIP RN50)": 1_500_000}
     assert not any(tmp_path.iterdir()), "a plan must write nothing"
 
@@ -228,7 +234,7 @@ def test_several_sweeps_make_one_report_written_atomically(tmp_path, capsys):
     assert text.startswith("# plan: 2 sweep(s), profile paper, 8 x h100")
     totals = [line for line in text.splitlines() if line.startswith(("| table1 |", "| table3 |", "| **total** |"))]
     assert [line.split(" | ")[0] for line in totals] == ["| table1", "| table3", "| **total**"]
-    assert "| table3 | 12 | 12,000,000 |" in text and "| **total** | 30 | 30,000,000 |" in text
+    assert "| table3 | 15 | 15,000,000 |" in text and "| **total** | 51 | 51,000,000 |" in text
     assert "## plan: sweep table1" in text and "## plan: sweep table3" in text
     assert sorted(p.name for p in out.parent.iterdir()) == ["plan.md"]  # no temporary left behind
 
