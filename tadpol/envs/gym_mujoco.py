@@ -8,6 +8,7 @@ no longer installs, and v4 has the same dynamics and reward as v3 for these task
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -102,7 +103,11 @@ def make_gym(name: str, options: EnvOptions, version: str = "v5", max_episode_st
     kwargs = dict(gym_kwargs or {})
     if max_episode_steps is not None:
         kwargs["max_episode_steps"] = int(max_episode_steps)
-    env = gym.make(f"{task.gym_name}-{version}", **kwargs)
+    with warnings.catch_warnings():
+        # v4 is chosen on purpose (the paper's versions): Gymnasium's "out of date, upgrade to v5"
+        # warning would only clutter every command's output, one-line errors included.
+        warnings.filterwarnings("ignore", message=".*is out of date.*")
+        env = gym.make(f"{task.gym_name}-{version}", **kwargs)
     physics = GymPhysics(env, task)
     return TadpolEnv(env, physics, options, default_floor="stock")
 
