@@ -4,9 +4,11 @@ title: "Auxiliary velocity reward (appendix B.4): dog, TD-MPC, TADPol with and w
 table: ablation
 agent: tdmpc
 envs: [dog-run]
+# pocket_variant: frame: the paper's TADPol scores one frame; the dog's pocket model is a two-frame
+# one, so locally these rows score with the tiny model, as their committed results did.
 methods:
-  - {label: TADPol, reward: tadpol}
-  - {label: TADPol + velocity, reward: tadpol, velocity_weight: 1.0}
+  - {label: TADPol, reward: tadpol, pocket_variant: frame}
+  - {label: TADPol + velocity, reward: tadpol, velocity_weight: 1.0, pocket_variant: frame}
   # The paper's baseline: the speed bonus alone (no text), which does not look like running.
   - {label: velocity only, reward: none, velocity_weight: 1.0}
 prompts:

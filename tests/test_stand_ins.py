@@ -24,7 +24,6 @@ from tadpol.rewards import RewardSpec, load_backbone
 from tadpol.rewards.profiles import describe_model, model_kind
 from study.plan import weights_here
 
-pytestmark = pytest.mark.slow  # starts Ray, trains or runs the CLI end to end: `make test`, not `make check`
 out = {}
 for family in sys.argv[1:]:
     spec = RewardSpec(family, "a dog walking", profile="paper")
@@ -38,6 +37,8 @@ for family in sys.argv[1:]:
 print(json.dumps(out))
 """
 FAMILIES = ["tadpol", "clip", "vid-tadpol", "liv"]
+
+pytestmark = pytest.mark.slow  # starts Ray, trains or runs the CLI end to end: `make test`, not `make check`
 
 
 @pytest.fixture(scope="module")
