@@ -347,10 +347,11 @@ def test_plan_lists_the_paper_sweep_and_reserves_gpus_only_for_frame_rewards(tmp
     done = study("plan", "sweeps/table3.yaml", "--profile", "paper", "--results", str(tmp_path), env=env)
     assert done.returncode == 0, done.stderr
     text = done.stdout
-    # From sweeps/table3.yaml by hand: 4 methods x seeds [1, 2, 3] on dog-run, 1M steps each.
-    assert "12 trials, 0 finished before, 12 to run; agent tdmpc; 12,000,000 env steps" in text
+    # From sweeps/table3.yaml by hand: the paper's 4 methods and the authors' code's TADPol (the
+    # local-only rows do not run) x seeds [1, 2, 3] on dog-run, 1M steps each.
+    assert "15 trials, 0 finished before, 15 to run; agent tdmpc; 15,000,000 env steps" in text
     rows = [line for line in text.splitlines() if line.startswith("| dog-run |")]
-    assert len(rows) == 4 and all("| 1, 2, 3 | 1,000,000 | 0/3 |" in row for row in rows)
+    assert len(rows) == 5 and all("| 1, 2, 3 | 1,000,000 | 0/3 |" in row for row in rows)
     assert "stabilityai/stable-diffusion-2-1-base" in text and "jasonyma/LIV" in text
     # Text2Reward's function runs in the env runner: three services (CLIP, LIV, SD), not four,
     # so three GPUs at the paper profile's one GPU per service.
