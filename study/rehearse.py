@@ -160,6 +160,10 @@ class SweepOutcome:
     tables: list = field(default_factory=list)
 
 
+NO_AGENT_YET = "No available agent to submit job"
+SUBMIT_ATTEMPTS, SUBMIT_RETRY_S = 6, 10.0
+
+
 def submit(cluster: LoopbackCluster, sweep: str, results: Path, env: dict, extra: list[str],
            log: Path) -> tuple[int, float]:
     """`ray job submit` of `python -m study run` for one sweep; (exit code, wall seconds)."""
@@ -170,9 +174,16 @@ def submit(cluster: LoopbackCluster, sweep: str, results: Path, env: dict, extra
                "--results", str(results), *extra]
     start = time.time()
     log.parent.mkdir(parents=True, exist_ok=True)
-    with open(log, "w") as out:
-        done = subprocess.run(command, stdout=out, stderr=subprocess.STDOUT, cwd=ROOT,
-                              env={**os.environ, **env})
+    for attempt in range(SUBMIT_ATTEMPTS):
+        with open(log, "w") as out:
+            done = subprocess.run(command, stdout=out, stderr=subprocess.STDOUT, cwd=ROOT,
+                                  env={**os.environ, **env})
+        # The job server refuses a submission until a node's dashboard agent has registered with
+        # it, which on a loaded machine can be a while after the cluster is up; the refused job
+        # never started, so submitting it again is safe.
+        if done.returncode == 0 or NO_AGENT_YET not in log.read_text(errors="replace"):
+            break
+        time.sleep(SUBMIT_RETRY_S)
     return done.returncode, time.time() - start
 
 
