@@ -174,7 +174,7 @@ def submit(cluster: LoopbackCluster, sweep: str, results: Path, env: dict, extra
                "--results", str(results), *extra]
     start = time.time()
     log.parent.mkdir(parents=True, exist_ok=True)
-    for attempt in range(SUBMIT_ATTEMPTS):
+    for _attempt in range(SUBMIT_ATTEMPTS):
         with open(log, "w") as out:
             done = subprocess.run(command, stdout=out, stderr=subprocess.STDOUT, cwd=ROOT,
                                   env={**os.environ, **env})
