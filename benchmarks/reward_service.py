@@ -241,7 +241,7 @@ def spread(values, digits: int = 2) -> str:
 
 def unet_share(model, peak_tflops: float | None) -> str:
     """The model's UNet alone, at its backbone's fixed batch and its resolution: FLOPs per frame,
-    frames/s and the fraction of the matmul peak it reaches (the issue's GPU target is on the
+    frames/s and the fraction of the matmul peak it reaches (the GPU target is on the
     UNet, not on the VAE and the bookkeeping around it)."""
     import torch
     from torch.utils.flop_counter import FlopCounterMode
@@ -317,7 +317,7 @@ def main() -> int:
 
 
 def direct_rows(args, tmp: str, peak: float | None) -> tuple[list[str], list[str]]:
-    """The in-process rows: what a GPU machine without Ray can measure of the issue's targets
+    """The in-process rows: what a GPU machine without Ray can measure of the targets
     (batched against one frame per call; service / direct needs the service rows)."""
     from tadpol.rewards import build, load_backbone
     from tadpol.service import RewardClient

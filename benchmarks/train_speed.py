@@ -318,13 +318,13 @@ def report(rows: list[dict], env: str) -> str:
               f"- tadpol-gt / cleanrl-rpo: {ratio('tadpol-gt', 'cleanrl-rpo')} (target >= 1.5x)",
               f"- tadpol-gt / cleanrl-rpo-1thread: {ratio('tadpol-gt', 'cleanrl-rpo-1thread')}",
               f"- rllib-shipped / cleanrl-rpo: {ratio('rllib-shipped', 'cleanrl-rpo')} "
-              "(the issue saw 0.6-0.7x)"]
+              "(0.6-0.7x in earlier runs on 2 cores)"]
     if "cleanrl-rpo" in by:
         lines.append(f"- CleanRL steps {CLEANRL_ENV_IDS[env]} (gymnasium 0.29); the other rows the env as "
                      "tadpol registers it (Gymnasium v5 unless told)")
     if "cleanrl-rpo" not in by:
-        lines.append("- CleanRL not measured in this run (--cleanrl-script); the issue quotes "
-                     "840-1500 steps/s on this kind of machine")
+        lines.append("- CleanRL not measured in this run (--cleanrl-script); its script ran "
+                     "840-1500 steps/s on 2 cores in earlier runs")
     return "\n".join(lines)
 
 

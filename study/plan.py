@@ -22,6 +22,7 @@ from pathlib import Path
 from study.cost import NOTES, Cluster, CostPlan, card_lines, cost_plan, total_lines
 from study.run import is_finished, reward_spec_for, service_specs, settings_for, trial_run_dir, uses_service
 from study.sweep import PROFILES_FILE, Profile, Trial, load_sweep, profile_named
+from tadpol.io import shown_path
 
 
 @dataclass(frozen=True)
@@ -141,7 +142,7 @@ def sweep_plan(sweep_path: str | Path, profile_name: str, results: Path,
                      f"{sum(finished[t.trial_id] for t in group)}/{len(group)} |")
         if spec is not None and not uses_service(spec) and method not in in_runner:
             in_runner.append(method)
-    services = {name: ModelCheck(spec.family, spec.resolved_model or "-", model_kind(spec),
+    services = {name: ModelCheck(spec.family, shown_path(spec.resolved_model or "-"), model_kind(spec),
                                  weights_here(spec))
                 for name, spec in service_specs(trials, profile).items()}
 

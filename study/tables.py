@@ -166,9 +166,12 @@ def provenance(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> dict:
 
 def this_command() -> str:
     """The command line that is running, as a person would type it again."""
+    from tadpol.io import shown_path
+
+    args = [shown_path(a) for a in sys.argv[1:]]
     if sys.argv[0].endswith(("__main__.py", "study")):
-        return " ".join(["python -m study"] + sys.argv[1:])
-    return " ".join(sys.argv)
+        return " ".join(["python -m study", *args])
+    return " ".join([sys.argv[0], *args])
 
 
 def utc_now() -> str:

@@ -36,6 +36,19 @@ def atomic_path(path: str | os.PathLike):
         raise
 
 
+def shown_path(arg: str) -> str:
+    """An absolute path as a reader of a committed file can follow it: relative to the checkout of
+    this project that holds it (a sweep run from a second worktree writes into the first), any
+    other argument unchanged."""
+    if not arg.startswith("/"):
+        return arg
+    path = Path(arg)
+    for checkout in path.parents:
+        if (checkout / "tadpol" / "__init__.py").is_file() and (checkout / "sweeps").is_dir():
+            return str(path.relative_to(checkout)) or "."
+    return arg
+
+
 def write_text(path, text: str) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(text)

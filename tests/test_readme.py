@@ -60,7 +60,24 @@ def test_every_relative_link_points_at_a_file_in_the_repository(doc):
         assert target.exists(), f"{doc} links to a missing file: {link}"
 
 
-@pytest.mark.parametrize("doc", DOCS)
-def test_the_project_speaks_of_itself_alone(doc):
-    text = (ROOT / doc).read_text()
-    assert not re.search(r"\bissue \d+|\.\./shared|this VM|/work/|/tmp/", text, re.I), doc
+# What points outside the project: a tracker that does not ship with it, folders beside the
+# checkout, the machine a run happened on, temporary folders (Ray's own /tmp/ray is its real path).
+OUTSIDE = re.compile(r"\bissue \d+|\.\./shared|this VM|/work/|/tmp/(?!ray\b)", re.I)
+
+
+def committed_texts() -> list[Path]:
+    """Every committed file a reader reads: code, docs, sweeps, results, the Makefile."""
+    listed = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True)
+    names = listed.stdout.split() if listed.returncode == 0 else [
+        str(p.relative_to(ROOT)) for p in ROOT.rglob("*") if ".venv" not in p.parts and ".git" not in p.parts]
+    return [ROOT / n for n in names
+            if n.endswith((".md", ".py", ".yaml", ".toml", ".csv")) or n in ("Makefile", ".ci/run")]
+
+
+def test_the_project_speaks_of_itself_alone():
+    texts = committed_texts()
+    assert any(p.name == "README.md" for p in texts)
+    this = Path(__file__).resolve()
+    found = [f"{p.relative_to(ROOT)}: {m.group(0)}" for p in texts if p.resolve() != this and p.is_file()
+             for m in [OUTSIDE.search(p.read_text(errors="replace"))] if m]
+    assert not found, found
