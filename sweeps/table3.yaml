@@ -25,5 +25,6 @@ methods:
 prompts:
   dog-run: "a dog walking"
 profiles:
-  local: {steps: 4000, seeds: [0]}
+  # Evaluation (3 dog episodes of planning) every 4 iterations (2000 env steps) and at the end.
+  local: {steps: 4000, seeds: [0], eval_every: 4}
   paper: {steps: 1000000, seeds: [1, 2, 3]}
