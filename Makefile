@@ -8,7 +8,7 @@ PROFILE ?= local
 PYTEST_ARGS ?=
 export MUJOCO_GL ?= egl
 
-.PHONY: install lint check test plan rehearsal bench bench-render bench-reward bench-train bench-tdmpc gpu-wheels cleanrl-deps contact-sheet clean-venv table1 table2 figure3 table3 prompts ablations tables pocket pocket-eval pocket-table pocket-2x pocket-walker2d hopper-1m
+.PHONY: install lint check test plan rehearsal bench bench-render bench-reward bench-train bench-tdmpc gpu-wheels cleanrl-deps contact-sheet clean-venv table1 table2 figure3 table3 prompts ablations tables pocket pocket-eval pocket-table pocket-2x pocket-walker2d pocket-dog hopper-1m
 
 install: $(STAMP)
 
@@ -112,6 +112,12 @@ pocket-2x: $(STAMP)
 pocket-walker2d: $(STAMP)
 	$(PY) -m study run sweeps/pocket-walker2d.yaml --profile $(PROFILE)
 	$(PY) -m study table pocket-walker2d --profile $(PROFILE)
+
+# The dog in miniature: TD-MPC on dog-stand from the dog's pocket model, three posture prompts,
+# two seeds, beside dog-stand's own reward and a random policy; the posture each prompt's agents held.
+pocket-dog: $(STAMP)
+	$(PY) -m study run sweeps/pocket-dog.yaml --profile $(PROFILE)
+	$(PY) -m study table pocket-dog --profile $(PROFILE)
 
 # Every env rendered into one labelled sheet.
 contact-sheet: $(STAMP)

@@ -90,3 +90,41 @@ def learning_curves(sweep: Sweep, profile: Profile, results: Path, out: Path,
     with atomic_path(Path(out).with_suffix(".csv")) as tmp:
         data.to_csv(tmp, index=False)
     return out
+
+
+def short_name(trial) -> str:
+    """A trial's name short enough to label a frame: its prompt without "a dog" and the words a
+    caption repeats, or its method."""
+    if not trial.prompt:
+        return "env reward" if trial.reward == "gt" else trial.method[:14]
+    text = trial.prompt.removeprefix("a dog ")
+    return text.replace("standing on its hind legs", "hind legs").replace("rolling on the ground", "rolling")
+
+
+def policy_sheet(sweep: Sweep, profile: Profile, results: Path, out: Path,
+                 fractions=(0.1, 0.3, 0.5, 0.7, 0.9)) -> Path | None:
+    """A contact sheet of every finished trial's final policy: the frames of its film (the run
+    folder's video.mp4, `video_frames` in the sweep) at `fractions` of its length, one row per
+    trial, each frame labelled with the trial and its frame index. None when no trial has a film."""
+    import imageio.v2 as imageio
+    from PIL import Image
+
+    from study.run import is_finished
+    from tadpol.envs.sheet import contact_sheet
+    from tadpol.io import atomic_path
+
+    tiles = {}
+    for trial in sweep.trials(profile):
+        run_dir = trial_run_dir(results, profile, trial)
+        film = run_dir / "video.mp4"
+        if not (is_finished(run_dir) and film.exists()):
+            continue
+        frames = imageio.mimread(film, memtest=False)
+        for fraction in fractions:
+            i = min(int(fraction * len(frames)), len(frames) - 1)
+            tiles[f"{short_name(trial)} s{trial.seed} t={i}"] = frames[i]
+    if not tiles:
+        return None
+    with atomic_path(out) as tmp:
+        Image.fromarray(contact_sheet(tiles, columns=len(fractions))).save(tmp)
+    return out

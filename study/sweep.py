@@ -16,6 +16,7 @@ A sweep file (sweeps/<name>.yaml) names one table or ablation of the paper:
       local: {steps: 20000, seeds: [0]}
       paper: {steps: 1000000, seeds: [1, 2, 3]}
                                       # eval_every / eval_episodes may be set here too
+    video_frames: 500                 # TD-MPC: each trial films its final policy (video.mp4)
 
 The grid is envs x methods x prompts(env) x seeds. Three rewards are no text reward and ignore
 prompts (tadpol.rewards.kinds): `gt` (the env's own), `none` (the shaping terms alone, e.g.
@@ -44,7 +45,7 @@ from tadpol.rewards.kinds import GT, NON_TEXT_REWARDS, shaping_problem
 SWEEPS_DIR = Path(__file__).resolve().parent.parent / "sweeps"
 PROFILES_FILE = SWEEPS_DIR / "profiles.yaml"
 AGENTS = ("rpo", "ppo", "tdmpc")
-TABLES = ("table1", "table2", "table3", "prompts", "ablation", "pocket", "reference")
+TABLES = ("table1", "table2", "table3", "prompts", "ablation", "pocket", "pocket-dog", "reference")
 
 # Keys a method may carry beside label/reward: RewardSpec fields, a reward preset's name
 # (tadpol.rewards.presets; the method's own keys override its fields) and shaping weights.
@@ -386,6 +387,9 @@ class Sweep:
     prompts: dict
     budgets: dict   # profile -> {"steps", "seeds", "eval_every", "eval_episodes"} as written
     env_options: dict = field(default_factory=dict)  # for every trial's env (e.g. {version: v4})
+    # Frames of its final policy each trial films into its run folder's video.mp4 (0: none); not
+    # part of a trial's identity. The tables' contact sheets are cut from these films.
+    video_frames: int = 0
 
     def profile_for(self, profile: Profile) -> Profile:
         """The profile as this sweep runs it: its evaluation cadence may be set per sweep (a
@@ -445,7 +449,8 @@ class Sweep:
 
 
 EVAL_OVERRIDES = ("eval_every", "eval_episodes")
-SWEEP_KEYS = ("name", "title", "table", "agent", "envs", "env_options", "methods", "prompts", "profiles")
+SWEEP_KEYS = ("name", "title", "table", "agent", "envs", "env_options", "methods", "prompts", "profiles",
+              "video_frames")
 
 
 def load_sweep(path: str | Path) -> Sweep:
@@ -547,10 +552,15 @@ def load_sweep(path: str | Path) -> Sweep:
                 make(env, **env_options).close()
             except TadpolError as error:
                 root.fail("env_options", f"{env}: {error}")
+    agent = root.get("agent", str, "rpo", allowed=AGENTS)
+    video_frames = root.get("video_frames", int, 0)
+    if video_frames < 0 or (video_frames and agent != "tdmpc"):
+        root.fail("video_frames", "films the final policy of TD-MPC trials: a number of frames >= 0, "
+                  "with agent: tdmpc")
     return Sweep(path=path, name=name, title=root.get("title", str, name),
-                 table=root.get("table", str, allowed=TABLES),
-                 agent=root.get("agent", str, "rpo", allowed=AGENTS), envs=envs,
-                 methods=tuple(methods), prompts=prompts, budgets=budgets, env_options=env_options)
+                 table=root.get("table", str, allowed=TABLES), agent=agent, envs=envs,
+                 methods=tuple(methods), prompts=prompts, budgets=budgets, env_options=env_options,
+                 video_frames=video_frames)
 
 
 def profile_named(name: str) -> Profile:

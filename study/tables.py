@@ -34,6 +34,15 @@ from study import paper
 from study.run import DEFAULT_RESULTS, is_finished, trial_run_dir
 from study.sweep import Profile, Sweep, load_sweep, profile_named, rehearsal_note
 from tadpol.rewards.kinds import CONSTANT, DESCRIPTIONS
+from tadpol.rewards.pocket.captions import POSTURE, rules_for
+
+# The dog's posture in its final evaluation, by the caption rules of its pocket model
+# (tadpol.agents.tdmpc.evaluate): only dog trials have these, and only their tables list them.
+DOG_RULES = rules_for("dog-stand")
+POSTURE_METRICS = {
+    **{key: f"final evaluation, mean {label}" for key, (_, label) in POSTURE.items()},
+    **{f"share:{c}": f"share of steps \"{c}\"" for c in DOG_RULES.captions},
+}
 
 METRICS = {
     "best": "best gt return during training",
@@ -49,6 +58,7 @@ METRICS = {
     "dog_run": "final evaluation, gt dog-run return",
     "dog_walk": "final evaluation, gt dog-walk return",
     "dog_stand": "final evaluation, gt dog-stand return",
+    **POSTURE_METRICS,
 }
 FINAL_FRACTION = 0.1
 
@@ -87,6 +97,7 @@ def trial_metrics(run_dir: Path) -> dict:
         "dog_run": evaluation.get("eval/dog-run_return_mean"),
         "dog_walk": evaluation.get("eval/dog-walk_return_mean"),
         "dog_stand": evaluation.get("eval/dog-stand_return_mean"),
+        **{m: evaluation[f"eval/posture/{m}_mean"] for m in POSTURE_METRICS if f"eval/posture/{m}_mean" in evaluation},
         "env_steps": total,
         "note": summary.get("note"),
     }
@@ -114,6 +125,8 @@ def aggregate(trials: pd.DataFrame, by: list[str]) -> pd.DataFrame:
         missing = sorted(group.loc[~group["finished"], "seed"].tolist())
         done = group[group["finished"]]
         for metric in METRICS:
+            if metric in POSTURE_METRICS and metric not in trials:
+                continue  # not a dog sweep: its tables stay as they were
             values = done[metric].dropna().to_numpy(float) if metric in done else np.array([])
             out.append({**base, "metric": metric,
                         "mean": float(values.mean()) if len(values) and not missing else None,
@@ -123,7 +136,7 @@ def aggregate(trials: pd.DataFrame, by: list[str]) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-def _cell(stats: pd.DataFrame, metric: str, **keys) -> str:
+def _cell(stats: pd.DataFrame, metric: str, digits: int = 1, **keys) -> str:
     sel = stats[(stats["metric"] == metric)]
     for k, v in keys.items():
         sel = sel[sel[k].isna()] if v is None else sel[sel[k] == v]
@@ -134,7 +147,7 @@ def _cell(stats: pd.DataFrame, metric: str, **keys) -> str:
         return f"missing seeds {row['missing_seeds']}"
     if row["mean"] is None or pd.isna(row["mean"]):
         return "n/a"
-    return f"{row['mean']:.1f} ± {row['std']:.1f} (n={row['n']})"
+    return f"{row['mean']:.{digits}f} ± {row['std']:.{digits}f} (n={row['n']})"
 
 
 def git_commit() -> str:
@@ -374,13 +387,13 @@ def table1(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, p
 
 
 def _grid(rows: list[tuple[str, dict]], metrics: list[str], stats: pd.DataFrame,
-          paper_columns: tuple[tuple[str, dict], ...] = ()) -> list[str]:
+          paper_columns: tuple[tuple[str, dict], ...] = (), digits: int = 1) -> list[str]:
     """A markdown table: one row per (label, selection), one column per metric, then the
     paper's columns (header, {row label: value})."""
     header = ["", *[METRICS[m] for m in metrics]] + [h for h, _ in paper_columns]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for label, keys in rows:
-        cells = [label] + [_cell(stats, m, **keys) for m in metrics]
+        cells = [label] + [_cell(stats, m, digits=digits, **keys) for m in metrics]
         for _, values in paper_columns:
             cells.append(_paper_value(values.get(label)))
         lines.append("| " + " | ".join(cells) + " |")
@@ -585,6 +598,101 @@ def pocket_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[
     return "\n".join(lines), stats
 
 
+class UniformActions:
+    """A random policy with a TD-MPC module's `act` (actions in [-1, 1], what the planner emits)."""
+
+    def __init__(self, action_dim: int, seed: int):
+        self.action_dim, self.rng = action_dim, np.random.default_rng(seed)
+
+    def act(self, obs, state, explore):
+        return self.rng.uniform(-1, 1, (1, self.action_dim)).astype(np.float32), state
+
+
+def random_dog_policy(env: str, env_options: dict, episodes: int = 5, seed: int = 0) -> dict:
+    """The final evaluation's numbers (dog task returns, posture) of uniform random actions, on the
+    env as the sweep's trials evaluate it."""
+    from tadpol.agents.tdmpc.evaluate import rollout, summarize, tap_dog_rewards
+    from tadpol.envs import make
+
+    e = make(env, **{**env_options, "render": False})
+    try:
+        rows = rollout(UniformActions(e.action_space.shape[0], seed), e, episodes, seed, tap=tap_dog_rewards(e))
+    finally:
+        e.close()
+    out = summarize(rows)
+    return {"n": episodes, "dog_run": out["eval/dog-run_return_mean"], "dog_walk": out["eval/dog-walk_return_mean"],
+            "dog_stand": out["eval/dog-stand_return_mean"],
+            **{m: out[f"eval/posture/{m}_mean"] for m in POSTURE_METRICS}}
+
+
+def prompt_posture_checks(sweep: Sweep, trials: pd.DataFrame, env: str) -> list[str]:
+    """Whether each prompt's agents end in the posture it names more than the other prompts' agents
+    do, seed by seed: the share of final-evaluation steps its caption names, and the state quantity
+    that caption's measure reads (torso height for standing, pitch for the hind legs, abs(roll) for
+    rolling, speed for walking)."""
+    from tadpol.rewards.pocket.captions import resolve_prompt
+
+    prompts = sweep.prompts.get(env, [])
+    aliases = dict(DOG_RULES.aliases)
+    quantity_of = {m.caption: m.quantity for m in DOG_RULES.measures}
+    posture_of_quantity = {quantity: key for key, (quantity, _) in POSTURE.items()}
+    lines = []
+    for m in sweep.methods:
+        if not m.takes_prompt:
+            continue
+        done = trials[(trials.env == env) & (trials.method == m.label) & trials.finished]
+        for prompt in prompts:
+            caption = resolve_prompt(prompt, DOG_RULES.captions, aliases)
+            columns = [(f"share:{caption}", f"share of steps \"{caption}\""),
+                       (posture_of_quantity[quantity_of[caption]],
+                        POSTURE[posture_of_quantity[quantity_of[caption]]][1])]
+            parts = []
+            for column, name in columns:
+                if column not in done:
+                    continue
+                wins, seeds = [], []
+                for seed, group in done.groupby("seed"):
+                    own = group.loc[group.prompt == prompt, column]
+                    others = group.loc[group.prompt != prompt, column].dropna()
+                    if own.empty or others.empty or own.isna().all():
+                        continue
+                    seeds.append(f"seed {seed}: {own.iloc[0]:.2f} vs {', '.join(f'{v:.2f}' for v in others)}")
+                    wins.append(bool(own.iloc[0] > others.max()))
+                if wins:
+                    parts.append(f"{name}: higher than every other prompt's agent on {sum(wins)} of {len(wins)} "
+                                 f"seeds ({'; '.join(seeds)})")
+            if parts:
+                lines.append(f"**{m.label} / \"{prompt}\"**: " + "; ".join(parts))
+    return lines
+
+
+def pocket_dog_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, pd.DataFrame]:
+    """TD-MPC on the dog from its pocket model's reward, one row per method and prompt, a random
+    policy beside them: the dog task returns, the posture its final evaluation held, and whether
+    each prompt's agents hold the posture it names more than the other prompts' agents do."""
+    stats = aggregate(trials, ["env", "method", "prompt"])
+    env = sweep.envs[0]
+    rows = [(m.label + (f" / \"{p}\"" if p else ""), {"env": env, "method": m.label, "prompt": p})
+            for m in sweep.methods for p in (sweep.prompts[env] if m.takes_prompt else [None])]
+    returns = ["dog_stand", "dog_walk", "dog_run"]
+    shares = [f"share:{c}" for c in DOG_RULES.captions]
+    rnd = random_dog_policy(env, sweep.env_options)
+    random_label = f"random policy (uniform actions, {rnd['n']} episodes)"
+    lines = ["## Returns and posture", "", *_grid(rows, [*returns, *POSTURE], stats, digits=2),
+             f"| {random_label} | " + " | ".join(f"{rnd[m]:.2f}" for m in [*returns, *POSTURE]) + " |",
+             "", "## Share of the final evaluation's steps each caption names", "",
+             *_grid(rows, shares, stats, digits=2),
+             f"| {random_label} | " + " | ".join(f"{rnd[m]:.2f}" for m in shares) + " |", ""]
+    lines += _notes("Does each prompt's agent hold the posture it names?", prompt_posture_checks(sweep, trials, env))
+    lines += ["The posture columns read the dog's torso by the caption rules of its pocket model "
+              "(models/pocket/dog-stand-pair/README.md): torso height, pitch (nose up positive) and "
+              "abs(roll) (0 upright, about 1.57 on its side, 3.14 on its back) and forward velocity, "
+              "each the mean over every step of the final evaluation's episodes; the shares do not sum to "
+              "1 where a step fits no caption. The text-reward agents never see a ground-truth reward: "
+              "the dog task returns are only measured."]
+    return "\n".join(lines), stats
+
+
 def reference_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, pd.DataFrame]:
     """The agent checked on its own: Hopper on the env's reward, one row per seed and
     their mean, beside CleanRL's published PPO and CleanRL's RPO run on this kind of machine.
@@ -623,7 +731,7 @@ def reference_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tup
 
 
 LAYOUTS = {"table1": table1, "table2": table2, "table3": table3, "prompts": prompts_table, "ablation": ablation,
-           "pocket": pocket_table, "reference": reference_table}
+           "pocket": pocket_table, "pocket-dog": pocket_dog_table, "reference": reference_table}
 
 
 def write_table(name: str, profile_name: str = "local", results: Path = DEFAULT_RESULTS,
@@ -655,6 +763,14 @@ def write_table(name: str, profile_name: str = "local", results: Path = DEFAULT_
         lines += ["", f"**{len(missing)} of {len(trials)} trials are missing** (not finished): "
                   + ", ".join(f"{r.env}/{r.method}/seed {r.seed}" for r in missing.itertuples())]
     out_dir = Path(results) / profile.name
+    if sweep.video_frames:
+        from study.plots import policy_sheet
+
+        sheet = policy_sheet(sweep, profile, Path(results), out_dir / f"{name}_sheet.png")
+        if sheet is not None:
+            lines += ["", f"Final policies: [{sheet.name}]({sheet.name}), frames of each finished trial's film "
+                      "(its run folder's video.mp4, the planner's mean action on one episode) at a tenth, three "
+                      "tenths, ... of its length; a label is the trial, its seed and the frame's index."]
     md = out_dir / f"{name}.md"
     write_text(md, "\n".join(lines) + "\n")
     stats = stats.assign(**{k: str(v) for k, v in prov.items()})

@@ -132,3 +132,11 @@ def test_collected_dog_frames_are_captioned_by_the_rules_from_their_stored_state
         assert frames.label[i] == label_of.get(RULES.caption(state), -1)
     assert set(np.unique(frames.source)) <= set(range(len(DOG_SOURCES)))
     assert len(np.unique(frames.label[frames.label >= 0])) >= 2
+
+
+def test_a_dog_task_that_shares_the_model_of_dog_stand_is_refused_a_model_of_its_own():
+    from tadpol.errors import TadpolError
+    from tadpol.rewards.pocket.train import PocketRecipe
+
+    with pytest.raises(TadpolError, match=r"dog-walk shares the pocket model of dog-stand.*--env dog-stand"):
+        PocketRecipe(env="dog-walk")

@@ -8,7 +8,10 @@ function of the state (stand: posture; walk / trot / run: posture x forward-spee
 / 9 m/s), so a policy trained on one task's env (or on a text reward) is scored with the others'
 rewards on the very same trajectory. `RewardTap` computes those rewards after every control step
 (inside the action repeat), as the other tasks' envs would have; a test checks that it equals the
-env's own reward for the env's own task.
+env's own reward for the env's own task. The dog's posture over the same episodes is read by the
+caption rules of its pocket model (tadpol.rewards.pocket.captions.posture_of): `eval/posture/...`
+holds the mean torso height, pitch, |roll| and forward velocity, and the share of steps each
+caption names.
 """
 
 from __future__ import annotations
@@ -82,11 +85,18 @@ def rollout(module, env, episodes: int, seed: int, explore: bool = False, tap=No
     per episode: the env's episode_* metrics (or the summed reward), with the tapped tasks'
     returns as `return_<task>`. With `frames` a list, rendered frames are appended to it (up to
     `max_frames`)."""
+    from tadpol.envs.dog import DogEnv
+    from tadpol.rewards.pocket.captions import posture_of, root_state, rules_for
+
+    # The dog's posture, read by the rules its pocket model was captioned with.
+    core = env.unwrapped
+    rules = rules_for(f"dog-{core.task_name}") if isinstance(core, DogEnv) else None
     results = []
     for k in range(episodes):
         obs, info = env.reset(seed=seed + k)
         state = None
         total, length, done = 0.0, 0, False
+        states = []
         while not done:
             if frames is not None and (max_frames is None or len(frames) < max_frames):
                 frames.append(env.render())
@@ -95,11 +105,15 @@ def rollout(module, env, episodes: int, seed: int, explore: bool = False, tap=No
             total += float(reward)
             length += 1
             done = terminated or truncated
+            if rules is not None:
+                states.append(root_state(env, info))
         row = {k2: v for k2, v in info.items() if k2.startswith("episode_")}
         row.setdefault("episode_return_gt", total)
         row.setdefault("episode_length", length)
         if tap is not None:
             row.update({f"return_{name}": value for name, value in tap.totals.items()})
+        if rules is not None:
+            row.update({f"posture/{key}": value for key, value in posture_of(states, rules).items()})
         results.append(row)
     return results
 
@@ -121,6 +135,9 @@ def summarize(rows: list[dict], prefix: str = "eval/") -> dict:
         values = [r[f"return_{task}"] for r in rows if f"return_{task}" in r]
         out[f"{prefix}dog-{task}_return_mean"] = float(np.mean(values))
         out[f"{prefix}dog-{task}_return_max"] = float(np.max(values))
+    postures = sorted({k for r in rows for k in r if k.startswith("posture/")})
+    for key in postures:
+        out[f"{prefix}{key}_mean"] = float(np.mean([r[key] for r in rows if key in r]))
     return out
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from tadpol.rewards.pocket.captions import SHARES_MODEL_OF
 from tadpol.rewards.pocket.model import VARIANTS, is_pocket
 
 COMMITTED_DIR = Path(__file__).resolve().parents[3] / "models" / "pocket"
@@ -25,10 +26,6 @@ COMMITTED_DIR = Path(__file__).resolve().parents[3] / "models" / "pocket"
 # The variant the local profile uses where both exist (see results/local/pocket_eval.md).
 DEFAULT_VARIANT = "pair"
 
-
-# Envs that share another's pocket model: the dog's tasks differ in their reward only (same body,
-# grass floor and views), so its one model, filed under dog-stand, serves all of them.
-SHARES_MODEL_OF = {"dog-walk": "dog-stand", "dog-trot": "dog-stand", "dog-run": "dog-stand"}
 
 
 def committed_path(env: str, variant: str = DEFAULT_VARIANT) -> Path:

@@ -183,6 +183,11 @@ class DogCaptionRules:
         ]
 
 
+# Envs that share another's caption rules, and so its pocket model: the dog's tasks differ in their
+# reward only (same body, grass floor and views), so one rule set and one model, filed under
+# dog-stand, serve all of them.
+SHARES_MODEL_OF = {"dog-walk": "dog-stand", "dog-trot": "dog-stand", "dog-run": "dog-stand"}
+
 RULES = {
     "hopper": CaptionRules(
         "hopper", FORWARD, min_height=0.75, max_abs_angle=0.5,
@@ -197,6 +202,7 @@ RULES = {
 
 
 def rules_for(env: str) -> CaptionRules | DogCaptionRules:
+    env = SHARES_MODEL_OF.get(env, env)
     if env not in RULES:
         raise choices_error("pocket-model env", env, list(RULES))
     return RULES[env]
@@ -221,6 +227,27 @@ def dog_state(physics, vx: float) -> RootState:
     zx, zy, zz = physics.z_projection()[1]
     return RootState(height=float(physics.torso_pelvis_height()[0]), angle=float(np.arcsin(np.clip(zx, -1, 1))),
                      vx=vx, roll=float(np.arctan2(zy, zz)))
+
+
+# The posture a policy's evaluation reports: its name -> (the QUANTITIES key it is the mean of over
+# the episodes' steps, what a table calls it). abs(roll): a dog on either side is rolled.
+POSTURE = {"torso_height": ("height", "torso height (m)"),
+           "torso_pitch": ("angle", "torso pitch (rad)"),
+           "torso_abs_roll": ("abs_roll", "torso abs(roll) (rad)"),
+           "forward_velocity": ("vx", "forward velocity (m/s)")}
+
+
+def posture_of(states: list[RootState], rules: CaptionRules | DogCaptionRules) -> dict[str, float]:
+    """What a run of states shows, by the same rules the pocket model was captioned with: the mean
+    of each POSTURE quantity, and for every caption the share of the states it names
+    (`share:<caption>`; the shares of no caption make up the rest)."""
+    if not states:
+        return {}
+    columns = {name: [getattr(s, name) for s in states] for name in ("height", "angle", "vx", "roll")}
+    out = {key: float(np.mean(QUANTITIES[quantity](columns))) for key, (quantity, _) in POSTURE.items()}
+    named = [rules.caption(s) for s in states]
+    out.update({f"share:{c}": float(np.mean([n == c for n in named])) for c in rules.captions})
+    return out
 
 
 def resolve_prompt(prompt: str, captions: tuple[str, ...], aliases: dict[str, str]) -> str:

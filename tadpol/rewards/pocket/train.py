@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from tadpol.errors import TadpolError
-from tadpol.rewards.pocket.captions import rules_for
+from tadpol.rewards.pocket.captions import SHARES_MODEL_OF, rules_for
 from tadpol.rewards.pocket.data import FrameSet, collect_parallel, sources_for
 from tadpol.rewards.pocket.evaluate import balanced_rows, measure_correlations
 from tadpol.rewards.pocket.model import (
@@ -82,6 +82,9 @@ class PocketRecipe:
 
     def __post_init__(self):
         rules_for(self.env)
+        if self.env in SHARES_MODEL_OF:
+            raise TadpolError(f"{self.env} shares the pocket model of {SHARES_MODEL_OF[self.env]}: make that one "
+                              f"(--env {SHARES_MODEL_OF[self.env]})")
         if self.variant not in VARIANTS:
             from tadpol.errors import choices_error
             raise choices_error("pocket variant", self.variant, list(VARIANTS))

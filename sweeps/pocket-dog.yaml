@@ -1,0 +1,25 @@
+# Beyond the paper: the dog in miniature. TD-MPC (the local `small` preset) on dog-stand trained
+# only on the reward of the dog's pocket model (models/pocket/dog-stand-pair: two frames, captions
+# from the dog's torso) for three of the paper's Dog prompts, beside TD-MPC on dog-stand's own
+# reward and a random policy. The contrastive reward through a sigmoid is the form that moves
+# agents in miniature (sweeps/pocket.yaml); the paper's raw exp(-kappa * mse) is left out of the
+# local budget. The table asks whether each prompt's agents end in the posture their prompt names
+# more than the other prompts' agents do, seed by seed.
+name: pocket-dog
+title: "Pocket TADPol on the dog: TD-MPC trained only on a text prompt, scored by a diffusion model trained here"
+table: pocket-dog
+# Each trial films its final policy (one dog episode: 500 agent steps); the contact sheet is cut from these.
+video_frames: 500
+agent: tdmpc
+envs: [dog-stand]
+methods:
+  - {label: Environment Reward, reward: gt}
+  - {label: TADPol pocket (contrastive), reward: tadpol, model: pocket, noise_level: 450, schedule: per-episode,
+     contrastive: true, options: {contrastive_form: sigmoid}}
+prompts:
+  dog-stand: ["a dog standing", "a dog standing on its hind legs", "a dog rolling on the ground"]
+profiles:
+  # 16000 env steps: 8000 agent steps (action repeat 2), the first 1000 of them random (seed steps).
+  # Evaluation every 8 iterations (4000 env steps) and at the end, 3 episodes.
+  local: {steps: 16000, seeds: [0, 1], eval_every: 8}
+  paper: {steps: 1000000, seeds: [1, 2, 3]}
