@@ -23,7 +23,9 @@ address in the cluster's logs on 127.0.0.1) and writes results/rehearsal/README.
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 import os
 import re
 import shutil
@@ -55,7 +57,7 @@ class ClusterShape:
     GPUs, as Ray sees them: two physical cores can stand for more)."""
 
     gpu_nodes: int = 1
-    gpus_per_node: int = 4      # one per distinct reward model of the paper sweeps (4 in all)
+    gpus_per_node: int | None = None   # None: as many as the rehearsed sweeps' reward services reserve
     cpu_nodes: int = 1
     cpus_per_node: int = 2      # the paper profile's trial_cpus: one trial per worker at a time
 
@@ -229,6 +231,8 @@ def rehearse(sweeps=PAPER_SWEEPS, results: Path | None = None, shape: ClusterSha
     # must hold all of them at once, or a later sweep's services would wait for GPUs forever.
     services = service_specs([t for trials in planned.values() for t in trials], profile)
     needed = len(services) * profile.service_gpus
+    if shape.gpus_per_node is None:  # enough for every service at once, spread over the GPU nodes
+        shape = dataclasses.replace(shape, gpus_per_node=max(1, math.ceil(needed / shape.gpu_nodes)))
     if needed > shape.gpu_nodes * shape.gpus_per_node:
         raise SweepError(f"the rehearsal's {len(services)} reward services reserve {needed:g} GPUs; "
                          f"the cluster shape advertises {shape.gpu_nodes * shape.gpus_per_node} "
@@ -398,7 +402,8 @@ def add_arguments(parser) -> None:
                         help="a reduced rehearsal: only these seeds of each sweep's paper grid")
     parser.add_argument("--gpu-nodes", type=int, default=d.gpu_nodes)
     parser.add_argument("--gpus-per-node", type=int, default=d.gpus_per_node,
-                        help="GPUs each GPU node advertises to Ray")
+                        help="GPUs each GPU node advertises to Ray (default: enough for one per reward "
+                        "service of the rehearsed sweeps)")
     parser.add_argument("--cpu-nodes", type=int, default=d.cpu_nodes)
     parser.add_argument("--cpus-per-node", type=int, default=d.cpus_per_node,
                         help="CPUs each worker node advertises to Ray")
@@ -410,7 +415,8 @@ def run_from_args(args, results: Path) -> Path:
     unknown = [s for s in args.sweeps if s not in known]
     if unknown:
         raise SweepError(f"unknown sweep(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-    if args.gpu_nodes < 1 or args.gpus_per_node < 1 or args.cpu_nodes < 0 or args.cpus_per_node < 1:
+    if (args.gpu_nodes < 1 or (args.gpus_per_node is not None and args.gpus_per_node < 1)
+            or args.cpu_nodes < 0 or args.cpus_per_node < 1):
         raise SweepError("a rehearsal cluster needs at least one GPU node with a GPU, and CPUs on "
                          "every worker node")
     shape = ClusterShape(args.gpu_nodes, args.gpus_per_node, args.cpu_nodes, args.cpus_per_node)
