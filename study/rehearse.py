@@ -86,9 +86,12 @@ class LoopbackCluster:
         from ray.cluster_utils import Cluster
 
         port = _free_port()
+        # The head's dashboard agent gets a free port too: at Ray's default (52365) it collides with
+        # any other Ray instance on the machine, and the job server then has no agent to submit to.
         self.cluster = Cluster(initialize_head=True, head_node_args=dict(
             node_ip_address=LOOPBACK, num_cpus=0, num_gpus=0, include_dashboard=True,
-            dashboard_host=LOOPBACK, dashboard_port=port, temp_dir=str(self.temp_dir)))
+            dashboard_host=LOOPBACK, dashboard_port=port, dashboard_agent_listen_port=_free_port(),
+            temp_dir=str(self.temp_dir)))
         self.dashboard = f"http://{LOOPBACK}:{port}"
         self.node_ids[self.cluster.head_node.node_id] = "head"
         workers = [(f"gpu-{i + 1}", self.shape.gpus_per_node) for i in range(self.shape.gpu_nodes)]
