@@ -479,9 +479,11 @@ def prompts_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple
     rows = [(p, {"env": env, "method": method, "prompt": p}) for p in sweep.prompts[env]]
     lines = _grid(rows, ["best", "final", "eval", "distance"], stats,
                   paper_columns=(("best during training (paper, Hopper-v3)", paper.PROMPTS),))
-    lines += ["", "The paper's column is its section 4.4's best return during training, compared "
-              "with our `best`."]
-    return "\n".join(lines), stats
+    lines += ["", *_notes("Notes", [n for n in (env_version_note(sweep, [env]),) if n]
+                           + ["The paper's column is its section 4.4's best return during training, compared "
+                              "with our `best`."]),
+              *_notes("Reward forms", method_notes(sweep, profile))]
+    return "\n".join(lines).rstrip(), stats
 
 
 def ablation(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, pd.DataFrame]:
