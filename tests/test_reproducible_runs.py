@@ -14,7 +14,6 @@ without RLlib's metrics loggers (they hold timers). One Ray session for the file
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import json
 import pickle
 import shutil
@@ -27,12 +26,9 @@ import torch
 
 import tadpol.envs  # noqa: F401  (GL backend first)
 from tadpol.agents.metrics import read_rows
+from tadpol.agents.registry import agent_named
 from tadpol.agents.train import RunSettings, latest_checkpoint, train
 from tadpol.rewards import RewardSpec
-
-# `tadpol.agents` re-exports the function `train`, which hides the module of that name.
-train_module = importlib.import_module("tadpol.agents.train")
-tdmpc_train_module = importlib.import_module("tadpol.agents.tdmpc.train")
 
 IDP = "inverted-double-pendulum"
 PROMPT = "a stick balancing vertically"
@@ -139,11 +135,11 @@ class BuildWatch:
 
 
 @contextmanager
-def watching_builds(module, builder: str):
-    """Replace `module.<builder>` (the function a trainer builds its Algorithm with) by one that
-    reports to a BuildWatch."""
+def watching_builds(owner, builder: str):
+    """Replace `owner.<builder>` (what the training loop builds its Algorithm with: an agent's
+    `build`) by one that reports to a BuildWatch."""
     watch = BuildWatch()
-    build = getattr(module, builder)
+    build = getattr(owner, builder)
 
     def build_and_watch(*args, **kwargs):
         algo = build(*args, **kwargs)
@@ -161,7 +157,7 @@ def watching_builds(module, builder: str):
         return algo
 
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(module, builder, build_and_watch)
+        patch.setattr(owner, builder, build_and_watch)
         yield watch
 
 
@@ -264,7 +260,7 @@ def rpo_resume(tmp_path_factory):
     root = tmp_path_factory.mktemp("rpo-resume")
     settings = rpo_settings(RESUME_STEPS, checkpoint_every=2)
     states = {}
-    with watching_builds(train_module, "build_algorithm") as watch:
+    with watching_builds(agent_named("rpo"), "build") as watch:
         restart = restarted_at(CHECKPOINT_STEPS, watch)
 
         def record_then_restart(algo, row):
@@ -275,7 +271,7 @@ def rpo_resume(tmp_path_factory):
     with pytest.raises(Interrupted):
         train(settings, root / "resumed", progress=False, on_iteration=interrupt_after(INTERRUPT_STEPS))
     interrupted_rows = read_rows(root / "resumed")
-    with watching_builds(train_module, "build_algorithm") as resumed_watch:
+    with watching_builds(agent_named("rpo"), "build") as resumed_watch:
         summary = train(settings, root / "resumed", resume=True, progress=False)
     return {"root": root, "states": states, "interrupted_rows": interrupted_rows,
             "resumed_start": resumed_watch.before_first_iteration[0], "summary": summary}
@@ -367,7 +363,7 @@ def tdmpc_runs(tmp_path_factory):
     shutil.copytree(root / "resumed", root / "resumed-again")
     resumed_starts, summaries = [], []
     for name in ("resumed", "resumed-again"):
-        with watching_builds(tdmpc_train_module, "build_tdmpc") as watch:
+        with watching_builds(agent_named("tdmpc"), "build") as watch:
             summaries.append(train_tdmpc(settings, root / name, resume=True, progress=False))
         resumed_starts.append(watch.before_first_iteration[0])
     return {"root": root, "states": states, "interrupted_rows": interrupted_rows,

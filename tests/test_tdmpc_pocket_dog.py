@@ -42,7 +42,8 @@ class SampleRecorder(RLlibCallback):
 @pytest.mark.slow
 def test_tdmpc_from_the_dog_pocket_reward_learns_on_the_pocket_scores(local_ray, tmp_path):
     from tadpol.agents.relabel import relabel_callback
-    from tadpol.agents.tdmpc.train import build_tdmpc, tdmpc_settings
+    from tadpol.agents.tdmpc.agent import build_tdmpc
+    from tadpol.agents.tdmpc.train import tdmpc_settings
 
     torch.set_num_threads(1)
     folder = model_for("dog-stand")

@@ -172,7 +172,8 @@ def test_losses_are_finite_and_the_policy_loss_leaves_q_alone():
 
 
 def test_a_budget_inside_the_seed_steps_is_named():
-    from tadpol.agents.tdmpc.train import seed_env_steps, seed_steps_problem, tdmpc_settings
+    from tadpol.agents.tdmpc.agent import seed_env_steps, seed_steps_problem
+    from tadpol.agents.tdmpc.train import tdmpc_settings
 
     # small preset: 1000 seed agent steps; the dog repeats each action twice.
     dog = tdmpc_settings(env="dog-run", reward="gt", prompt=None, steps=2000, preset="small")

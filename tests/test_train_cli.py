@@ -169,7 +169,7 @@ def test_reward_constant_settings_render_nothing_and_keep_other_kinds_identity()
 
 
 def test_tdmpc_takes_the_env_options_it_is_given(tmp_path):
-    from tadpol.agents.tdmpc.train import settings_from_args
+    from tadpol.agents.commands import settings_from_args
     from tadpol.cli import build_parser
 
     args = build_parser().parse_args(["train", "--agent", "tdmpc", "--env", "hopper", "--reward", "gt",

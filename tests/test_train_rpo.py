@@ -15,8 +15,9 @@ from ray.rllib.callbacks.callbacks import RLlibCallback
 from ray.rllib.core.columns import Columns
 
 from tadpol.agents.relabel import episode_key, relabel_callback, relabel_callback_for
-from tadpol.agents.train import RunSettings, build_algorithm, latest_checkpoint, train
-from tadpol.agents.train import _evaluate as evaluate_policy
+from tadpol.agents.rpo.agent import build_algorithm
+from tadpol.agents.rpo.agent import evaluate as evaluate_policy
+from tadpol.agents.train import RunSettings, latest_checkpoint, train
 from tadpol.errors import TadpolError
 from tadpol.rewards import RewardSpec, ShapingSpec, build
 from tadpol.rewards.shaping import EpisodeHistory
@@ -35,7 +36,7 @@ class UntrainedEvaluation(RLlibCallback):
     eval_return: float | None = None
 
     def on_algorithm_init(self, *, algorithm, **kwargs):
-        row = evaluate_policy(algorithm, UntrainedEvaluation.settings, 0, 0)
+        row = evaluate_policy(algorithm, UntrainedEvaluation.settings)
         UntrainedEvaluation.eval_return = row["eval/gt_return_mean"]
 
 

@@ -176,14 +176,15 @@ def test_episode_ids_of_many_runs_never_share_a_key():
 
 def test_hp_flags_are_typed_from_the_dataclass():
     from tadpol.agents.commands import parse_hyperparameters
+    from tadpol.agents.rpo.presets import CLEANRL
 
     assert parse_hyperparameters(["rpo_alpha=0.01", "num-envs=4", "anneal_lr=false",
-                                  "hidden=32,32"]) == {
+                                  "hidden=32,32"], CLEANRL) == {
         "rpo_alpha": 0.01, "num_envs": 4, "anneal_lr": False, "hidden": (32, 32)}
     with pytest.raises(TadpolError, match="NAME=VALUE"):
-        parse_hyperparameters(["alpha=0.1"])
+        parse_hyperparameters(["alpha=0.1"], CLEANRL)
     with pytest.raises(TadpolError, match="takes a int"):
-        parse_hyperparameters(["num_envs=two"])
+        parse_hyperparameters(["num_envs=two"], CLEANRL)
     # One parser for every agent: TD-MPC's fields, typed from its own preset (1e5 is a whole int).
     from tadpol.agents.tdmpc.config import TDMPC_V1
 

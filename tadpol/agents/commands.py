@@ -2,8 +2,11 @@
 
 The reward flags come from tadpol.rewards.commands and the render flags from
 tadpol.envs.commands, so `tadpol score`, `tadpol render` and `tadpol train` spell them alike.
-Hyperparameters: `--preset cleanrl` (every value in tadpol.agents.rpo.config.RPOPreset), each
-overridable with `--hp NAME=VALUE` (names and types checked against the dataclass).
+The agents, their presets and what each can do come from tadpol.agents.registry: `--agent NAME`
+picks one, `--preset` one of its presets (its default when left out: cleanrl for rpo/ppo, every
+value in tadpol.agents.rpo.presets.RPOPreset; small for tdmpc), each value overridable with
+`--hp NAME=VALUE` (names and types checked against the agent's preset dataclass). A flag the agent
+does not take is refused in one line.
 """
 
 from __future__ import annotations
@@ -37,14 +40,10 @@ def shaping_from_args(args):
                        velocity_weight=args.velocity_weight)
 
 
-def parse_hyperparameters(pairs: list[str], defaults=None) -> dict:
-    """`--hp NAME=VALUE` pairs -> overrides of the preset dataclass `defaults` (an instance; RPO's
-    RPOPreset() when None), each typed like its field's default: true/false for a bool, a
-    comma- or space-separated list for a tuple, 1e5 accepted for a whole int."""
-    if defaults is None:
-        from tadpol.agents.rpo.config import RPOPreset
-
-        defaults = RPOPreset()
+def parse_hyperparameters(pairs: list[str], defaults) -> dict:
+    """`--hp NAME=VALUE` pairs -> overrides of the preset dataclass `defaults` (an instance: the
+    agent's preset), each typed like its field's default: true/false for a bool, a comma- or
+    space-separated list for a tuple, 1e5 accepted for a whole int."""
     fields = [f.name for f in dataclasses.fields(defaults)]
     out = {}
     for pair in pairs:
@@ -78,14 +77,16 @@ def _typed_like(default, text: str):
 # --- registration -------------------------------------------------------------------------------------
 
 def register(subparsers) -> None:
+    from tadpol.agents.registry import AGENTS
     from tadpol.envs.commands import add_render_flags
     from tadpol.rewards.commands import add_reward_flags
     from tadpol.rewards.kinds import NON_TEXT_REWARDS
     from tadpol.rewards.spec import FAMILIES
 
     train = subparsers.add_parser(
-        "train", help="train a policy from a text prompt (or the env reward) with RLlib PPO/RPO",
-        description="Train RPO/PPO (CleanRL's hyperparameters on RLlib) on ENV, rewarded by a "
+        "train", help="train a policy from a text prompt (or the env reward) with an RLlib agent",
+        description="Train an agent (RPO/PPO with CleanRL's hyperparameters, or TD-MPC, on RLlib) on "
+        "ENV, rewarded by a "
         "text prompt scored on rendered frames (--reward tadpol|clip|stub) or by the env's own "
         "reward (--reward gt), or by the shaping terms alone (--reward none --velocity-weight 1: "
         "the paper's speed-only baseline), or by 1 per step (--reward constant: survival alone). "
@@ -97,11 +98,12 @@ def register(subparsers) -> None:
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--out", type=Path, required=True, help="run folder")
     train.add_argument("--agent", default="rpo",
-                       help="rpo (alpha from the preset), ppo (alpha 0) or tdmpc (TD-MPC, the "
-                       "paper's agent for the dog)")
-    train.add_argument("--preset", default="cleanrl",
-                       help="hyperparameter preset: cleanrl (rpo/ppo); small, dog or tdmpc "
-                       "(tdmpc; cleanrl means small there)")
+                       help="; ".join(f"{name}: {agent.description}" for name, agent in AGENTS.items())
+                       + " (default rpo)")
+    train.add_argument("--preset", default=None,
+                       help="the agent's hyperparameter preset: " + "; ".join(
+                           f"{', '.join(agent.preset_names)} ({name}, default {agent.default_preset})"
+                           for name, agent in AGENTS.items()))
     train.add_argument("--hp", action="append", default=[], metavar="NAME=VALUE",
                        help="override one preset hyperparameter, e.g. rpo_alpha=0.01; repeatable")
     train.add_argument("--resume", action="store_true",
@@ -165,18 +167,19 @@ def reward_spec_of_args(args):
 
 
 def settings_from_args(args):
-    from tadpol.agents.train import RunSettings
+    """The RunSettings of `tadpol train`'s flags, resolved by the `--agent`'s Agent.settings."""
+    from tadpol.agents.registry import agent_named
     from tadpol.envs.commands import render_options
 
+    agent = agent_named(args.agent)
     spec = reward_spec_of_args(args)
-    render = render_options(args)
-    render.update(env_options_from_args(args))
-    return RunSettings.create(
+    return agent.settings(
         env=args.env, reward=args.reward, prompt=args.prompt, steps=args.steps, seed=args.seed,
-        agent=args.agent, preset=args.preset, overrides=parse_hyperparameters(args.hp),
-        reward_spec=spec, shaping=shaping_from_args(args), render=render,
-        use_service=args.use_service, eval_every=args.eval_every,
-        eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every)
+        preset=args.preset, overrides=parse_hyperparameters(args.hp, agent.preset(agent.default_preset)),
+        reward_spec=spec, shaping=shaping_from_args(args), render=render_options(args),
+        env_options=env_options_from_args(args), use_service=args.use_service,
+        eval_every=args.eval_every, eval_episodes=args.eval_episodes,
+        checkpoint_every=args.checkpoint_every)
 
 
 def env_options_from_args(args) -> dict:
@@ -197,48 +200,37 @@ def env_options_from_args(args) -> dict:
 
 
 def run_train(args) -> int:
+    from tadpol.agents.registry import agent_named
     from tadpol.agents.train import check_run_dir, train
 
-    if args.agent == "tdmpc":
-        # TD-MPC has its own presets and trainer (same flags, same run-folder layout).
-        from tadpol.agents.tdmpc.train import run_train as run_tdmpc
-
-        return run_tdmpc(args)
     settings = settings_from_args(args)
+    agent = agent_named(settings.agent)
     # Refuse a bad --out before Ray starts (train() checks again, that is cheap).
     check_run_dir(args.out, settings, args.resume)
     if settings.note:
         print(f"NOTE: {settings.note}")
+    problem = agent.budget_problem(settings)
+    if problem:  # allowed (a smoke run), but said: the policy it saves learned nothing
+        print(f"WARNING: {problem}: nothing is learned; {agent.budget_advice}")
     summary = train(settings, args.out, resume=args.resume, progress=args.progress)
-    final = summary.get("final_eval") or {}
-    print(f"trained {summary['env_steps']} env steps ({summary['iterations']} iterations) into "
-          f"{args.out}; eval gt return {final.get('eval/gt_return_mean')}, best training episode "
-          f"{summary['best_training_gt_return']}" + (f"  [{settings.note}]" if settings.note else ""))
+    print(agent.report_line(summary, args.out))
     return 0
 
 
 # --- tadpol video -------------------------------------------------------------------------------------
 
 def run_video(args) -> int:
-    from tadpol.agents.video import render_policy_video
+    from tadpol.agents.registry import agent_named
+    from tadpol.agents.train import read_settings
 
     if args.steps <= 0:
         raise TadpolError(f"--steps must be positive, got {args.steps}")
     if args.out.suffix.lower() not in (".mp4", ".gif"):
         raise TadpolError(f"--out {args.out} must end in .mp4 or .gif")
-    from tadpol.agents.train import read_settings
-
-    if read_settings(args.run_dir).agent == "tdmpc":
-        from tadpol.agents.tdmpc.train import render_tdmpc_video
-
-        if args.with_reward:
-            raise TadpolError(f"--with-reward draws an RPO run's per-frame rewards; {args.run_dir} is a "
-                              "TD-MPC run, whose video has none: leave the flag out")
-        info = render_tdmpc_video(args.run_dir, args.out, steps=args.steps, seed=args.seed,
-                                  fps=args.fps, size=args.size)
-    else:
-        info = render_policy_video(args.run_dir, args.out, steps=args.steps, seed=args.seed,
-                                   fps=args.fps, size=args.size, with_reward=args.with_reward)
+    agent = agent_named(read_settings(args.run_dir).agent)
+    agent.check_video_options(args.run_dir, with_reward=args.with_reward)
+    info = agent.video(args.run_dir, args.out, steps=args.steps, seed=args.seed, fps=args.fps,
+                       size=args.size, with_reward=args.with_reward)
     print(f"wrote {args.out} ({info['frames']} frames, {info['episodes']} episode(s), "
           f"gt return {json.dumps(info['gt_returns'])})" + (f"  [{info['note']}]" if info["note"] else ""))
     return 0

@@ -3,6 +3,10 @@
     settings = RunSettings.create(env="hopper", reward="tadpol", prompt="a person hopping", ...)
     summary = train(settings, Path("runs/hopper-hop"))                # or resume=True
 
+One loop for every agent (`settings.agent`, one of tadpol.agents.registry's): it asks the agent
+(tadpol.agents.base.Agent) for the Algorithm, its env steps, each iteration's row, the evaluation
+and the summary's extra keys; the run folder, resume, checkpoints and cadences are the same for all.
+
 The run folder:
 
     config.json       the resolved settings (every hyperparameter), library versions, the
@@ -11,6 +15,7 @@ The run folder:
     tb/               TensorBoard
     checkpoints/      Algorithm.save_to_path() folders `step_<N>`; `latest` names the newest
     summary.json      the last evaluation and the best training return, written at the end
+    video.mp4         the final policy, when train(video_frames=N > 0) (agents that record video)
 
 A resumed run rebuilds the same Algorithm from config.json, restores the newest checkpoint
 (module weights, Adam state, observation and reward normaliser statistics, step counters) and
@@ -27,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import shutil
 import time
@@ -55,7 +61,7 @@ class RunSettings:
     seed: int = 0
     agent: str = "rpo"
     preset: str = "cleanrl"
-    hyperparameters: dict = field(default_factory=dict)   # RPOPreset.to_dict()
+    hyperparameters: dict = field(default_factory=dict)   # the agent's preset, to_dict()
     reward_spec: dict | None = None                        # RewardSpec.to_dict(); None for gt, none, constant
     shaping: dict = field(default_factory=dict)            # ShapingSpec fields
     env_options: dict = field(default_factory=dict)        # tadpol.envs.make options
@@ -66,23 +72,14 @@ class RunSettings:
 
     @classmethod
     def create(cls, *, env: str, reward: str, prompt: str | None, steps: int, seed: int = 0,
-               agent: str = "rpo", preset: str = "cleanrl", overrides: dict | None = None,
-               reward_spec=None, shaping=None, render: dict | None = None, **kwargs) -> RunSettings:
-        """Validate and resolve: the preset with `overrides` applied, the reward spec (built by
-        the caller for text rewards), rendering switched on exactly when a text reward needs it."""
-        from tadpol.agents.rpo.config import RPOPreset
-        from tadpol.agents.rpo.config import preset as get_preset
+               agent: str = "rpo", preset: str | None = None, **kwargs) -> RunSettings:
+        """Validate and resolve through the agent (tadpol.agents.base.Agent.settings): its preset
+        (its default when None) with `overrides` applied, the reward spec (built by the caller for
+        text rewards), rendering switched on exactly when a text reward needs it."""
+        from tadpol.agents.registry import agent_named
 
-        prompt, reward_spec, shaping = check_run_inputs(env, reward, steps, prompt, reward_spec,
-                                                        shaping, kwargs)
-        hp = get_preset(preset, agent)
-        if overrides:
-            hp = RPOPreset.from_dict({**hp.to_dict(), **overrides})
-        options = reward_env_options(render, reward_spec)
-        return cls(env=env, reward=reward, prompt=prompt, steps=int(steps), seed=int(seed),
-                   agent=agent, preset=preset, hyperparameters=hp.to_dict(),
-                   reward_spec=reward_spec.to_dict() if reward_spec is not None else None,
-                   shaping=dataclasses.asdict(shaping), env_options=options, **kwargs)
+        return agent_named(agent).settings(env=env, reward=reward, prompt=prompt, steps=steps,
+                                           seed=seed, preset=preset, **kwargs)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -102,9 +99,10 @@ class RunSettings:
 
     @property
     def hp(self):
-        from tadpol.agents.rpo.config import RPOPreset
+        """The hyperparameters as the agent's preset dataclass."""
+        from tadpol.agents.registry import agent_named
 
-        return RPOPreset.from_dict(self.hyperparameters)
+        return agent_named(self.agent).hyperparameters(self)
 
     @property
     def spec(self):
@@ -291,22 +289,6 @@ def ensure_ray() -> None:
         init_ray(include_dashboard=False, log_to_driver=False, configure_logging=False)
 
 
-def build_algorithm(settings: RunSettings, keep_last_batch: bool = False, callbacks=None):
-    """The RLlib Algorithm for `settings` (Ray must be up). `callbacks` replaces the relabeller
-    (a list whose last item should be the relabel_callback; tests put recorders before it)."""
-    import tadpol.envs as tenvs
-    from tadpol.agents.relabel import relabel_callback_for
-    from tadpol.agents.rpo.config import rpo_config
-
-    tenvs.register_rllib()
-    relabel = relabel_callback_for(settings)
-    config = rpo_config(f"tadpol/{settings.env}", settings.env_options, settings.hp,
-                        total_steps=settings.steps, seed=settings.seed,
-                        callbacks=callbacks if callbacks is not None else relabel,
-                        keep_last_batch=keep_last_batch)
-    return config.build_algo()
-
-
 def check_reward_model(settings: RunSettings) -> None:
     """Score one blank frame before anything is written, so a missing or unloadable reward
     model is refused in one line with the run folder untouched (instead of after the first
@@ -322,53 +304,48 @@ def check_reward_model(settings: RunSettings) -> None:
         np.zeros((1, 16, 16, 3), np.uint8), [0], [0])
 
 
-def env_steps_of(algo) -> int:
-    return int(algo.env_runner.num_env_steps_sampled_lifetime)
-
-
 def train(settings: RunSettings, run_dir: Path, resume: bool = False, progress: bool = True,
-          keep_last_batch: bool = False, callbacks=None, on_iteration=None) -> dict:
-    """Run (or resume) training to `settings.steps` env steps; returns the summary dict.
+          callbacks=None, on_iteration=None, video_frames: int = 0, gpu: bool = False) -> dict:
+    """Run (or resume) training of the settings' agent (tadpol.agents.registry) to
+    `settings.steps` env steps; returns the summary dict.
 
-    `on_iteration(algo, row)` is called after every iteration (tests, sweeps)."""
-    from tadpol.agents.metrics import RunLog, iteration_row, truncate_rows
-    from tadpol.agents.relabel import relabeler_of
+    `callbacks` replaces the relabeller (Agent.build); `on_iteration(algo, row)` is called after
+    every iteration (tests, sweeps); `video_frames > 0` writes `video.mp4` of the final policy
+    (agents that record evaluation video); `gpu` puts the learner on a GPU (agents that can)."""
+    from tadpol.agents.metrics import RunLog, truncate_rows
+    from tadpol.agents.registry import agent_named
     from tadpol.io import write_json
 
+    agent = agent_named(settings.agent)
+    agent.check_run_options(gpu=gpu, video_frames=video_frames)
     run_dir = Path(run_dir)
     checkpoint = check_run_dir(run_dir, settings, resume)
+    agent.prepare_process(settings)
     ensure_ray()
     check_reward_model(settings)
-    algo = build_algorithm(settings, keep_last_batch=keep_last_batch, callbacks=callbacks)
+    algo = agent.build(settings, callbacks=callbacks, gpu=gpu)
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
         if checkpoint is not None:
             restore_checkpoint(algo, checkpoint)
-            steps_done = env_steps_of(algo)
-            truncate_rows(run_dir, steps_done)
-        else:
-            steps_done = 0
+            truncate_rows(run_dir, agent.env_steps(algo))
+        steps_done = agent.env_steps(algo)
         write_config(run_dir, settings, resumed_from=checkpoint.name if checkpoint else None)
         log = RunLog(run_dir, note=settings.note)
-        relabeler = relabeler_of(algo.env_runner)
-        bar = _progress(settings.steps, steps_done, progress)
-        best = None
-        last_eval = None
+        bar = _progress(settings.steps, steps_done, progress, agent.progress_label)
+        best, last_eval = None, None
         try:
             while steps_done < settings.steps:
                 start = time.perf_counter()
                 result = algo.train()
                 seconds = time.perf_counter() - start
-                steps_done = env_steps_of(algo)
-                stats = relabeler.stats.drain() if relabeler is not None else None
-                learner = result.get("learners", {}).get("default_policy", {})
-                row = iteration_row(algo.iteration, steps_done, seconds, stats, learner,
-                                    relabelled=settings.relabels)
+                steps_done = agent.env_steps(algo)
+                row = agent.iteration_row(algo, result, seconds, settings)
                 if row.get("charts/gt_return_max") is not None:
-                    best = max(best or -float("inf"), row["charts/gt_return_max"])
+                    best = max(best if best is not None else -math.inf, row["charts/gt_return_max"])
                 iteration = algo.iteration
                 if settings.eval_every and iteration % settings.eval_every == 0:
-                    last_eval = _evaluate(algo, settings, iteration, steps_done)
+                    last_eval = agent.evaluate(algo, settings)
                     row.update(last_eval)
                 log.write(row)
                 if settings.checkpoint_every and iteration % settings.checkpoint_every == 0:
@@ -378,35 +355,30 @@ def train(settings: RunSettings, run_dir: Path, resume: bool = False, progress: 
                 bar.update(steps_done - bar.n)
                 bar.set_postfix_str(_postfix(row))
             if settings.eval_episodes and (last_eval is None or last_eval["eval/env_steps"] != steps_done):
-                last_eval = _evaluate(algo, settings, algo.iteration, steps_done)
+                last_eval = agent.evaluate(algo, settings)
                 log.write({"iteration": algo.iteration, "env_steps": steps_done, **last_eval})
+            if video_frames > 0:
+                agent.evaluate(algo, settings, episodes=1, video=run_dir / "video.mp4",
+                               video_frames=video_frames)
             save_checkpoint(algo, run_dir, steps_done)
         finally:
             bar.close()
             log.close()
         summary = {"env_steps": steps_done, "iterations": algo.iteration,
                    "best_training_gt_return": best, "note": settings.note,
-                   "final_eval": last_eval, "checkpoint": str(latest_checkpoint(run_dir))}
+                   "final_eval": last_eval, "checkpoint": str(latest_checkpoint(run_dir)),
+                   **agent.summary_extras(algo)}
         write_json(run_dir / "summary.json", summary)
         return summary
     finally:
         algo.stop()
 
 
-def _evaluate(algo, settings: RunSettings, iteration: int, env_steps: int) -> dict:
-    from tadpol.agents.metrics import episode_summary
-
-    episodes = algo.env_runner.evaluate(settings.eval_episodes or 1, seed=settings.seed + 1_000_000)
-    row = episode_summary(episodes, prefix="eval/")
-    row["eval/env_steps"] = env_steps
-    return row
-
-
-def _progress(total: int, initial: int, enabled: bool):
+def _progress(total: int, initial: int, enabled: bool, label: str):
     from tqdm import tqdm
 
     return tqdm(total=total, initial=initial, unit="step", unit_scale=True, dynamic_ncols=True,
-                disable=not enabled, desc="train")
+                disable=not enabled, desc=label)
 
 
 def _postfix(row: dict) -> str:

@@ -1,4 +1,4 @@
-"""The trained policy as a video: the paper's text-to-video view of a run."""
+"""An RPO/PPO run's trained policy as a video: the paper's text-to-video view of a run."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ def render_policy_video(run_dir: Path, out: Path, steps: int = 1000, seed: int =
     run's reward for it (text reward scored in-process, or the env's reward for gt runs)."""
     import imageio.v2 as imageio
 
-    from tadpol.agents.policy import trained_policy
+    from tadpol.agents.rpo.policy import trained_policy
     from tadpol.agents.train import latest_checkpoint, read_settings
     from tadpol.envs import make
     from tadpol.envs.sheet import caption
