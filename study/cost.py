@@ -33,6 +33,7 @@ import torch.nn.functional as F
 from torch.overrides import TorchFunctionMode
 from torch.utils._python_dispatch import TorchDispatchMode
 
+from tadpol.agents.registry import agent_named
 from tadpol.errors import TadpolError, choices_error
 
 # --- the cluster -----------------------------------------------------------------------------------
@@ -534,36 +535,38 @@ def stepping_rate(peers: list, settings, profile, results: Path) -> SteppingRate
     return SteppingRate(1.0 / seconds, evaluation[0], source + f"; evaluation: {evaluation[1]}")
 
 
-def _agent_rate(settings, results: Path, profile: str) -> tuple[float, str] | None:
-    """(env steps/s, source) of the agent without rendering: bench_tdmpc.md's row of the trial's
-    TD-MPC preset, or bench_train.md's tadpol-gt row (RPO on Gymnasium Hopper)."""
-    if settings.agent == "tdmpc":
-        for path in _bench_files(results, "bench_tdmpc.md", profile):
-            for table in markdown_tables(path.read_text()):
-                for row in table:
-                    if row.get("preset") == settings.preset and _number(row.get("env steps/s")):
-                        return (_number(row["env steps/s"]),
-                                f"{path.parent.name}/{path.name} preset {settings.preset} on {row.get('device')}")
-        return None
-    for path in _bench_files(results, "bench_train.md", profile):
+def _benchmark_rows(settings, results: Path, profile: str):
+    """(path, row) of every row of the agent's speed benchmark (Agent.speed_benchmark) that matches
+    the trial, newest source first (_bench_files)."""
+    bench = agent_named(settings.agent).speed_benchmark(settings)
+    for path in _bench_files(results, bench.file, profile):
         for table in markdown_tables(path.read_text()):
             for row in table:
-                if row.get("row") == "tadpol-gt" and _number(row.get("env steps/s")):
-                    return _number(row["env steps/s"]), f"{path.parent.name}/{path.name} tadpol-gt (hopper, CPU)"
+                if all(row.get(k) == v for k, v in bench.match.items()):
+                    yield bench, path, row
+
+
+def _agent_rate(settings, results: Path, profile: str) -> tuple[float, str] | None:
+    """(env steps/s, source) of the agent without rendering: its speed benchmark's row
+    (bench_tdmpc.md's row of the trial's TD-MPC preset, or bench_train.md's tadpol-gt row: RPO
+    on Gymnasium Hopper)."""
+    for bench, path, row in _benchmark_rows(settings, results, profile):
+        if _number(row.get("env steps/s")):
+            return (_number(row["env steps/s"]),
+                    f"{path.parent.name}/{path.name} {bench.label.format(device=row.get('device'))}")
     return None
 
 
 def _evaluation_rate(settings, results: Path, profile: str) -> tuple[float, str]:
-    """(env steps/s, source) of evaluation episodes: TD-MPC's env step and planning (no update);
-    RPO's training speed without rendering (an upper bound on its cost: no learning in evaluation)."""
-    if settings.agent == "tdmpc":
-        for path in _bench_files(results, "bench_tdmpc.md", profile):
-            for table in markdown_tables(path.read_text()):
-                for row in table:
-                    step, plan = _number(row.get("env step ms")), _number(row.get("planning ms"))
-                    if row.get("preset") == settings.preset and step and plan:
-                        return (1000.0 * action_repeat(settings) / (step + plan),
-                                f"{path.parent.name}/{path.name} env step + planning ms")
+    """(env steps/s, source) of evaluation episodes: a planning agent's (TD-MPC's) env step and
+    planning (no update); otherwise (RPO) the training speed without rendering (an upper bound on
+    its cost: no learning in evaluation)."""
+    if agent_named(settings.agent).speed_benchmark(settings).planning_columns:
+        for _, path, row in _benchmark_rows(settings, results, profile):
+            step, plan = _number(row.get("env step ms")), _number(row.get("planning ms"))
+            if step and plan:
+                return (1000.0 * action_repeat(settings) / (step + plan),
+                        f"{path.parent.name}/{path.name} env step + planning ms")
         return ASSUMED_ENV_STEPS_PER_S, f"assumed {ASSUMED_ENV_STEPS_PER_S:g} env steps/s"
     base = _agent_rate(settings, results, profile)
     if base is None:
@@ -763,10 +766,8 @@ def evaluation_env_steps(settings) -> int:
     (unless the last iteration evaluated), eval_episodes each, counted at the time limit."""
     if not settings.eval_episodes:
         return 0
-    hp, repeat = settings.hyperparameters, action_repeat(settings)
-    per_iteration = frames_per_call(settings) * repeat
-    if settings.agent == "tdmpc":
-        per_iteration *= max(1, int(hp.get("num_env_runners", 0)))
+    repeat = action_repeat(settings)
+    per_iteration = frames_per_call(settings) * repeat * agent_named(settings.agent).sampling_runners(settings)
     iterations = math.ceil(settings.steps / per_iteration)
     every = settings.eval_every
     evaluations = (iterations // every if every else 0) + (0 if every and iterations % every == 0 else 1)

@@ -57,34 +57,27 @@ def reward_spec_for(trial: Trial, profile: Profile):
 
 
 def settings_for(trial: Trial, profile: Profile):
-    from tadpol.agents.train import RunSettings
+    """The trial's RunSettings, from its agent (tadpol.agents.registry): the profile's preset for
+    that agent where it names one (Profile.preset_for), else the agent's default."""
+    from tadpol.agents.registry import agent_named
     from tadpol.rewards.shaping import ShapingSpec
 
-    if trial.agent == "tdmpc":
-        from tadpol.agents.tdmpc.train import tdmpc_settings
-
-        settings = tdmpc_settings(
-            env=trial.env, reward=trial.reward, prompt=trial.prompt, steps=trial.steps,
-            seed=trial.seed, preset=profile.tdmpc_preset,
-            reward_spec=reward_spec_for(trial, profile), shaping=ShapingSpec(**trial.shaping),
-            render={"size": profile.frame_size}, env_options=trial.env_options,
-            eval_every=profile.eval_every, eval_episodes=profile.eval_episodes)
-        # TD-MPC acts at random for its first seed_steps agent steps: a budget inside them
-        # trains on nothing, and every method's training columns would be one random policy's.
-        from tadpol.agents.tdmpc.train import seed_steps_problem
-
-        problem = seed_steps_problem(settings)
-        if problem:
-            from study.sweep import SweepError
-
-            raise SweepError(f"sweep {trial.sweep}, profile {profile.name}: {problem} per trial; "
-                             "give the profile more steps in the sweep file")
-        return settings
-    return RunSettings.create(
+    agent = agent_named(trial.agent)
+    settings = agent.settings(
         env=trial.env, reward=trial.reward, prompt=trial.prompt, steps=trial.steps,
-        seed=trial.seed, agent=trial.agent, reward_spec=reward_spec_for(trial, profile),
-        shaping=ShapingSpec(**trial.shaping), render={"size": profile.frame_size, **trial.env_options},
+        seed=trial.seed, preset=profile.preset_for(agent.name),
+        reward_spec=reward_spec_for(trial, profile), shaping=ShapingSpec(**trial.shaping),
+        render={"size": profile.frame_size}, env_options=trial.env_options,
         eval_every=profile.eval_every, eval_episodes=profile.eval_episodes)
+    # A budget that trains nothing (TD-MPC's random seed steps) would make every method's
+    # training columns one random policy's.
+    problem = agent.budget_problem(settings)
+    if problem:
+        from study.sweep import SweepError
+
+        raise SweepError(f"sweep {trial.sweep}, profile {profile.name}: {problem} per trial; "
+                         "give the profile more steps in the sweep file")
+    return settings
 
 
 def run_trial(config: dict) -> None:
@@ -115,11 +108,9 @@ def run_trial(config: dict) -> None:
         tune.report({PROGRESS_KEYS[k]: v for k, v in row.items()
                      if k in PROGRESS_KEYS and isinstance(v, (int, float))})
 
-    if trial.agent == "tdmpc":
-        from tadpol.agents.tdmpc.train import train_tdmpc as trainer
-    else:
-        from tadpol.agents.train import train as trainer
-    trainer(settings_for(trial, profile), run_dir, resume=resume, progress=False, on_iteration=report)
+    from tadpol.agents.train import train
+
+    train(settings_for(trial, profile), run_dir, resume=resume, progress=False, on_iteration=report)
     import ray
 
     from tadpol.io import write_json

@@ -5,7 +5,7 @@ A sweep file (sweeps/<name>.yaml) names one table or ablation of the paper:
     name: table1                      # the Tune experiment (and results) name
     title: ...                        # one line for the table's heading
     table: table1                     # the layout study.tables uses
-    agent: rpo                        # rpo | ppo | tdmpc
+    agent: rpo                        # an agent of tadpol.agents.registry: rpo | ppo | tdmpc
     envs: [hopper, walker2d]
     methods:                          # one column each: a label and its reward options
       - {label: Environment Reward, reward: gt}
@@ -38,12 +38,14 @@ from typing import Any
 
 import yaml
 
+from tadpol.agents.registry import AGENT_NAMES, agent_named
 from tadpol.errors import TadpolError
 from tadpol.rewards.kinds import GT, NON_TEXT_REWARDS, shaping_problem
 
 SWEEPS_DIR = Path(__file__).resolve().parent.parent / "sweeps"
 PROFILES_FILE = SWEEPS_DIR / "profiles.yaml"
-AGENTS = ("rpo", "ppo", "tdmpc")
+# The agents a sweep may name: every registered one (tadpol.agents.registry, no RLlib to import).
+AGENTS = AGENT_NAMES
 TABLES = ("table1", "table2", "table3", "prompts", "ablation", "pocket", "reference")
 
 # Keys a method may carry beside label/reward: RewardSpec fields, a reward preset's name
@@ -199,6 +201,15 @@ class Profile:
     rehearses: str | None = None  # a rehearsal of this profile: its code path and trial grid
                                   # (every sweep's seeds for it), with the keys set here changed
 
+    def preset_for(self, agent: str) -> str | None:
+        """The preset this profile trains `agent` with (its `<agent>_preset`; None: the agent's
+        default)."""
+        return getattr(self, f"{agent}_preset", None)
+
+    def steps_for(self, agent: str) -> int:
+        """The default budget of `agent`'s trials (its `<agent>_steps` where set, else `steps`)."""
+        return getattr(self, f"{agent}_steps", None) or self.steps
+
     def rehearsal_changes(self, base: Profile) -> list[str]:
         """'key: base value -> this value' for every setting a rehearsal changes (its header)."""
         skip = ("name", "description", "rehearses")
@@ -262,7 +273,7 @@ def load_profiles(path: Path = PROFILES_FILE) -> dict[str, Profile]:
             eval_every=r.get("eval_every", int, base.get("eval_every", 5)),
             eval_episodes=_positive(r, "eval_episodes", base.get("eval_episodes", 5)),
             tdmpc_preset=r.get("tdmpc_preset", str, base.get("tdmpc_preset", "small"),
-                               allowed=("small", "dog", "tdmpc")),
+                               allowed=agent_named("tdmpc").preset_names),
             family_substitutes=substitutes,
             stand_in=r.get("stand_in", bool, base.get("stand_in", False)),
             pocket=r.get("pocket", bool, base.get("pocket", False)),
@@ -398,8 +409,7 @@ class Sweep:
         return dataclasses.replace(profile, **overrides) if overrides else profile
 
     def trials(self, profile: Profile) -> list[Trial]:
-        default_steps = profile.tdmpc_steps if self.agent == "tdmpc" and profile.tdmpc_steps \
-            else profile.steps
+        default_steps = profile.steps_for(self.agent)
         if profile.rehearses:
             # The rehearsed profile's grid (every seed it runs), at the rehearsal's budget.
             budget = self.budgets.get(profile.rehearses, {})
