@@ -12,6 +12,9 @@ table: pocket-dog
 video_frames: 500
 agent: tdmpc
 envs: [dog-stand]
+# Every trial's env seen from the pocket model's camera, so that the films (and the contact sheet)
+# of the env-reward trials show the same view as the text-reward ones.
+env_options: {camera: profile}
 methods:
   - {label: Environment Reward, reward: gt}
   - {label: TADPol pocket (contrastive), reward: tadpol, model: pocket, noise_level: 450, schedule: per-episode,
