@@ -18,6 +18,15 @@ from tadpol.agents.tdmpc.replay import SequenceReplay
 from tadpol.agents.tdmpc.world_model import WorldModel
 
 
+def planner_settings(**changes) -> PlannerSettings:
+    """TD-MPC v1's planner with `changes`: the values a test does not set are the preset's."""
+    import dataclasses
+
+    from tadpol.agents.tdmpc.presets import TDMPC_V1
+
+    return dataclasses.replace(TDMPC_V1.planner_settings(), **changes)
+
+
 class QuadraticModel:
     """z' = z, r(z, a) = -|a - target|^2, Q = 0, and a policy prior that always says -target."""
 
@@ -49,8 +58,8 @@ def test_estimate_value_is_the_discounted_return_plus_the_terminal_q():
 
 
 def test_planner_beats_the_policy_prior_on_a_fixed_model():
-    settings = PlannerSettings(horizon=3, iterations=6, num_samples=256, num_elites=32,
-                               num_pi_trajs=8, discount=0.99)
+    settings = planner_settings(horizon=3, iterations=6, num_samples=256, num_elites=32,
+                                num_pi_trajs=8, discount=0.99)
     target = [0.6, -0.3]
     model = QuadraticModel(target)
     z = torch.zeros(4, 5)
@@ -70,8 +79,8 @@ def test_planner_improves_a_random_world_models_predicted_return():
     # Non-zero reward and Q heads (they start zero-initialised): a fixed, non-trivial model.
     for head in (wm.reward_head, wm.q1, wm.q2):
         torch.nn.init.normal_(head[-1].weight, std=0.5)
-    settings = PlannerSettings(horizon=4, iterations=6, num_samples=256, num_elites=32,
-                               num_pi_trajs=12, min_std=0.0)
+    settings = planner_settings(horizon=4, iterations=6, num_samples=256, num_elites=32,
+                                num_pi_trajs=12, min_std=0.0)
     z = wm.encode(torch.randn(16, 6))
     g = torch.Generator().manual_seed(1)
     with torch.no_grad():
@@ -84,7 +93,7 @@ def test_planner_improves_a_random_world_models_predicted_return():
 
 def test_planner_is_deterministic_given_a_seed_and_warm_starts_from_the_shifted_mean():
     model = QuadraticModel([0.2, 0.1])
-    s = PlannerSettings(horizon=3, iterations=2, num_samples=64, num_elites=8, num_pi_trajs=4)
+    s = planner_settings(horizon=3, iterations=2, num_samples=64, num_elites=8, num_pi_trajs=4)
     z = torch.zeros(2, 3)
     a = plan(model, z, s, explore=True, generator=torch.Generator().manual_seed(5))
     b = plan(model, z, s, explore=True, generator=torch.Generator().manual_seed(5))

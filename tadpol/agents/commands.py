@@ -22,22 +22,23 @@ from tadpol.errors import TadpolError
 
 def add_shaping_flags(parser: argparse.ArgumentParser) -> None:
     """The shaping terms (tadpol.rewards.ShapingSpec), all off by default as in the paper."""
+    from tadpol.fields import add_field_flag
+    from tadpol.rewards.shaping import ShapingSpec
+
     group = parser.add_argument_group("reward shaping")
-    group.add_argument("--variance-c1", type=float, default=0.0,
-                       help="variance penalty scale c1 (paper A.2; 0 = off)")
-    group.add_argument("--variance-c2", type=float, default=1.0,
-                       help="variance penalty sharpness c2 (default 1)")
-    group.add_argument("--variance-warmup", type=int, default=0,
-                       help="rewards an episode scores before the variance penalty applies (default 0)")
-    group.add_argument("--velocity-weight", type=float, default=0.0,
-                       help="weight of the bounded |x velocity| bonus (paper B.4 uses 1; 0 = off)")
+    for name, flag in SHAPING_FLAGS.items():
+        add_field_flag(group, ShapingSpec, name, flag)
+
+
+# ShapingSpec's fields and their flags (the variance penalty's named as such on the command line).
+SHAPING_FLAGS = {"c1": "--variance-c1", "c2": "--variance-c2", "variance_warmup": "--variance-warmup",
+                 "velocity_weight": "--velocity-weight"}
 
 
 def shaping_from_args(args):
     from tadpol.rewards.shaping import ShapingSpec
 
-    return ShapingSpec(c1=args.variance_c1, c2=args.variance_c2, variance_warmup=args.variance_warmup,
-                       velocity_weight=args.velocity_weight)
+    return ShapingSpec(**{name: getattr(args, name) for name in SHAPING_FLAGS})
 
 
 def parse_hyperparameters(pairs: list[str], defaults) -> dict:
@@ -78,7 +79,9 @@ def _typed_like(default, text: str):
 
 def register(subparsers) -> None:
     from tadpol.agents.registry import AGENTS
+    from tadpol.agents.train import RunSettings
     from tadpol.envs.commands import add_render_flags
+    from tadpol.fields import add_field_flag, describe_fields
     from tadpol.rewards.commands import add_reward_flags
     from tadpol.rewards.kinds import NON_TEXT_REWARDS
     from tadpol.rewards.spec import FAMILIES
@@ -90,7 +93,12 @@ def register(subparsers) -> None:
         "text prompt scored on rendered frames (--reward tadpol|clip|stub) or by the env's own "
         "reward (--reward gt), or by the shaping terms alone (--reward none --velocity-weight 1: "
         "the paper's speed-only baseline), or by 1 per step (--reward constant: survival alone). "
-        "Writes config.json, metrics.jsonl, TensorBoard events and checkpoints to --out.")
+        "Writes config.json, metrics.jsonl, TensorBoard events and checkpoints to --out.",
+        epilog="\n\n".join(
+            f"--agent {name}, preset {agent.default_preset} (every field is an --hp NAME=VALUE):\n"
+            + "\n".join(f"  {line}" for line in describe_fields(agent.preset(agent.default_preset)))
+            for name, agent in AGENTS.items()),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     train.add_argument("--env", required=True, help="env name (see `tadpol envs`)")
     train.add_argument("--prompt", default=None,
                        help="text prompt (required unless --reward gt, none or constant)")
@@ -108,11 +116,8 @@ def register(subparsers) -> None:
                        help="override one preset hyperparameter, e.g. rpo_alpha=0.01; repeatable")
     train.add_argument("--resume", action="store_true",
                        help="continue the run in --out from its newest checkpoint")
-    train.add_argument("--eval-every", type=int, default=10,
-                       help="deterministic evaluation every K iterations (0: only at the end)")
-    train.add_argument("--eval-episodes", type=int, default=5)
-    train.add_argument("--checkpoint-every", type=int, default=10,
-                       help="checkpoint every K iterations (and always at the end)")
+    for name in ("eval_every", "eval_episodes", "checkpoint_every"):
+        add_field_flag(train, RunSettings, name)
     where = train.add_mutually_exclusive_group()
     where.add_argument("--service", dest="use_service", action="store_true", default=True,
                        help="score through the shared Ray reward service (default)")

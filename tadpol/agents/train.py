@@ -67,8 +67,11 @@ class RunSettings:
     env_options: dict = field(default_factory=dict)        # tadpol.envs.make options
     use_service: bool = True
     eval_every: int = 10
+    """deterministic evaluation every K iterations (0: only at the end)"""
     eval_episodes: int = 5
+    """episodes per deterministic evaluation"""
     checkpoint_every: int = 10
+    """checkpoint every K iterations (and always at the end)"""
 
     @classmethod
     def create(cls, *, env: str, reward: str, prompt: str | None, steps: int, seed: int = 0,

@@ -49,12 +49,18 @@ def add_reward_flags(parser: argparse.ArgumentParser, families=None) -> None:
                        "(paper: one frame, exp(-kappa mse), t 450, per-episode noise; authors: the "
                        "authors' released code, t drawn per episode in [400, 500), per-frame noise, "
                        "their contrastive form). Flags given beside it override its fields")
-    group.add_argument("--noise-level", type=int, default=None, help="t_noise (1..999; paper 450)")
+    # The defaults shown are RewardSpec's, read from it (None here: a preset's fields come first).
+    from tadpol.fields import field_default
+    from tadpol.rewards.spec import RewardSpec
+
+    group.add_argument("--noise-level", type=int, default=None,
+                       help=f"t_noise (1..999; default {field_default(RewardSpec, 'noise_level')}, the paper's)")
     group.add_argument("--noise-level-range", type=int, nargs=2, default=None, metavar=("LOW", "HIGH"),
                        help="draw t_noise once per episode, uniformly from LOW..HIGH-1 (the authors' "
                        "code: 400 500)")
     group.add_argument("--schedule", default=None,
-                       help=f"source-noise schedule: {', '.join(SCHEDULES)} (default per-episode)")
+                       help=f"source-noise schedule: {', '.join(SCHEDULES)} "
+                       f"(default {field_default(RewardSpec, 'schedule')})")
     group.add_argument("--kappa", type=float, default=None,
                        help="reward temperature in exp(-kappa * mse) (default: the model's)")
     group.add_argument("--resolution", type=int, default=None,

@@ -71,19 +71,17 @@ def velocity_bonus(velocities: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ShapingSpec:
-    """Weights of the shaping terms; all off by default (the paper's main runs use none).
-
-    c1, c2: variance penalty scale and sharpness (paper A.2; no values published).
-    variance_warmup: rewards an episode scores before the variance penalty applies (the paper
-      says nothing; 0 = from the first step, where the variance of one reward is 0 and the full
-      c1 is paid).
-    velocity_weight: weight of the bounded horizontal speed bonus (paper B.4 adds it with 1.0).
-    """
+    """Weights of the shaping terms; all off by default (the paper's main runs use none)."""
 
     c1: float = 0.0
+    """variance penalty scale c1 (paper A.2, which publishes no value; 0 = off)"""
     c2: float = 1.0
+    """variance penalty sharpness c2: the penalty is c1 * exp(-c2 * Var(r_<=t))"""
     velocity_weight: float = 0.0
+    """weight of the bounded horizontal speed bonus (paper B.4 adds it with 1; 0 = off)"""
     variance_warmup: int = 0
+    """rewards an episode scores before the variance penalty applies (the paper says nothing; 0:
+    from the first step, where the variance of one reward is 0 and the full c1 is paid)"""
 
     def __post_init__(self):
         for name in ("c1", "c2", "velocity_weight"):

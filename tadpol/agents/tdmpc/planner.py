@@ -29,25 +29,29 @@ import torch
 
 @dataclass(frozen=True)
 class PlannerSettings:
-    horizon: int = 5
+    """What the planner reads of a TD-MPC preset: built by TDMPCPreset.planner_settings(), so every
+    value has its one default there."""
+
+    horizon: int
     """planning horizon h (steps rolled out in the latent model)"""
-    iterations: int = 6
+    iterations: int
     """refinement iterations per agent step"""
-    num_samples: int = 512
+    num_samples: int
     """Gaussian action sequences per iteration"""
-    num_elites: int = 64
+    num_elites: int
     """sequences the mean and std are refitted to"""
-    num_pi_trajs: int = 25
+    num_pi_trajs: int
     """policy-prior sequences added to the candidates (TD-MPC: 5% of num_samples)"""
-    temperature: float = 0.5
+    temperature: float
     """elite weights exp(temperature * (G - max G))"""
-    momentum: float = 0.1
+    momentum: float
     """weight of the old mean in the mean update"""
-    min_std: float = 0.05
+    min_std: float
     """noise of the policy prior's actions inside the planner"""
-    max_std: float = 2.0
+    max_std: float
     """std of the first iteration, and the std's upper clamp"""
-    discount: float = 0.99
+    discount: float
+    """gamma of the returns the planner estimates"""
 
 
 @dataclass

@@ -121,11 +121,8 @@ class TDMPCPreset:
     def planner_settings(self):
         from tadpol.agents.tdmpc.planner import PlannerSettings
 
-        return PlannerSettings(
-            horizon=self.horizon, iterations=self.iterations, num_samples=self.num_samples,
-            num_elites=self.num_elites, num_pi_trajs=self.num_pi_trajs,
-            temperature=self.temperature, momentum=self.momentum, min_std=self.min_std,
-            max_std=self.max_std, discount=self.discount)
+        # num_pi_trajs is a property (mixture_coef x num_samples); the rest are fields of both.
+        return PlannerSettings(**{f.name: getattr(self, f.name) for f in dataclasses.fields(PlannerSettings)})
 
     def replace(self, **changes) -> TDMPCPreset:
         return dataclasses.replace(self, **changes)
