@@ -22,7 +22,10 @@ methods:
 prompts:
   dog-stand: ["a dog standing", "a dog standing on its hind legs", "a dog rolling on the ground"]
 profiles:
-  # 16000 env steps: 8000 agent steps (action repeat 2), the first 1000 of them random (seed steps).
+  # 8000 env steps: 4000 agent steps (action repeat 2), the first 1000 of them random (seed steps):
+  # about 12 env steps/s per trial, two at a time, on two shared cores (an iteration of 500 env
+  # steps: ~15 s of rendering and pocket scoring, ~25 s of updates). A first look, far from what
+  # TD-MPC needs to learn a pose on its own reward (100k+ env steps); `steps` is what to raise.
   # Evaluation every 8 iterations (4000 env steps) and at the end, 3 episodes.
-  local: {steps: 16000, seeds: [0, 1], eval_every: 8}
+  local: {steps: 8000, seeds: [0, 1], eval_every: 8}
   paper: {steps: 1000000, seeds: [1, 2, 3]}
