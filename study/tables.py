@@ -763,7 +763,8 @@ def write_table(name: str, profile_name: str = "local", results: Path = DEFAULT_
     lines = _header(sweep, profile, prov, models) + [body]
     if len(missing):
         lines += ["", f"**{len(missing)} of {len(trials)} trials are missing** (not finished): "
-                  + ", ".join(f"{r.env}/{r.method}/seed {r.seed}" for r in missing.itertuples())]
+                  + ", ".join(f"{r.env}/{r.method}" + (f"/\"{r.prompt}\"" if isinstance(r.prompt, str) else "")
+                              + f"/seed {r.seed}" for r in missing.itertuples())]
     out_dir = Path(results) / profile.name
     if sweep.video_frames:
         from study.plots import policy_sheet
