@@ -86,8 +86,9 @@ class LoopbackCluster:
         from ray.cluster_utils import Cluster
 
         port = _free_port()
-        # The head's dashboard agent gets a free port too: at Ray's default (52365) it collides with
-        # any other Ray instance on the machine, and the job server then has no agent to submit to.
+        # Every node's dashboard agent gets a free port of its own: at Ray's default (52365) it
+        # collides with any other Ray instance on the machine, and the job server then submits to
+        # the other instance's agent (whose job runs against the other cluster) or to none.
         self.cluster = Cluster(initialize_head=True, head_node_args=dict(
             node_ip_address=LOOPBACK, num_cpus=0, num_gpus=0, include_dashboard=True,
             dashboard_host=LOOPBACK, dashboard_port=port, dashboard_agent_listen_port=_free_port(),
@@ -101,7 +102,8 @@ class LoopbackCluster:
             # share its runtime_resources/, and one node's clean-up of a job's working dir would
             # delete it under the job driver running on another.
             node = self.cluster.add_node(node_ip_address=LOOPBACK, num_cpus=self.shape.cpus_per_node,
-                                         num_gpus=gpus, temp_dir=str(self.temp_dir / name))
+                                         num_gpus=gpus, temp_dir=str(self.temp_dir / name),
+                                         dashboard_agent_listen_port=_free_port())
             self.node_ids[node.node_id] = name
             if gpus:
                 self.gpu_node_ids.add(node.node_id)
