@@ -174,9 +174,13 @@ SUBMIT_ATTEMPTS, SUBMIT_RETRY_S = 6, 10.0
 def submit(cluster: LoopbackCluster, sweep: str, results: Path, env: dict, extra: list[str],
            log: Path) -> tuple[int, float]:
     """`ray job submit` of `python -m study run` for one sweep; (exit code, wall seconds)."""
+    # The job's driver is told its cluster's address: left to itself it joins the cluster the
+    # machine's /tmp/ray/ray_current_cluster names, which any Ray instance started since on the
+    # machine (another sweep, a test) has overwritten with its own.
     command = [str(Path(sys.executable).parent / "ray"), "job", "submit", "--address",
                cluster.dashboard, "--working-dir", str(ROOT), "--runtime-env-json",
                json.dumps({"env_vars": env, "excludes": JOB_EXCLUDES}), "--",
+               "env", f"RAY_ADDRESS={cluster.cluster.address}",
                sys.executable, "-m", "study", "run", f"sweeps/{sweep}.yaml", "--profile", PROFILE,
                "--results", str(results), *extra]
     start = time.time()
