@@ -185,3 +185,20 @@ def test_a_missing_model_is_one_clear_error_not_a_restart_loop(ray_cluster, tmp_
     stats = ray.get(handle.stats.remote(), timeout=60)
     assert stats["pid"] == pid_after_refusal, "the actor was restarted"
     assert not stats["restarted"], "Ray restarted the actor"
+
+
+def test_a_pocket_models_service_is_named_by_its_weights_not_its_folder(tmp_path):
+    # Each node of a cluster unpacks the job's working dir where it likes: the same committed
+    # model at two paths must name one service, or a trial builds its own inside its placement group.
+    import shutil
+
+    from tadpol.rewards.pocket import committed_path
+
+    here, there = committed_path("hopper", "frame"), tmp_path / "elsewhere" / "hopper-frame"
+    shutil.copytree(here, there)
+    spec = RewardSpec(family="tadpol", prompt="hopping forward", model=str(here), device="cpu")
+    moved = RewardSpec(family="tadpol", prompt="hopping forward", model=str(there), device="cpu")
+    other = RewardSpec(family="tadpol", prompt="hopping forward", model=str(committed_path("hopper", "pair")),
+                       device="cpu")
+    assert spec.resolved_model != moved.resolved_model
+    assert service_name(spec) == service_name(moved) != service_name(other)
