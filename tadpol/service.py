@@ -39,17 +39,6 @@ NAMESPACE = "tadpol"
 NAME_PREFIX = "tadpol-reward"
 
 
-def _model_identity(model: str | None) -> str:
-    """What names a model's weights alike in every process: a pocket model by its weights' hash (its
-    folder's absolute path differs between the nodes of a cluster, each of which unpacks the job's
-    working dir where it likes), anything else by its hub id or path."""
-    from tadpol.rewards.pocket.model import is_pocket, read_info
-
-    if model is not None and is_pocket(model):
-        return f"pocket:{read_info(model).weights_sha256}"
-    return str(model)
-
-
 def service_name(spec: RewardSpec, replica: int = 0) -> str:
     """The actor name for the weights `spec` scores with: stable across processes and runs.
 
@@ -57,7 +46,7 @@ def service_name(spec: RewardSpec, replica: int = 0) -> str:
     resolved here: a CPU-only driver and a GPU env runner must find the same actor, which
     resolves 'auto' where it runs.
     """
-    identity = [spec.family_group, _model_identity(spec.resolved_model), spec.dtype, spec.device]
+    identity = [spec.family_group, spec.model_identity, spec.dtype, spec.device]
     digest = hashlib.sha1(json.dumps(identity).encode()).hexdigest()[:12]
     return f"{NAME_PREFIX}-{spec.family_group}-{digest}-{replica}"
 

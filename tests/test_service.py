@@ -202,3 +202,4 @@ def test_a_pocket_models_service_is_named_by_its_weights_not_its_folder(tmp_path
                        device="cpu")
     assert spec.resolved_model != moved.resolved_model
     assert service_name(spec) == service_name(moved) != service_name(other)
+    assert spec.backbone_key == moved.backbone_key != other.backbone_key  # the service serves both

@@ -293,11 +293,23 @@ class RewardSpec:
         return default_model(self.family, self.profile)
 
     @property
+    def model_identity(self) -> str:
+        """What names the model's weights alike in every process: a pocket model by its weights'
+        hash (its folder's absolute path differs between the nodes of a cluster, each of which
+        unpacks the job's working dir where it likes), anything else by its hub id or path."""
+        from tadpol.rewards.pocket.model import is_pocket, read_info
+
+        model = self.resolved_model
+        if model is not None and is_pocket(model):
+            return f"pocket:{read_info(model).weights_sha256}"
+        return str(model)
+
+    @property
     def backbone_key(self) -> tuple:
         """Identity of the loaded WEIGHTS: specs with equal keys share one backbone."""
         if self.family_group in WEIGHTLESS_GROUPS:
             return (self.family_group,)
-        return (self.family_group, self.resolved_model, self.resolved_dtype, self.resolved_device)
+        return (self.family_group, self.model_identity, self.resolved_dtype, self.resolved_device)
 
 
 def _check_int(what: str, value: Any) -> None:
