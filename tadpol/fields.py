@@ -50,9 +50,10 @@ def field_default(cls, name: str):
 
 
 def field_help(cls, name: str, default=True) -> str:
-    """The field's docstring, with its default appended (default=False: without)."""
+    """The field's docstring, with its default appended (default=False, or a default of None,
+    which the docstring explains: without)."""
     doc = field_docs(cls).get(name, "")
-    if not default:
+    if not default or field_default(cls, name) is None:
         return doc
     return f"{doc} (default {field_default(cls, name)})" if doc else f"default {field_default(cls, name)}"
 

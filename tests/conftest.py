@@ -24,3 +24,20 @@ def local_ray(tmp_path_factory):
     yield cache
     shutdown_services()
     ray.shutdown()
+
+
+@pytest.fixture
+def refused(capsys):
+    """`refused(argv, *needles)`: `tadpol ARGV` exits with 2 and one line on stderr that holds
+    every needle; returns that line. The CLI's contract for bad input, checked in one place."""
+    from tadpol.cli import main
+
+    def check(argv, *needles):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+        for needle in needles:
+            assert needle in err, err
+        return err
+
+    return check

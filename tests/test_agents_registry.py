@@ -102,26 +102,16 @@ def test_a_profile_names_presets_and_budgets_per_agent():
     assert profile.steps_for("tdmpc") == (profile.tdmpc_steps or profile.steps)
 
 
-def _fails(capsys, argv, *needles):
-    from tadpol.cli import main
 
-    assert main(argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    for needle in needles:
-        assert needle in err, err
-    return err
-
-
-def test_the_cli_asks_the_registry(tmp_path, capsys):
+def test_the_cli_asks_the_registry(tmp_path, refused):
     base = ["train", "--env", "hopper", "--reward", "gt", "--steps", "10", "--out", str(tmp_path / "r")]
-    _fails(capsys, [*base, "--agent", "nope"], "unknown agent 'nope'", *AGENT_NAMES)
+    refused([*base, "--agent", "nope"], "unknown agent 'nope'", *AGENT_NAMES)
     # --preset and --hp are the chosen agent's: TD-MPC takes none of RPO's, and the reverse.
-    _fails(capsys, [*base, "--agent", "tdmpc", "--preset", "cleanrl"], "unknown TD-MPC preset 'cleanrl'",
+    refused([*base, "--agent", "tdmpc", "--preset", "cleanrl"], "unknown TD-MPC preset 'cleanrl'",
            *agent_named("tdmpc").preset_names)
-    _fails(capsys, [*base, "--agent", "rpo", "--preset", "small"], "unknown preset 'small'", "cleanrl")
-    _fails(capsys, [*base, "--agent", "tdmpc", "--hp", "rpo_alpha=0.1"], "--hp 'rpo_alpha=0.1'")
-    _fails(capsys, [*base, "--agent", "ppo", "--hp", "horizon=3"], "--hp 'horizon=3'")
+    refused([*base, "--agent", "rpo", "--preset", "small"], "unknown preset 'small'", "cleanrl")
+    refused([*base, "--agent", "tdmpc", "--hp", "rpo_alpha=0.1"], "--hp 'rpo_alpha=0.1'")
+    refused([*base, "--agent", "ppo", "--hp", "horizon=3"], "--hp 'horizon=3'")
     assert not (tmp_path / "r").exists()
 
 

@@ -67,3 +67,23 @@ def test_train_help_lists_every_preset_field_and_the_run_settings_defaults():
     for name in ("eval_every", "eval_episodes", "checkpoint_every"):
         assert getattr(args, name) == getattr(RunSettings(env="e", reward="gt", prompt=None, steps=1), name)
     assert all(getattr(args, f.name) == f.default for f in dataclasses.fields(ShapingSpec))
+
+
+def test_every_reward_spec_field_has_a_docstring_and_its_flag_shows_it():
+    from tadpol.cli import build_parser
+    from tadpol.rewards.spec import RewardSpec
+
+    docs = field_docs(RewardSpec)
+    assert set(docs) == {f.name for f in dataclasses.fields(RewardSpec)}
+    parser = build_parser()
+    subcommands = parser._subparsers._group_actions[0].choices
+    for command in ("score", "train"):
+        actions = {a.dest: a for a in subcommands[command]._actions}
+        # family and prompt have flags of their own (--reward, --prompt); options come as
+        # --reward-option KEY=VALUE; seed from the command's --seed.
+        for name in set(docs) - {"family", "prompt", "options", "seed"}:
+            assert actions[name].help.startswith(docs[name]), (command, name)
+        args = subcommands[command].parse_args(
+            ["--out", "x"] + (["--env", "hopper", "--steps", "1"] if command == "train" else []))
+        for name in ("profile", "model", "kappa", "resolution", "dtype", "device"):
+            assert getattr(args, name) == getattr(RewardSpec(family="stub", prompt="p"), name), name

@@ -8,8 +8,6 @@ import json
 
 import pytest
 
-from tadpol.cli import main
-
 pytestmark = pytest.mark.slow  # starts Ray, trains or runs the CLI end to end: `make test`, not `make check`
 
 
@@ -36,14 +34,6 @@ def old_run(tmp_path):
     (run / "checkpoints" / "latest").write_text("step_0000002048\n")
     return run
 
-
-def _fails(capsys, argv, *needles):
-    assert main(argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    for needle in needles:
-        assert needle in err, err
-    return err
 
 
 @pytest.mark.parametrize("argv, needles", [
@@ -76,43 +66,43 @@ def _fails(capsys, argv, *needles):
     (["train", "--env", "hopper", "--reward", "tadpol", "--model", "pocket", "--prompt", "hopping forward",
       "--camera", "track", "--steps", "10"], ["trained on frames from camera 'raised'"]),
 ])
-def test_bad_arguments_are_one_line_and_create_nothing(tmp_path, capsys, argv, needles):
+def test_bad_arguments_are_one_line_and_create_nothing(tmp_path, refused, argv, needles):
     out = tmp_path / "new-run"
-    _fails(capsys, argv + ["--out", str(out)], *needles)
+    refused(argv + ["--out", str(out)], *needles)
     assert not out.exists()
 
 
-def test_an_out_folder_with_another_run_is_refused_untouched(old_run, capsys):
+def test_an_out_folder_with_another_run_is_refused_untouched(old_run, refused):
     before = _snapshot(old_run)
-    _fails(capsys, _train(old_run), "holds another run", "--resume")
+    refused(_train(old_run), "holds another run", "--resume")
     assert _snapshot(old_run) == before
 
 
-def test_resume_must_match_the_run_and_needs_a_checkpoint(old_run, tmp_path, capsys):
+def test_resume_must_match_the_run_and_needs_a_checkpoint(old_run, tmp_path, refused):
     before = _snapshot(old_run)
-    _fails(capsys, _train(old_run, "--resume", "--seed", "7"), "seed")
-    _fails(capsys, ["train", "--env", "walker2d", "--reward", "gt", "--steps", "1000", "--out",
+    refused(_train(old_run, "--resume", "--seed", "7"), "seed")
+    refused(["train", "--env", "walker2d", "--reward", "gt", "--steps", "1000", "--out",
                     str(old_run), "--resume"], "env")
     # Same run, but the checkpoint `latest` names is not there.
-    _fails(capsys, _train(old_run, "--resume"), "no checkpoint")
+    refused(_train(old_run, "--resume"), "no checkpoint")
     assert _snapshot(old_run) == before
-    _fails(capsys, _train(tmp_path / "nothing-here", "--resume"), "nothing to resume")
+    refused(_train(tmp_path / "nothing-here", "--resume"), "nothing to resume")
     assert not (tmp_path / "nothing-here").exists()
 
 
-def test_a_folder_of_other_files_is_refused_untouched(tmp_path, capsys):
+def test_a_folder_of_other_files_is_refused_untouched(tmp_path, refused):
     other = tmp_path / "photos"
     other.mkdir()
     (other / "cat.png").write_bytes(b"not really")
-    _fails(capsys, _train(other), "not empty")
+    refused(_train(other), "not empty")
     assert [p.name for p in other.iterdir()] == ["cat.png"]
 
 
-def test_video_refuses_what_it_cannot_render(tmp_path, old_run, capsys):
-    _fails(capsys, ["video", str(tmp_path), "--out", str(tmp_path / "v.mp4")], "not a tadpol run folder")
-    _fails(capsys, ["video", str(old_run), "--out", str(tmp_path / "v.mp4")], "no checkpoint")
-    _fails(capsys, ["video", str(old_run), "--out", str(tmp_path / "v.avi")], ".mp4 or .gif")
-    _fails(capsys, ["video", str(old_run), "--out", str(tmp_path / "v.mp4"), "--steps", "0"], "--steps")
+def test_video_refuses_what_it_cannot_render(tmp_path, old_run, refused):
+    refused(["video", str(tmp_path), "--out", str(tmp_path / "v.mp4")], "not a tadpol run folder")
+    refused(["video", str(old_run), "--out", str(tmp_path / "v.mp4")], "no checkpoint")
+    refused(["video", str(old_run), "--out", str(tmp_path / "v.avi")], ".mp4 or .gif")
+    refused(["video", str(old_run), "--out", str(tmp_path / "v.mp4"), "--steps", "0"], "--steps")
     assert not list(tmp_path.glob("v.*"))
 
 
@@ -179,7 +169,7 @@ def test_tdmpc_takes_the_env_options_it_is_given(tmp_path):
     assert options["version"] == "v4" and int(options["max_episode_steps"]) == 300
 
 
-def test_video_refuses_with_reward_for_a_tdmpc_run(tmp_path, capsys):
+def test_video_refuses_with_reward_for_a_tdmpc_run(tmp_path, refused):
     from tadpol.agents.tdmpc.train import tdmpc_settings
     from tadpol.agents.train import write_config
 
@@ -188,6 +178,6 @@ def test_video_refuses_with_reward_for_a_tdmpc_run(tmp_path, capsys):
     write_config(run, tdmpc_settings(env="hopper", reward="gt", prompt=None, steps=5000))
     (run / "checkpoints").mkdir()
     before = _snapshot(run)
-    _fails(capsys, ["video", str(run), "--out", str(tmp_path / "v.mp4"), "--with-reward"],
+    refused(["video", str(run), "--out", str(tmp_path / "v.mp4"), "--with-reward"],
            "--with-reward", "TD-MPC run")
     assert _snapshot(run) == before and not list(tmp_path.glob("v.*"))

@@ -31,44 +31,36 @@ INPUT_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 # --- flags shared with `tadpol train` ------------------------------------------------------------
 
 def add_reward_flags(parser: argparse.ArgumentParser, families=None) -> None:
-    from tadpol.rewards.spec import DTYPES, FAMILIES, PROFILES, SCHEDULES
+    from tadpol.rewards.spec import FAMILIES
 
     group = parser.add_argument_group("reward")
     group.add_argument("--reward", default="tadpol", metavar="FAMILY",
                        help=f"reward family: {', '.join(families or FAMILIES)} (default tadpol)")
-    group.add_argument("--profile", default="local", metavar="PROFILE",
-                       help=f"default models: {', '.join(PROFILES)} (local: stub and tiny models, "
-                       "written on first use; paper: the paper's checkpoints). Default local")
-    group.add_argument("--model", default=None,
-                       help="hub id or local folder of the reward model (default: the profile's)")
+    # Every flag below that is a RewardSpec field takes its help (and, unless a reward preset may
+    # set it, its default) from the field itself (`tadpol.fields`).
+    from tadpol.fields import add_field_flag, field_help
     from tadpol.rewards.presets import PRESETS
+    from tadpol.rewards.spec import RewardSpec
 
-    # Flags a reward preset sets default to None, so that only the ones given override it.
+    add_field_flag(group, RewardSpec, "profile", metavar="PROFILE")
+    add_field_flag(group, RewardSpec, "model", type=str)
     group.add_argument("--reward-preset", default=None, metavar="PRESET",
                        help=f"a TADPol reward as one source gives it: {', '.join(PRESETS)} "
                        "(paper: one frame, exp(-kappa mse), t 450, per-episode noise; authors: the "
                        "authors' released code, t drawn per episode in [400, 500), per-frame noise, "
                        "their contrastive form). Flags given beside it override its fields")
-    # The defaults shown are RewardSpec's, read from it (None here: a preset's fields come first).
-    from tadpol.fields import field_default
-    from tadpol.rewards.spec import RewardSpec
-
-    group.add_argument("--noise-level", type=int, default=None,
-                       help=f"t_noise (1..999; default {field_default(RewardSpec, 'noise_level')}, the paper's)")
-    group.add_argument("--noise-level-range", type=int, nargs=2, default=None, metavar=("LOW", "HIGH"),
-                       help="draw t_noise once per episode, uniformly from LOW..HIGH-1 (the authors' "
-                       "code: 400 500)")
-    group.add_argument("--schedule", default=None,
-                       help=f"source-noise schedule: {', '.join(SCHEDULES)} "
-                       f"(default {field_default(RewardSpec, 'schedule')})")
-    group.add_argument("--kappa", type=float, default=None,
-                       help="reward temperature in exp(-kappa * mse) (default: the model's)")
-    group.add_argument("--resolution", type=int, default=None,
-                       help="square size frames are resized to (default: the model's)")
-    group.add_argument("--dtype", default="auto", help=f"{', '.join(DTYPES)} (auto: fp16 on GPU)")
-    group.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
-    group.add_argument("--contrastive", action="store_true", default=None,
-                       help="TADPol: reward how much the prompt helps beyond the empty prompt")
+    # A reward preset's fields come before RewardSpec's defaults: these flags default to None, so
+    # that only the ones given override it; their help still shows RewardSpec's default.
+    add_field_flag(group, RewardSpec, "noise_level", default=None)
+    add_field_flag(group, RewardSpec, "noise_level_range", type=int, nargs=2, default=None,
+                   metavar=("LOW", "HIGH"))
+    add_field_flag(group, RewardSpec, "schedule", default=None)
+    add_field_flag(group, RewardSpec, "contrastive", action="store_true", default=None,
+                   help=field_help(RewardSpec, "contrastive", default=False))
+    add_field_flag(group, RewardSpec, "kappa", type=float)
+    add_field_flag(group, RewardSpec, "resolution", type=int)
+    add_field_flag(group, RewardSpec, "dtype")
+    add_field_flag(group, RewardSpec, "device")
     group.add_argument("--reward-option", action="append", default=[], metavar="KEY=VALUE",
                        help="a family option, e.g. alpha=0.5 or baseline_prompts='[\"a dog\"]' "
                        "(VALUE is JSON when it parses as JSON); repeatable")

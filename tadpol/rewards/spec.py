@@ -115,40 +115,42 @@ def _thaw(value: Any) -> Any:
 @dataclass(frozen=True)
 class RewardSpec:
     """One reward stream: a family, a prompt and the hyperparameters fixed at construction.
-
-    model: a hub id or a local folder; None takes the `profile`'s default for the family
-      ('paper': the paper's checkpoints; 'local': the tiny models written under TADPOL_CACHE).
-    noise_level: the diffusion timestep t_noise (1..999; the paper's 450).
-    noise_level_range: (low, high) or None: t_noise drawn once per episode, uniformly from the
-      integers low..high-1 (the authors' released code: [400, 500)), keyed by (seed, episode id)
-      like the source noise (tadpol.rewards.noise.noise_levels); noise_level must then lie in the
-      range (it is the level reported where one number is shown). None (default): noise_level.
-    schedule: when the source noise eps_0 is redrawn: 'per-episode' (the paper), 'global', 'per-frame'.
-    kappa: the reward temperature exp(-kappa * mse); None = the family's default.
-    resolution: square side frames are resized to; None = the model's native size.
-    dtype: 'auto' = float16 on CUDA, float32 on CPU.
-    device: 'auto' = the first CUDA device when there is one, else 'cpu'.
-    seed: keys the source noise together with episode ids and steps.
-    contrastive: TADPol / Vid-TADPol: score how much the prompt helps beyond the empty prompt.
-    options: family-specific options (see each family's options dataclass).
-    """
+    Each field's string below is its command-line flag's help too (`tadpol.fields`)."""
 
     family: str
+    """reward family (FAMILIES)"""
     prompt: str
+    """the text prompt the frames are scored against"""
     model: str | None = None
+    """hub id or local folder of the reward model; None: the profile's default for the family
+    ('paper': the paper's checkpoints; 'local': the tiny models written under TADPOL_CACHE)"""
     noise_level: int = 450
+    """t_noise, the diffusion timestep of the added noise (1..999; the paper's 450)"""
     schedule: str = "per-episode"
+    """when the source noise eps_0 is redrawn: per-episode (the paper), global or per-frame"""
     kappa: float | None = None
+    """reward temperature in exp(-kappa * mse); None: the model's default"""
     resolution: int | None = None
+    """square side frames are resized to; None: the model's native size"""
     dtype: str = "auto"
+    """auto, float32, float16 or bfloat16 (auto: float16 on CUDA, float32 on CPU)"""
     device: str = "auto"
+    """auto, cpu, cuda or cuda:N (auto: the first CUDA device when there is one)"""
     seed: int = 0
+    """keys the source noise together with episode ids and steps"""
     contrastive: bool = False
+    """TADPol / Vid-TADPol: reward how much the prompt helps beyond the empty prompt"""
     profile: str = "local"
+    """default models: local (stub and tiny models, written on first use) or paper (the paper's
+    checkpoints)"""
     options: FrozenOptions = field(default_factory=FrozenOptions)
+    """family-specific options (see each family's options dataclass)"""
     # Last, and left out of to_dict() while None: the specs (and run settings) written before it
     # existed keep their identity.
     noise_level_range: tuple[int, int] | None = None
+    """draw t_noise once per episode, uniformly from the integers LOW..HIGH-1 (the authors'
+    released code: 400 500), keyed by (seed, episode id) like the source noise; noise_level must
+    lie in the range (it is the level reported where one number is shown). None: noise_level"""
 
     def __post_init__(self):
         # Frozen dataclass: normalise through object.__setattr__ before validating.
