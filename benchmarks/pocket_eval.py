@@ -17,6 +17,9 @@ import tempfile
 import time
 from pathlib import Path
 
+# Columns of errors (around 1e-3): three significant digits, not two decimals.
+SMALL_NUMBERS = ("caption effect (median |mse_u - mse_c|)", "median mse")
+
 
 def model_labels(paths: list[str]) -> dict[str, str]:
     """A table label per model folder: its name, or its path where two folders share a name
@@ -42,7 +45,7 @@ def main() -> int:
     from tadpol.errors import TadpolError
     from tadpol.io import atomic_path, write_text
     from tadpol.rewards.pocket import VARIANTS, model_for
-    from tadpol.rewards.pocket.evaluate import evaluate, random_control
+    from tadpol.rewards.pocket.evaluate import CEILING, evaluate, random_control
 
     torch.set_num_threads(args.threads)
     folders = model_labels(args.models) if args.models else \
@@ -75,20 +78,24 @@ def main() -> int:
              f"{table['chance'].iloc[0]:.2f}). Columns `a~b`: Spearman rank correlation of caption a's reward with "
              "state quantity b, for the raw reward exp(-kappa mse) and the contrastive mse_u - mse_c. "
              "`lean` is the torso pitch, which one frame can show in place of speed; `pitch` the dog's torso pitch, "
-             "`abs(roll)` the magnitude of its torso roll (0 upright, pi on its back).",
+             "`abs(roll)` the magnitude of its torso roll (0 upright, pi on its back). The row "
+             f"`{CEILING}` is the ceiling: the correlations of a reward that knows each frame's caption and "
+             "nothing else.",
              "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for row in table.itertuples(index=False):
         d = dict(zip(table.columns, row))
         lines.append("| " + " | ".join(
-            f"{d[c]:.3g}" if isinstance(d[c], float) and c in ("caption effect (median |mse_u - mse_c|)", "median mse")
+            "-" if isinstance(d[c], float) and d[c] != d[c]
+            else f"{d[c]:.3g}" if isinstance(d[c], float) and c in SMALL_NUMBERS
             else f"{d[c]:.2f}" if isinstance(d[c], float) else str(d[c]) for c in cols) + " |")
     recall = [c for c in table.columns if c.startswith("recall: ")]
     lines += ["", "Per-caption recall (the share of a caption's frames whose highest reward is that caption):", "",
               "| model | noise_level | " + " | ".join(c[len("recall: "):] for c in recall) + " |",
               "|" + "---|" * (2 + len(recall))]
     for _, d in table.iterrows():
-        lines.append(f"| {d['model']} | {d['noise_level']} | " + " | ".join(f"{d[c]:.2f}" for c in recall) + " |")
+        if d["model"] != CEILING:
+            lines.append(f"| {d['model']} | {d['noise_level']} | " + " | ".join(f"{d[c]:.2f}" for c in recall) + " |")
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:

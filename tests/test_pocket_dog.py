@@ -140,3 +140,31 @@ def test_a_dog_task_that_shares_the_model_of_dog_stand_is_refused_a_model_of_its
 
     with pytest.raises(TadpolError, match=r"dog-walk shares the pocket model of dog-stand.*--env dog-stand"):
         PocketRecipe(env="dog-walk")
+
+
+def test_the_caption_ceiling_is_the_rank_correlation_of_the_caption_indicator():
+    """Four hand-made frames: two standing (torso 0.40, 0.44 m), one on its hind legs (0.70 m),
+    one rolling (0.15 m). The standing indicator (1, 1, 0, 0) against the heights: ranks
+    (3.5, 3.5, 1.5, 1.5) and (2, 3, 4, 1), whose Pearson correlation is 0 (the hind legs top the
+    height the standing caption names). Pitch: the hind-legs indicator ranks first on the
+    hind legs' largest pitch, a correlation of sqrt(3)/3 * 3 / 3 computed below."""
+    from tadpol.rewards.pocket.data import FrameSet
+    from tadpol.rewards.pocket.evaluate import caption_ceiling
+
+    captions = list(RULES.captions)
+    label = np.array([captions.index(DOG_STANDING), captions.index(DOG_STANDING),
+                      captions.index(DOG_HIND_LEGS), captions.index(DOG_ROLLING)])
+    n = len(label)
+    frames = FrameSet(frames=np.zeros((n, 2, 2, 3), np.uint8), episode=np.zeros(n, int), step=np.arange(n),
+                      height=np.array([0.40, 0.44, 0.70, 0.15]), angle=np.array([0.0, 0.1, 1.1, 0.05]),
+                      vx=np.zeros(n), label=label, source=np.zeros(n, int), captions=tuple(captions),
+                      roll=np.array([0.0, 0.1, 0.0, 1.6]))
+    out = caption_ceiling(frames, np.arange(n), captions, RULES)
+    assert out["standing~height contrastive"] == pytest.approx(0.0, abs=1e-12)
+    # hind legs: indicator ranks (2, 2, 4, 2) vs pitch ranks (1, 3, 4, 2): centred (-.5,-.5,1.5,-.5)
+    # and (-1.5, .5, 1.5, -.5): covariance 3, norms sqrt(3) and sqrt(5) -> 3 / sqrt(15).
+    assert out["hind legs~pitch contrastive"] == pytest.approx(3 / np.sqrt(15))
+    # rolling: indicator ranks (2, 2, 2, 4) vs |roll| (0, 0.1, 0, 1.6) ranks (1.5, 3, 1.5, 4):
+    # centred (-.5, -.5, -.5, 1.5) and (-1, .5, -1, 1.5): covariance 3, norms sqrt(3), sqrt(4.5).
+    assert out["rolling~abs(roll) raw"] == pytest.approx(3 / np.sqrt(13.5))
+    assert out["accuracy"] == 1.0

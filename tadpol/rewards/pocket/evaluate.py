@@ -13,7 +13,10 @@ training uses), with per-frame source noise shared by all captions of a frame. R
   torso pitch, rolling with |torso roll|, walking with vx.
 
 `random_control(folder, out)` writes the same architecture with freshly initialised weights, the
-control that should sit at chance.
+control that should sit at chance. `caption_ceiling` is the other end: the rank correlations of a
+reward that knows each frame's caption and nothing else (1 on the frame's own caption, 0 on the
+others), on the same frames. A measure no caption follows closely (the dog's torso height, which
+the hind-legs frames top) caps what any reward trained on those captions can reach.
 """
 
 from __future__ import annotations
@@ -93,6 +96,24 @@ def score_captions(folder: str | Path, frames: FrameSet, noise_level: int, seed:
             "kappa": backbone.default_kappa}
 
 
+CEILING = "caption rules (1 on the frame's caption, 0 elsewhere)"
+
+
+def caption_ceiling(frames: FrameSet, rows: np.ndarray, captions: list[str], rules) -> dict:
+    """The correlations `metrics` reports, for the reward that is the caption indicator itself."""
+    label = frames.label[rows]
+    indicator = (label[:, None] == np.arange(len(captions))[None, :]).astype(np.float64)
+    states = {q: frames[q][rows] for q in ("height", "angle", "vx", "roll")}
+    out = {"frames": int(len(rows)), "accuracy": 1.0, "chance": 1.0 / len(captions)}
+    for k, caption in enumerate(captions):
+        out[f"recall: {caption}"] = 1.0 if (label == k).any() else float("nan")
+    for measure in rules.measures:
+        value = measure_correlations(indicator, states, captions, [measure])[measure.name]
+        out[f"{measure.name} raw"] = out[f"{measure.name} contrastive"] = value
+    out["caption effect (median |mse_u - mse_c|)"] = out["median mse"] = float("nan")
+    return out
+
+
 def metrics(frames: FrameSet, scores: dict, rows: np.ndarray, captions: list[str], rules) -> dict:
     mse_c, mse_u, kappa = scores["mse_c"][rows], scores["mse_u"][rows], scores["kappa"]
     raw = np.exp(-kappa * mse_c)
@@ -127,6 +148,8 @@ def evaluate(folders: dict[str, str | Path], env: str, n_frames: int = 3000, per
             rows = balanced_rows(frames, per_caption, seed)
             progress(f"  {len(frames)} frames; scoring {len(rows)} class-balanced: {frames.counts()}")
             by_camera[info.camera] = frames, rows
+            out.append({"model": CEILING, "variant": "-", "camera": info.camera, "noise_level": "-",
+                        **caption_ceiling(frames, rows, info.captions, rules)})
         frames, rows = by_camera[info.camera]
         for t in noise_levels:
             scores = score_captions(folder, frames, t, seed)
