@@ -143,11 +143,12 @@ def test_an_undecodable_video_is_one_line(tmp_path, cache_env):
     (["--prompt", "x", "--env", "hoper", "--steps", "3"], "unknown env 'hoper'"),
     (["--prompt", "x", "--env", "hopper", "--steps", "3", "--reward-preset", "sd"], "unknown reward preset 'sd'"),
 ])
-def test_bad_input_is_one_line_and_keeps_earlier_results(tmp_path, cache_env, args, message):
+def test_bad_input_is_one_line_and_keeps_earlier_results(tmp_path, cache_env, refused, monkeypatch, args,
+                                                          message):
+    # In-process (`tadpol.cli.main`, what the shell command runs): a Python start per case would
+    # be most of this test's time. The undecodable video above checks a real process's stderr.
+    monkeypatch.setenv("TADPOL_CACHE", cache_env["TADPOL_CACHE"])
     out = tmp_path / "keep.csv"
     out.write_text("earlier,result\n")
-    done = tadpol("score", "--reward", "tadpol", *args, "--out", str(out), env=cache_env)
-    assert done.returncode == 2, done.stderr
-    assert message in done.stderr
-    assert "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
+    refused(["score", "--reward", "tadpol", *args, "--out", str(out)], message)
     assert out.read_text() == "earlier,result\n"

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import re
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -36,17 +35,22 @@ def test_every_make_target_it_names_exists():
 
 
 @pytest.mark.parametrize("program, pattern", [
-    ([sys.executable, "-m", "study"], r"python -m study ([a-z0-9-]+)"),
-    ([sys.executable, "-m", "tadpol.cli"], r"(?:^|`)tadpol ([a-z0-9-]+)"),
+    ("study.__main__", r"python -m study ([a-z0-9-]+)"),
+    ("tadpol.cli", r"(?:^|`)tadpol ([a-z0-9-]+)"),
 ])
-@pytest.mark.slow
-def test_every_subcommand_it_names_exists(program, pattern):
+def test_every_subcommand_it_names_exists(program, pattern, capsys):
+    """`PROGRAM NAME --help` exits with 0 for every NAME the README shows (in-process: the
+    same parser and help text as from a shell, without a Python start per name)."""
+    import importlib
+
+    main = importlib.import_module(program).main
     named = set(re.findall(pattern, README, re.M))
     assert named
     for name in sorted(named):
-        done = subprocess.run([*program, name, "--help"], capture_output=True, text=True, timeout=120,
-                              cwd=ROOT)
-        assert done.returncode == 0, (name, done.stderr[-500:])
+        with pytest.raises(SystemExit) as done:
+            main([name, "--help"])
+        assert done.value.code == 0, (name, capsys.readouterr().err[-500:])
+        assert "usage:" in capsys.readouterr().out, name
 
 
 @pytest.mark.parametrize("doc", DOCS)

@@ -1,5 +1,9 @@
 """The paper profile's rehearsal: the profile itself, and a reduced rehearsal run end to end on
-the same cluster shape (a head and two worker nodes, one advertising GPUs) with `ray job submit`."""
+the same cluster shape (a head and two worker nodes, one advertising GPUs) with `ray job submit`.
+
+The reduced rehearsal is also the test of the README's cluster recipe: `ray start` nodes on the
+loopback, `ray job submit --working-dir` of `python -m study run`, the job's trials and reward
+services placed by Ray, and every address dialled a loopback one."""
 
 from __future__ import annotations
 

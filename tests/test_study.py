@@ -248,13 +248,35 @@ def test_wait_for_gpus_lets_a_sweep_start_on_a_cluster_with_fewer_gpus_than_it_r
 
 
 @pytest.mark.slow
-def test_tiny_sweep_end_to_end_and_table_equals_the_trials(tmp_path, env):
+def test_a_killed_sweep_resumes_and_its_table_equals_the_trials(tmp_path, env):
+    """One tiny sweep, end to end: its driver killed after the first trial finishes (the driver
+    and everything it started), run again (the finished trials are kept untouched, the rest
+    run), tabled (the table's numbers are the trials' own), and run a third time (nothing to run)."""
     sweep_file = tmp_path / "tiny.yaml"
     sweep_file.write_text(TINY)
     results = tmp_path / "results"
+    runs = results / "local" / "runs" / "tinysweep"
+    proc = subprocess.Popen([sys.executable, "-m", "study", "run", str(sweep_file), "--results",
+                             str(results)], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 600
+    while time.time() < deadline:
+        finished = list(runs.glob("*/summary.json")) if runs.exists() else []
+        if finished:
+            break
+        time.sleep(1)
+    assert finished, "no trial finished before the deadline"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    before = {p.parent.name: p.stat().st_mtime_ns for p in runs.glob("*/summary.json")}
+    assert 1 <= len(before) < 6
     done = study("run", str(sweep_file), "--results", str(results), env=env)
     assert done.returncode == 0, done.stderr[-3000:]
-    assert "6 trials, 0 finished before, 6 to run" in done.stdout
+    assert f"6 trials, {len(before)} finished before, {6 - len(before)} to run" in done.stdout, done.stdout
+    after = {p.parent.name: p.stat().st_mtime_ns for p in runs.glob("*/summary.json")}
+    assert len(after) == 6
+    for trial_id, mtime in before.items():
+        assert after[trial_id] == mtime, f"finished trial {trial_id} was run again"
 
     done = study("table", str(sweep_file), "--results", str(results), env=env)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -298,36 +320,6 @@ def test_tiny_sweep_end_to_end_and_table_equals_the_trials(tmp_path, env):
     # Running again finds everything finished and runs nothing.
     done = study("run", str(sweep_file), "--results", str(results), env=env)
     assert done.returncode == 0 and "6 finished before, 0 to run" in done.stdout
-
-
-@pytest.mark.slow
-def test_killed_driver_resumes_without_redoing_finished_trials(tmp_path, env):
-    sweep_file = tmp_path / "tiny.yaml"
-    # Four trials are enough to kill a driver between them.
-    sweep_file.write_text(TINY.replace("name: tinysweep", "name: killsweep")
-                          .replace("  - {label: Survival alone, reward: constant}\n", ""))
-    results = tmp_path / "results"
-    runs = results / "local" / "runs" / "killsweep"
-    proc = subprocess.Popen([sys.executable, "-m", "study", "run", str(sweep_file), "--results",
-                             str(results)], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
-    deadline = time.time() + 600
-    while time.time() < deadline:
-        finished = list(runs.glob("*/summary.json")) if runs.exists() else []
-        if finished:
-            break
-        time.sleep(1)
-    assert finished, "no trial finished before the deadline"
-    os.killpg(proc.pid, signal.SIGKILL)  # the driver and everything it started
-    proc.wait()
-    before = {p.parent.name: p.stat().st_mtime_ns for p in runs.glob("*/summary.json")}
-    assert 1 <= len(before) < 4
-    done = study("run", str(sweep_file), "--results", str(results), env=env)
-    assert done.returncode == 0, done.stderr[-3000:]
-    after = {p.parent.name: p.stat().st_mtime_ns for p in runs.glob("*/summary.json")}
-    assert len(after) == 4
-    for trial_id, mtime in before.items():
-        assert after[trial_id] == mtime, f"finished trial {trial_id} was run again"
 
 
 def test_direction_verdict_needs_every_seed_not_just_the_means():

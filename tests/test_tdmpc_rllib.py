@@ -49,7 +49,9 @@ def _random_return(episodes=10, seed=100) -> float:
 
 # Pendulum swing-up on the small preset (batch 64): 500 random seed steps, 250 pretraining
 # updates, then one update per agent step. Budget: 4000 agent steps (measured: swung up and
-# balanced, about -170, from ~2500 steps); a random policy scores about -1200.
+# balanced, about -170, from ~2500 steps); a random policy scores about -1200. Evaluated every
+# 500 steps from 3000 on (each evaluation plans 600 steps: a third of the test's time when it
+# started at 2000).
 LEARN_HP = dict(seed_steps=500, pretrain_updates=250, batch_size=64, std_steps=2000,
                 rollout_steps=100)
 LEARN_STEPS = 4000
@@ -63,7 +65,7 @@ def test_tdmpc_learns_pendulum_swing_up_from_the_env_reward():
     try:
         while algo.agent_steps < LEARN_STEPS:
             algo.train()
-            if algo.agent_steps >= 2000 and algo.agent_steps % 500 == 0:
+            if algo.agent_steps >= 3000 and algo.agent_steps % 500 == 0:
                 rows = rollout(algo.inference_module(), env, 3, seed=100)
                 evals.append(float(np.mean([r["episode_return_gt"] for r in rows])))
     finally:

@@ -324,6 +324,10 @@ def train(settings: RunSettings, run_dir: Path, resume: bool = False, progress: 
     run_dir = Path(run_dir)
     checkpoint = check_run_dir(run_dir, settings, resume)
     agent.prepare_process(settings)
+    if settings.spec is not None:
+        from tadpol.rewards import check_model_folder
+
+        check_model_folder(settings.spec)  # before Ray starts: the cheap half of the check below
     ensure_ray()
     check_reward_model(settings)
     algo = agent.build(settings, callbacks=callbacks, gpu=gpu)

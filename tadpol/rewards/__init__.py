@@ -17,6 +17,8 @@ Many specs that differ only in prompt / noise level / kappa share one backbone:
 
 from __future__ import annotations
 
+import os
+
 from tadpol.errors import TadpolError
 from tadpol.rewards.base import Backbone, RewardModel
 from tadpol.rewards.options import (
@@ -88,6 +90,15 @@ def load_backbone(spec: RewardSpec, max_batch: int | None = None) -> Backbone:
         from tadpol.rewards.liv_reward import LivBackbone
         return LivBackbone.load(spec, model, mb)
     raise TadpolError(f"no backbone loader for family group {group!r}")  # FAMILIES and this disagree
+
+
+def check_model_folder(spec: RewardSpec) -> None:
+    """A model given as a folder that is not one gets the loaders' one-line error here, at once:
+    before a command starts Ray or a reward service (which would load it only then)."""
+    from tadpol.rewards import hub
+
+    if spec.model is not None and spec.family_group in hub.MODEL_KINDS:
+        hub.require_folder(os.path.expanduser(spec.model), hub.MODEL_KINDS[spec.family_group])
 
 
 def build(spec: RewardSpec, backbone: Backbone | None = None) -> RewardModel:

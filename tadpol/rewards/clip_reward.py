@@ -28,6 +28,8 @@ from tadpol.rewards.frames import resize, to_unit_tensor
 from tadpol.rewards.options import ClipOptions, parse_options
 from tadpol.rewards.spec import RewardSpec
 
+WHAT = hub.MODEL_KINDS["clip"]  # what messages call the model
+
 
 def cosine_reward(image_emb: np.ndarray, text_emb: np.ndarray) -> np.ndarray:
     """Cosine similarity of each image embedding [B, D] with one text embedding [D]."""
@@ -128,7 +130,7 @@ class ClipBackbone(Backbone):
                 name, pretrained=pretrained, force_quick_gelu=quick_gelu, device="cpu")
             tokenizer = open_clip.get_tokenizer(name)
         except (OSError, ValueError, RuntimeError) as e:
-            raise hub.missing("CLIP", model, f"{type(e).__name__}: {str(e).strip().splitlines()[0][:200]}") from None
+            raise hub.missing(WHAT, model, f"{type(e).__name__}: {str(e).strip().splitlines()[0][:200]}") from None
         cfg = dict(getattr(clip_model.visual, "preprocess_cfg", {}))
         cfg.setdefault("size", clip_model.visual.image_size)
         clip_model = clip_model.to(device=device, dtype=dtype).eval().requires_grad_(False)
@@ -182,18 +184,18 @@ def resolve_offline(model: str) -> tuple[str, str | None, bool]:
 
     if os.path.isdir(model):
         if not os.path.isfile(os.path.join(model, "open_clip_config.json")):
-            raise hub.missing("CLIP", model, "no open_clip_config.json in it")
+            raise hub.missing(WHAT, model, "no open_clip_config.json in it")
         return "local-dir:" + os.path.abspath(model), None, False
-    hub.require_folder(model, "CLIP")
+    hub.require_folder(model, WHAT)
     if model.startswith(hub.HF_HUB_PREFIX):
         from huggingface_hub import snapshot_download
         try:
             return "local-dir:" + snapshot_download(model[len(hub.HF_HUB_PREFIX):], local_files_only=True), None, False
         except Exception as e:  # noqa: BLE001 - huggingface_hub raises several unrelated types for "not cached"
-            raise hub.missing("CLIP", model, type(e).__name__) from None
+            raise hub.missing(WHAT, model, type(e).__name__) from None
     arch, _, tag = model.partition("/")
     if arch not in open_clip.list_models():
-        raise hub.missing("CLIP", model, "not a local folder, an hf-hub: id, or a known open_clip ARCH/TAG")
+        raise hub.missing(WHAT, model, "not a local folder, an hf-hub: id, or a known open_clip ARCH/TAG")
     if not tag:
         tags = [t for a, t in open_clip.list_pretrained() if a == arch]
         raise TadpolError(f"CLIP model {model!r} needs a pretrained tag, e.g. {arch}/{tags[0] if tags else 'TAG'}")
@@ -218,4 +220,4 @@ def _cached_weights(model: str, cfg: dict) -> str:
         path = os.path.join(os.path.expanduser("~/.cache/clip"), os.path.basename(cfg["url"]))
         if os.path.isfile(path):
             return path
-    raise hub.missing("CLIP", model)
+    raise hub.missing(WHAT, model)

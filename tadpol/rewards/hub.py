@@ -16,6 +16,9 @@ from tadpol.errors import MissingModelError, TadpolError
 HOW_TO_PROVIDE = ("give a local folder with --model DIR, write the tiny test models with "
                   "`tadpol models tiny --out DIR`, or run on a machine with hub access")
 
+# What each family group's model is called in messages (the loaders' and the pre-flight check's).
+MODEL_KINDS = {"sd": "Stable Diffusion", "video": "text-to-video", "clip": "CLIP", "liv": "LIV"}
+
 _DTYPES = {"float32": torch.float32, "float16": torch.float16, "bfloat16": torch.bfloat16}
 
 

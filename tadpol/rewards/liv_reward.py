@@ -49,6 +49,8 @@ LIV_CONFIG = "config.yaml"
 OPENAI_EXTRAS = ("input_resolution", "context_length", "vocab_size")
 LIV_ARCH = "RN50"
 
+WHAT = hub.MODEL_KINDS["liv"]  # what messages call the model
+
 
 def liv_preprocess_cfg(size: int = 224) -> dict:
     from open_clip.constants import OPENAI_DATASET_MEAN, OPENAI_DATASET_STD
@@ -134,7 +136,7 @@ class LivBackbone(ClipBackbone):
         try:
             checkpoint = torch.load(checkpoint_path, map_location="cpu", weights_only=True)
         except Exception as e:  # noqa: BLE001 - unpickling raises many types
-            raise hub.missing("LIV", model, f"{LIV_CHECKPOINT} unreadable: {type(e).__name__}") from None
+            raise hub.missing(WHAT, model, f"{LIV_CHECKPOINT} unreadable: {type(e).__name__}") from None
         state = map_liv_keys(checkpoint, clip_model.state_dict(), checkpoint_path)
         clip_model.load_state_dict(state, strict=True)
         clip_model = clip_model.to(device=device, dtype=dtype).eval().requires_grad_(False)
@@ -155,14 +157,14 @@ def locate_offline(model: str) -> tuple[str | None, str]:
     if os.path.isdir(model):
         path = os.path.join(model, LIV_CHECKPOINT)
         if not os.path.isfile(path):
-            raise hub.missing("LIV", model, f"no {LIV_CHECKPOINT} in it")
+            raise hub.missing(WHAT, model, f"no {LIV_CHECKPOINT} in it")
         return model, path
-    hub.require_folder(model, "LIV")
+    hub.require_folder(model, WHAT)
     from huggingface_hub import hf_hub_download
     try:
         path = hf_hub_download(model, LIV_CHECKPOINT, local_files_only=True)
     except Exception as e:  # noqa: BLE001 - huggingface_hub raises several unrelated types for "not cached"
-        raise hub.missing("LIV", model, type(e).__name__) from None
+        raise hub.missing(WHAT, model, type(e).__name__) from None
     try:
         hf_hub_download(model, LIV_CONFIG, local_files_only=True)
     except Exception:  # noqa: BLE001 - config.yaml is optional here: the architecture is LIV's RN50 either way

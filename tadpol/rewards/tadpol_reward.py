@@ -154,7 +154,7 @@ class StableDiffusionBackbone(Backbone):
 
     # What `load` builds the UNet with and calls the model in messages (the video backbone differs).
     UNET_CLASS = "UNet2DConditionModel"
-    WHAT = "Stable Diffusion"
+    WHAT = hub.MODEL_KINDS["sd"]
 
     def __init__(self, key, vae, unet, scheduler, tokenizer, text_encoder, device, dtype, max_batch=32,
                  default_kappa: float = DEFAULT_KAPPA):

@@ -40,6 +40,7 @@ import numpy as np
 import torch
 
 from tadpol.errors import TadpolError
+from tadpol.rewards import hub
 from tadpol.rewards.base import Request, at_fixed_batch, conditional_and_unconditional, slices
 from tadpol.rewards.noise import draw, source_noise
 from tadpol.rewards.options import VidTadpolOptions, parse_options
@@ -123,7 +124,7 @@ class VideoDiffusionBackbone(StableDiffusionBackbone):
     """The diffusers components of a ModelScope-layout text-to-video checkpoint, loaded once."""
 
     UNET_CLASS = "UNet3DConditionModel"
-    WHAT = "text-to-video"
+    WHAT = hub.MODEL_KINDS["video"]
 
     @property
     def default_clip_length(self) -> int:
