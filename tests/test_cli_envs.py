@@ -1,4 +1,5 @@
-"""`tadpol envs` and `tadpol render` as a user runs them: real subprocesses, real files."""
+"""`tadpol envs` and `tadpol render` as a user runs them: real subprocesses, real files (bad input
+in-process: the same `main`, its one-line refusals)."""
 
 from __future__ import annotations
 
@@ -54,12 +55,10 @@ def test_render_png_and_mp4(tmp_path):
         (["render", "hopper", "--steps", "5"], "must end in .mp4 or .gif"),
     ],
 )
-def test_bad_input_is_one_line_and_nonzero(tmp_path, args, message):
+def test_bad_input_is_one_line_and_nonzero(tmp_path, args, message, refused):
+    # In-process (tadpol.cli.main): the commands above are the real processes; a Python start
+    # per bad input would be most of this test's time.
     out = tmp_path / "keep.png"
     out.write_bytes(b"earlier result")
-    done = tadpol(*args, "--out", str(out))
-    assert done.returncode == 2
-    assert message in done.stderr
-    assert "Traceback" not in done.stderr
-    assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+    refused([*args, "--out", str(out)], message)
     assert out.read_bytes() == b"earlier result", "an earlier result was destroyed"

@@ -5,10 +5,7 @@ similarity; a checkpoint with missing or unexpected keys is refused in one line.
 from __future__ import annotations
 
 import copy
-import os
 import shutil
-import subprocess
-import sys
 
 import numpy as np
 import pandas as pd
@@ -207,12 +204,12 @@ def test_absent_models(tmp_path):
 
 
 @pytest.mark.slow
-def test_tadpol_score_runs_liv(tmp_path):
-    env = dict(os.environ, TADPOL_CACHE=str(tmp_path / "cache"))
+def test_tadpol_score_runs_liv(tmp_path, monkeypatch):
+    from tadpol.cli import main  # in-process: what the shell command runs
+
+    monkeypatch.setenv("TADPOL_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "liv.csv"
-    done = subprocess.run([sys.executable, "-m", "tadpol.cli", "score", "--reward", "liv", "--prompt", PROMPT,
-                           "--env", "hopper", "--steps", "6", "--size", "32", "--reward-option", "potential=true",
-                           "--out", str(out)], capture_output=True, text=True, timeout=600, env=env)
-    assert done.returncode == 0, done.stderr
+    assert main(["score", "--reward", "liv", "--prompt", PROMPT, "--env", "hopper", "--steps", "6", "--size", "32",
+                 "--reward-option", "potential=true", "--out", str(out)]) == 0
     table = pd.read_csv(out)
     assert len(table) == 6 and table["reward"].iloc[0] == 0.0

@@ -5,9 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import subprocess
-import sys
 import threading
 import time
 from http.server import BaseHTTPRequestHandler, HTTPServer
@@ -229,14 +226,14 @@ def test_read_state_gives_every_described_field():
 
 
 @pytest.mark.slow
-def test_tadpol_score_runs_text2reward_and_refuses_videos_and_bad_code(tmp_path):
-    env = dict(os.environ, TADPOL_CACHE=str(tmp_path / "cache"))
+def test_tadpol_score_runs_text2reward_and_refuses_videos_and_bad_code(tmp_path, monkeypatch, refused):
+    from tadpol.cli import main  # in-process: what the shell command runs
+
+    monkeypatch.setenv("TADPOL_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "t.csv"
-    run = lambda *a: subprocess.run([sys.executable, "-m", "tadpol.cli", "score", "--reward", "text2reward", *a],  # noqa: E731
-                                    capture_output=True, text=True, timeout=600, env=env)
-    done = run("--prompt", "a stick balancing vertically", "--env", "inverted-double-pendulum", "--steps", "8",
-               "--size", "32", "--out", str(out))
-    assert done.returncode == 0, done.stderr
+    score = ["score", "--reward", "text2reward"]
+    assert main([*score, "--prompt", "a stick balancing vertically", "--env", "inverted-double-pendulum",
+                 "--steps", "8", "--size", "32", "--out", str(out)]) == 0
     table = pd.read_csv(out)
     assert len(table) == 8 and np.isfinite(table["reward"]).all() and table["reward"].std() > 0
     assert table["note"].str.startswith("text2reward: hand-written stand-in").all()
@@ -245,11 +242,10 @@ def test_tadpol_score_runs_text2reward_and_refuses_videos_and_bad_code(tmp_path)
     bad.write_text("# env: hopper\ndef compute_dense_reward(state):\n    return ().__class__\n")
     video = tmp_path / "v.mp4"
     video.write_bytes(b"")
-    done = run("--prompt", "x", str(video), "--reward-code", str(bad), "--out", str(out))
-    assert done.returncode != 0 and "scores the env's state" in done.stderr
-    done = run("--prompt", "x", "--env", "hopper", "--steps", "3", "--size", "32", "--reward-code", str(bad),
-               "--out", str(out))
-    assert done.returncode != 0 and "rule: no underscore names" in done.stderr
+    refused([*score, "--prompt", "x", str(video), "--reward-code", str(bad), "--out", str(out)],
+            "scores the env's state")
+    refused([*score, "--prompt", "x", "--env", "hopper", "--steps", "3", "--size", "32", "--reward-code", str(bad),
+             "--out", str(out)], "rule: no underscore names")
 
 
 # --- the dog's two stand-ins: from the template's inputs (default), and oracle-like ---------------

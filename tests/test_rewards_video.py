@@ -3,10 +3,6 @@ and the windows cover every step of every episode fragment exactly once in the o
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-
 import numpy as np
 import pandas as pd
 import pytest
@@ -191,14 +187,13 @@ def test_mixed_specs_share_batches_and_match_alone(backbone):
 
 
 @pytest.mark.slow
-def test_tadpol_score_runs_vid_tadpol(tmp_path):
-    env = dict(os.environ, TADPOL_CACHE=str(tmp_path / "cache"))
+def test_tadpol_score_runs_vid_tadpol(tmp_path, monkeypatch):
+    from tadpol.cli import main  # in-process: what the shell command runs
+
+    monkeypatch.setenv("TADPOL_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "v.csv"
-    done = subprocess.run([sys.executable, "-m", "tadpol.cli", "score", "--reward", "vid-tadpol", "--prompt", PROMPT,
-                           "--env", "walker2d", "--steps", "9", "--size", "32", "--schedule", "per-frame",
-                           "--reward-option", "stride=2", "--out", str(out)],
-                          capture_output=True, text=True, timeout=600, env=env)
-    assert done.returncode == 0, done.stderr
+    assert main(["score", "--reward", "vid-tadpol", "--prompt", PROMPT, "--env", "walker2d", "--steps", "9",
+                 "--size", "32", "--schedule", "per-frame", "--reward-option", "stride=2", "--out", str(out)]) == 0
     table = pd.read_csv(out)
     assert len(table) == 9 and table["reward"].between(0, 1).all()
     assert table["note"].str.startswith("stub/tiny models").all()

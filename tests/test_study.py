@@ -42,6 +42,28 @@ def study(*args, env=None, **kw):
                           timeout=900, cwd=ROOT, env=env, **kw)
 
 
+@pytest.fixture
+def study_here(capsys, monkeypatch, env):
+    """`python -m study ARGS` in-process (study.__main__.main, what the command runs) for the
+    commands that start no Ray: (exit code, stdout, stderr). A Python start per case would be
+    most of their time; the sweeps that train run in real processes (`study`)."""
+    from study.__main__ import main
+
+    for name in ("TADPOL_CACHE", "RAY_AUTH_MODE"):
+        monkeypatch.setenv(name, env[name])
+    monkeypatch.chdir(ROOT)
+
+    def run(*args):
+        capsys.readouterr()
+        code = main(list(args))
+        captured = capsys.readouterr()
+        ray = sys.modules.get("ray")
+        assert ray is None or not ray.is_initialized(), f"study {args[0]} started Ray in-process"
+        return code, captured.out, captured.err
+
+    return run
+
+
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
     return dict(os.environ, TADPOL_CACHE=str(tmp_path_factory.mktemp("cache")),
@@ -201,14 +223,14 @@ def test_malformed_sweeps_are_refused_with_file_line_and_key(tmp_path, text, mes
 
 
 @pytest.mark.slow
-def test_malformed_sweep_on_the_cli_leaves_no_results(tmp_path, env):
+def test_malformed_sweep_on_the_cli_leaves_no_results(tmp_path, study_here):
     path = tmp_path / "bad.yaml"
     path.write_text("name: x\ntable: table1\nenvs: [hopper]\nmethods: [{label: a, reward: gt, kappa: 2}]\n")
     results = tmp_path / "results"
-    done = study("run", str(path), "--results", str(results), env=env)
-    assert done.returncode == 2
-    assert "a ground-truth method takes no reward options" in done.stderr
-    assert len(done.stderr.strip().splitlines()) == 1 and "Traceback" not in done.stderr
+    code, _, err = study_here("run", str(path), "--results", str(results))
+    assert code == 2
+    assert "a ground-truth method takes no reward options" in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
     assert not results.exists()
 
 
@@ -334,11 +356,10 @@ def test_direction_verdict_needs_every_seed_not_just_the_means():
 
 
 @pytest.mark.slow
-def test_plan_lists_the_paper_sweep_and_reserves_gpus_only_for_frame_rewards(tmp_path, env):
+def test_plan_lists_the_paper_sweep_and_reserves_gpus_only_for_frame_rewards(tmp_path, study_here):
     """`study plan` on the paper's Table 3: what a cluster run would ask for, with nothing run."""
-    done = study("plan", "sweeps/table3.yaml", "--profile", "paper", "--results", str(tmp_path), env=env)
-    assert done.returncode == 0, done.stderr
-    text = done.stdout
+    code, text, err = study_here("plan", "sweeps/table3.yaml", "--profile", "paper", "--results", str(tmp_path))
+    assert code == 0, err
     # From sweeps/table3.yaml by hand: the paper's 4 methods and the authors' code's TADPol (the
     # local-only rows do not run) x seeds [1, 2, 3] on dog-run, 1M steps each.
     assert "15 trials, 0 finished before, 15 to run; agent tdmpc; 15,000,000 env steps" in text
@@ -363,20 +384,20 @@ def test_the_driver_makes_no_service_for_a_state_reward():
 
 
 @pytest.mark.slow
-def test_a_tdmpc_budget_inside_the_seed_steps_is_refused(tmp_path, env):
+def test_a_tdmpc_budget_inside_the_seed_steps_is_refused(tmp_path, study_here):
     # The local profile's TD-MPC preset ('small') acts at random for 1000 agent steps, i.e. 2000
     # env steps on the dog (action repeat 2): a 2000-step trial would learn nothing.
     path = tmp_path / "seedonly.yaml"
     path.write_text("name: seedonly\ntable: table3\nagent: tdmpc\nenvs: [dog-run]\n"
                     "methods: [{label: GT, reward: gt}]\nprofiles:\n  local: {steps: 2000}\n")
     results = tmp_path / "results"
-    done = study("run", str(path), "--results", str(results), env=env)
-    assert done.returncode == 2, done.stdout
-    assert "2000 env steps are all TD-MPC seed steps" in done.stderr
-    assert "1000 agent steps x action repeat 2 = 2000 env steps" in done.stderr
-    assert len(done.stderr.strip().splitlines()) == 1 and not results.exists()
+    code, out, err = study_here("run", str(path), "--results", str(results))
+    assert code == 2, out
+    assert "2000 env steps are all TD-MPC seed steps" in err
+    assert "1000 agent steps x action repeat 2 = 2000 env steps" in err
+    assert len(err.strip().splitlines()) == 1 and not results.exists()
     path.write_text(path.read_text().replace("steps: 2000", "steps: 2002"))
-    assert study("plan", str(path), "--results", str(results), env=env).returncode == 0
+    assert study_here("plan", str(path), "--results", str(results))[0] == 0
 
 
 @pytest.mark.slow

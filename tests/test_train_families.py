@@ -20,15 +20,16 @@ def cache_env(tmp_path_factory):
 
 
 @pytest.mark.parametrize("family", ["tadpol", "clip", "vid-tadpol", "liv", "text2reward"])
-def test_short_train_with_each_family(tmp_path, cache_env, family):
+def test_short_train_with_each_family(tmp_path, local_ray, family):
+    # `tadpol train` in-process (tadpol.cli.main, what the shell command runs) on the module's
+    # Ray: five Python and Ray starts would be most of these runs' time.
+    from tadpol.cli import main
+
     out = tmp_path / "run"
-    done = subprocess.run(
-        [sys.executable, "-m", "tadpol.cli", "train", "--env", "walker2d", "--reward", family,
-         "--prompt", PROMPT, "--steps", "512", "--hp", "rollout_steps=256", "--hp",
-         "minibatch_size=64", "--size", "32", "--eval-episodes", "1", "--in-process",
-         "--no-progress", "--out", str(out)],
-        capture_output=True, text=True, timeout=600, env=cache_env)
-    assert done.returncode == 0, done.stderr[-3000:]
+    assert main(["train", "--env", "walker2d", "--reward", family,
+                 "--prompt", PROMPT, "--steps", "512", "--hp", "rollout_steps=256", "--hp",
+                 "minibatch_size=64", "--size", "32", "--eval-episodes", "1", "--in-process",
+                 "--no-progress", "--out", str(out)]) == 0
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     train_rows = [r for r in rows if "charts/text_reward_per_step" in r]
     assert train_rows, "no relabelled iteration was logged"
