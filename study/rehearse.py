@@ -284,8 +284,7 @@ def rehearse(sweeps=PAPER_SWEEPS, results: Path | None = None, shape: ClusterSha
             outcomes.append(outcome)
         listening = cluster.listening()
         dialed = cluster.dialed_addresses()
-        node_names = dict(cluster.node_ids)
-        gpu_nodes = set(cluster.gpu_node_ids)
+        node_names, gpu_nodes = remember_nodes(scratch / NODES_FILE, cluster)
     tables_log = scratch / "logs" / "tables.log"
     for outcome in outcomes:
         if outcome.finished:
@@ -297,7 +296,7 @@ def rehearse(sweeps=PAPER_SWEEPS, results: Path | None = None, shape: ClusterSha
         if _study(["figure3", "--profile", PROFILE, "--results", _shown(results)], env,
                   tables_log) == 0:
             next(o for o in outcomes if o.name == FIGURE3_SWEEP).tables.append("figure3.md")
-    checks = _checks(outcomes, listening, dialed, gpu_nodes)
+    checks = _checks(outcomes, listening, dialed, gpu_nodes, set(node_names))
     readme = out_dir / "README.md"
     write_text(readme, _readme(profile, shape, outcomes, stand_ins, hub_cache, node_names, gpu_nodes,
                                listening, dialed, checks, time.time() - started, seeds))
@@ -309,10 +308,33 @@ def rehearse(sweeps=PAPER_SWEEPS, results: Path | None = None, shape: ClusterSha
     return readme
 
 
-def _checks(outcomes, listening, dialed, gpu_nodes) -> list[tuple[str, bool]]:
+# Every cluster's nodes, by id, kept beside the runs (both outlive a cluster): a sweep whose trials
+# all finished in an earlier rehearsal reports nodes of that rehearsal's cluster.
+NODES_FILE = "nodes.json"
+
+
+def remember_nodes(path: Path, cluster) -> tuple[dict[str, str], set[str]]:
+    """Add this cluster's nodes to the ledger at `path`; (node id -> name, GPU-advertising ids)
+    over every cluster the ledger knows. Nodes of earlier clusters are named so."""
+    from tadpol.io import write_json
+
+    ledger = json.loads(path.read_text()) if path.exists() else {}
+    for node_id, name in cluster.node_ids.items():
+        ledger[node_id] = {"name": name, "gpu": node_id in cluster.gpu_node_ids}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_json(path, ledger)
+    names = {node_id: entry["name"] if node_id in cluster.node_ids else f"{entry['name']}, an earlier cluster"
+             for node_id, entry in ledger.items()}
+    return names, {node_id for node_id, entry in ledger.items() if entry["gpu"]}
+
+
+def _checks(outcomes, listening, dialed, gpu_nodes, known_nodes) -> list[tuple[str, bool]]:
     from tadpol.cluster import is_loopback_ip
 
     service_nodes = {s.get("node_id") for o in outcomes for s in o.services.values()}
+    # A service records the GPUs Ray reserved for it, which only a GPU-advertising node can give:
+    # that holds for the services of an earlier cluster whose nodes no ledger knows.
+    reserved = all(s.get("gpu_ids") for o in outcomes for s in o.services.values())
     trial_nodes = {n for o in outcomes for n in o.trial_nodes.values()}
     exposed = [f"{name} {ip}:{port}" for name, ip, port in listening if not is_loopback_ip(ip)]
     foreign = sorted(ip for ip in dialed if not ip.startswith("127."))
@@ -320,8 +342,8 @@ def _checks(outcomes, listening, dialed, gpu_nodes) -> list[tuple[str, bool]]:
         ("every job succeeded", all(o.job_status == "succeeded" for o in outcomes)),
         ("every planned trial finished, in the one results folder",
          all(o.finished == o.planned for o in outcomes)),
-        ("every reward service ran on a GPU-advertising node",
-         bool(service_nodes) and service_nodes <= gpu_nodes),
+        ("every reward service ran on a GPU-advertising node (a GPU reserved for each)",
+         bool(service_nodes) and reserved and not (service_nodes & known_nodes - gpu_nodes)),
         ("trials ran on more than one node", len(trial_nodes) > 1),
         ("every listening socket of the cluster is on 127.0.0.1"
          + (f" (not: {', '.join(exposed)})" if exposed else ""), bool(listening) and not exposed),
@@ -335,11 +357,14 @@ def _readme(profile, shape, outcomes, stand_ins, hub_cache, node_names, gpu_node
     from study.run import reward_spec_for
     from tadpol.rewards.profiles import describe_model
 
-    def node(node_id):
+    def node(node_id, service=None):
         if not node_id:
             return "?"
+        if node_id not in node_names:  # a cluster from before the ledger: its service knows its GPUs
+            return f"{node_id[:8]}, an earlier cluster" + (
+                " (GPU-advertising)" if service and service.get("gpu_ids") else "")
         kind = "GPU-advertising" if node_id in gpu_nodes else "no GPU"
-        return f"{node_names.get(node_id, node_id[:8])} ({kind})"
+        return f"{node_names[node_id]} ({kind})"
 
     lines = [f"> **{rehearsal_note(profile)}**", "",
              "# Rehearsal of the paper profile", "",
@@ -364,7 +389,8 @@ def _readme(profile, shape, outcomes, stand_ins, hub_cache, node_names, gpu_node
         per_node: dict[str, int] = {}
         for n in o.trial_nodes.values():
             per_node[node(n)] = per_node.get(node(n), 0) + 1
-        services = "; ".join(f"{s['family']} on {node(s.get('node_id'))}" for s in o.services.values()) or "none"
+        services = "; ".join(f"{s['family']} on {node(s.get('node_id'), s)}"
+                             for s in o.services.values()) or "none"
         # As the job's driver described them (it ran with the stand-in cache as its hub
         # cache), then the rewards scored in the env runners (no service, no weights).
         models = {s["describes_as"] for s in o.services.values() if s.get("describes_as")}

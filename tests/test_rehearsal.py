@@ -76,3 +76,32 @@ def test_a_reduced_rehearsal_runs_on_a_three_node_cluster(tmp_path):
     csv = pd.read_csv(out / "table2.csv")
     assert list(csv.columns)[0] == "rehearsal" and csv["rehearsal"].str.startswith("REHEARSAL").all()
     assert len(list((out / "runs" / "table2").glob("*/summary.json"))) == 4
+
+
+def test_nodes_of_an_earlier_rehearsal_keep_their_names_and_gpus(tmp_path):
+    """A sweep whose trials all finished in an earlier rehearsal reports that cluster's nodes:
+    the ledger names them, and a service counts as GPU-placed by the GPUs reserved for it."""
+    from types import SimpleNamespace
+
+    from study.rehearse import SweepOutcome, _checks, remember_nodes
+
+    ledger = tmp_path / "nodes.json"
+    first = SimpleNamespace(node_ids={"h1": "head", "g1": "gpu-1", "c1": "cpu-1"}, gpu_node_ids={"g1"})
+    second = SimpleNamespace(node_ids={"h2": "head", "g2": "gpu-1", "c2": "cpu-1"}, gpu_node_ids={"g2"})
+    remember_nodes(ledger, first)
+    names, gpus = remember_nodes(ledger, second)
+    assert names["g2"] == "gpu-1" and names["g1"] == "gpu-1, an earlier cluster"
+    assert gpus == {"g1", "g2"}
+
+    listening, dialed = [("raylet", "127.0.0.1", 1)], {"127.0.0.1"}
+    on = lambda node, gpu_ids: SweepOutcome("s", 1, services={node: {"node_id": node, "gpu_ids": gpu_ids}},  # noqa: E731
+                                            trial_nodes={"a": "c1", "b": "c2"})
+
+    def placed(*outcomes):
+        return dict(_checks(list(outcomes), listening, dialed, gpus, set(names)))[
+            "every reward service ran on a GPU-advertising node (a GPU reserved for each)"]
+
+    assert placed(on("g1", ["0"]), on("g2", ["1"]))
+    assert placed(on("before-any-ledger", ["0"]))   # unknown node, but a GPU was reserved for it
+    assert not placed(on("c1", ["0"]))              # a known CPU node cannot have given one
+    assert not placed(on("g2", []))                 # no GPU reserved
