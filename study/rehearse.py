@@ -159,6 +159,7 @@ class SweepOutcome:
     name: str
     planned: int
     finished: int = 0
+    finished_before: int = 0   # finished by an earlier rehearsal: kept, not run again
     wall_s: float = 0.0
     job_status: str = "not run"
     services: dict = field(default_factory=dict)
@@ -266,6 +267,7 @@ def rehearse(sweeps=PAPER_SWEEPS, results: Path | None = None, shape: ClusterSha
             sweep = load_sweep(SWEEPS_DIR / f"{name}.yaml")
             trials = planned[name]
             outcome = SweepOutcome(name, planned=len(trials))
+            outcome.finished_before = sum(is_finished(trial_run_dir(results, profile, t)) for t in trials)
             log(f"[{name}] ray job submit: {len(trials)} trials")
             code, outcome.wall_s = submit(cluster, name, results, env, seed_args,
                                           scratch / "logs" / f"{name}.log")
@@ -382,9 +384,9 @@ def _readme(profile, shape, outcomes, stand_ins, hub_cache, node_names, gpu_node
     lines += ["", "## Checks", ""]
     lines += [f"- [{'x' if ok else ' '}] {text}" for text, ok in checks]
     lines += ["", "## Sweeps", "",
-              "| sweep | trials planned | finished | job | wall time | trials per node | "
-              "reward services (node) | models (resolved from) | outputs |",
-              "|---|---|---|---|---|---|---|---|---|"]
+              "| sweep | trials planned | finished | of which before this run | job | wall time of this "
+              "run's job | trials per node | reward services (node) | models (resolved from) | outputs |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for o in outcomes:
         per_node: dict[str, int] = {}
         for n in o.trial_nodes.values():
@@ -399,7 +401,8 @@ def _readme(profile, shape, outcomes, stand_ins, hub_cache, node_names, gpu_node
                                                         sweep.trials(profile))
                    if spec is not None and spec.input_kind != "frames"}
         models = sorted(models)
-        lines.append(f"| {o.name} | {o.planned} | {o.finished} | {o.job_status} | {o.wall_s:.0f} s | "
+        lines.append(f"| {o.name} | {o.planned} | {o.finished} | {o.finished_before} | {o.job_status} | "
+                     f"{o.wall_s:.0f} s | "
                      + ", ".join(f"{k}: {v}" for k, v in sorted(per_node.items())) + f" | {services} | "
                      + ("; ".join(models) or "ground truth only") + " | "
                      + ", ".join(f"[{t}]({t})" for t in o.tables) + " |")

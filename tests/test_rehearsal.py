@@ -67,7 +67,7 @@ def test_a_reduced_rehearsal_runs_on_a_three_node_cluster(tmp_path):
     # ticked: services on the GPU node, trials on both workers, all 4 trials
     # finished in the one results folder, loopback only.
     assert "- [ ]" not in readme and readme.count("- [x]") == 6, readme
-    assert "| table2 | 4 | 4 | succeeded |" in readme
+    assert "| table2 | 4 | 4 | 0 | succeeded |" in readme
     assert "tadpol on gpu-1 (GPU-advertising)" in readme
     assert "CUDA is not available here; scoring on the CPU" in readme
     table = (out / "table2.md").read_text()
