@@ -40,17 +40,20 @@ def test_the_rehearsal_keeps_every_trial_and_seed_of_the_paper_grid(name):
     assert {t.steps for t in rehearsal} == {budget.tdmpc_steps if sweep.agent == "tdmpc" else budget.steps}
 
 
-def test_bad_rehearsal_input_is_one_line(tmp_path):
+def test_bad_rehearsal_input_is_one_line(tmp_path, capsys):
+    from study.__main__ import main  # in-process: refused before any cluster starts
+
     for args, message in ((["--sweeps", "table9"], "unknown sweep"),
                           (["--sweeps", "table1", "--seeds", "7"], "not in the sweep's grid"),
                           (["--gpu-nodes", "0"], "at least one GPU node"),
                           (["--sweeps", "table2", "--gpus-per-node", "2"],
                            "3 reward services reserve 3 GPUs; the cluster shape advertises 2")):
-        done = subprocess.run([sys.executable, "-m", "study", "rehearse", *args, "--results",
-                               str(tmp_path)], capture_output=True, text=True, timeout=300)
-        assert done.returncode == 2, done.stderr
-        assert message in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
+        assert main(["rehearse", *args, "--results", str(tmp_path)]) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "rehearsal" / "README.md").exists()
+    ray = sys.modules.get("ray")
+    assert ray is None or not ray.is_initialized()
 
 
 @pytest.mark.slow
