@@ -182,7 +182,9 @@ def test_mixed_specs_share_batches_and_match_alone(backbone):
         backbone.max_batch = old
     for x, y, z in zip(alone, mixed, default):
         np.testing.assert_array_equal(x, y)  # one call shape: bit for bit (base.at_fixed_batch)
-        np.testing.assert_allclose(x, z, rtol=1e-4, atol=1e-5)
+        # Another batch shape is another float32 summation order; with two torch threads that
+        # moved a reward by 1.4e-4 of itself (kappa times the error difference), with one not at all.
+        np.testing.assert_allclose(x, z, rtol=1e-3, atol=1e-5)
     assert np.all(np.isfinite(b.errors(*reqs[1][1:]).mse_uncond))  # the contrastive rows ran unconditionally too
 
 
