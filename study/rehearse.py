@@ -219,7 +219,6 @@ def rehearse(sweeps=PAPER_SWEEPS, results: Path | None = None, shape: ClusterSha
     (after writing the README, which says which)."""
     from study.run import (
         DEFAULT_RESULTS,
-        is_finished,
         runs_dir,
         select_seeds,
         service_specs,
@@ -267,12 +266,12 @@ def rehearse(sweeps=PAPER_SWEEPS, results: Path | None = None, shape: ClusterSha
             sweep = load_sweep(SWEEPS_DIR / f"{name}.yaml")
             trials = planned[name]
             outcome = SweepOutcome(name, planned=len(trials))
-            outcome.finished_before = sum(is_finished(trial_run_dir(results, profile, t)) for t in trials)
+            outcome.finished_before = _finished(results, profile, trials)
             log(f"[{name}] ray job submit: {len(trials)} trials")
             code, outcome.wall_s = submit(cluster, name, results, env, seed_args,
                                           scratch / "logs" / f"{name}.log")
             outcome.job_status = "succeeded" if code == 0 else f"failed (exit {code})"
-            outcome.finished = sum(is_finished(trial_run_dir(results, profile, t)) for t in trials)
+            outcome.finished = _finished(results, profile, trials)
             services = runs_dir(results, profile, sweep.name) / "services.json"
             outcome.services = json.loads(services.read_text()) if services.exists() else {}
             outcome.device_notes = sorted({s["device_note"] for s in outcome.services.values()
@@ -308,6 +307,13 @@ def rehearse(sweeps=PAPER_SWEEPS, results: Path | None = None, shape: ClusterSha
         raise SweepError(f"rehearsal: {len(failed)} check(s) failed: {'; '.join(failed)} "
                          f"(see {readme})")
     return readme
+
+
+def _finished(results: Path, profile, trials) -> int:
+    """How many of the trials have finished runs in `results`."""
+    from study.run import is_finished, trial_run_dir
+
+    return sum(is_finished(trial_run_dir(results, profile, t)) for t in trials)
 
 
 # Every cluster's nodes, by id, kept beside the runs (both outlive a cluster): a sweep whose trials

@@ -30,6 +30,10 @@ INPUT_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
 # --- flags shared with `tadpol train` ------------------------------------------------------------
 
+# The RewardSpec fields a reward preset sets: their flags default to None, so that only the ones
+# given override the preset (`reward_spec_from_args`).
+PRESET_FIELDS = ("noise_level", "noise_level_range", "schedule", "contrastive")
+
 def add_reward_flags(parser: argparse.ArgumentParser, families=None) -> None:
     from tadpol.rewards.spec import FAMILIES
 
@@ -49,14 +53,11 @@ def add_reward_flags(parser: argparse.ArgumentParser, families=None) -> None:
                        "(paper: one frame, exp(-kappa mse), t 450, per-episode noise; authors: the "
                        "authors' released code, t drawn per episode in [400, 500), per-frame noise, "
                        "their contrastive form). Flags given beside it override its fields")
-    # A reward preset's fields come before RewardSpec's defaults: these flags default to None, so
-    # that only the ones given override it; their help still shows RewardSpec's default.
-    add_field_flag(group, RewardSpec, "noise_level", default=None)
-    add_field_flag(group, RewardSpec, "noise_level_range", type=int, nargs=2, default=None,
-                   metavar=("LOW", "HIGH"))
-    add_field_flag(group, RewardSpec, "schedule", default=None)
-    add_field_flag(group, RewardSpec, "contrastive", action="store_true", default=None,
-                   help=field_help(RewardSpec, "contrastive", default=False))
+    # Their help still shows RewardSpec's default, which applies where no preset is given.
+    extra = {"noise_level_range": dict(type=int, nargs=2, metavar=("LOW", "HIGH")),
+             "contrastive": dict(action="store_true", help=field_help(RewardSpec, "contrastive", default=False))}
+    for name in PRESET_FIELDS:
+        add_field_flag(group, RewardSpec, name, default=None, **extra.get(name, {}))
     add_field_flag(group, RewardSpec, "kappa", type=float)
     add_field_flag(group, RewardSpec, "resolution", type=int)
     add_field_flag(group, RewardSpec, "dtype")
@@ -100,9 +101,7 @@ def reward_spec_from_args(args, prompt: str, seed: int):
     from tadpol.rewards.pocket import resolve_model
     from tadpol.rewards.presets import with_preset
 
-    given = {name: getattr(args, name) for name in ("noise_level", "noise_level_range", "schedule",
-                                                     "contrastive")
-             if getattr(args, name, None) is not None}
+    given = {name: getattr(args, name) for name in PRESET_FIELDS if getattr(args, name, None) is not None}
     if "noise_level_range" in given:
         given["noise_level_range"] = tuple(given["noise_level_range"])
     fields = with_preset(getattr(args, "reward_preset", None), args.reward, {**given, "options": options})

@@ -99,11 +99,16 @@ def score_captions(folder: str | Path, frames: FrameSet, noise_level: int, seed:
 CEILING = "caption rules (1 on the frame's caption, 0 elsewhere)"
 
 
+def root_states(frames: FrameSet, rows: np.ndarray) -> dict[str, np.ndarray]:
+    """The root-state columns the measures read, for the scored rows."""
+    return {q: frames[q][rows] for q in ("height", "angle", "vx", "roll")}
+
+
 def caption_ceiling(frames: FrameSet, rows: np.ndarray, captions: list[str], rules) -> dict:
     """The correlations `metrics` reports, for the reward that is the caption indicator itself."""
     label = frames.label[rows]
     indicator = (label[:, None] == np.arange(len(captions))[None, :]).astype(np.float64)
-    states = {q: frames[q][rows] for q in ("height", "angle", "vx", "roll")}
+    states = root_states(frames, rows)
     out = {"frames": int(len(rows)), "accuracy": 1.0, "chance": 1.0 / len(captions)}
     for k, caption in enumerate(captions):
         out[f"recall: {caption}"] = 1.0 if (label == k).any() else float("nan")
@@ -119,7 +124,7 @@ def metrics(frames: FrameSet, scores: dict, rows: np.ndarray, captions: list[str
     raw = np.exp(-kappa * mse_c)
     contrastive = mse_u[:, None] - mse_c
     label = frames.label[rows]
-    states = {q: frames[q][rows] for q in ("height", "angle", "vx", "roll")}
+    states = root_states(frames, rows)
     picked = raw.argmax(1)
     out = {"frames": int(len(rows)), "accuracy": float((picked == label).mean()),
            "chance": 1.0 / len(captions)}
