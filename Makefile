@@ -25,7 +25,7 @@ lint: $(STAMP)
 # Between edits: the linter and the tests not marked slow (nothing that starts Ray, trains or runs
 # a CLI in a subprocess). `make test` runs every test.
 check: lint
-	$(PY) -m pytest -q -m "not slow" $(PYTEST_ARGS)
+	$(PY) -m pytest -q -m "not slow" -n auto --dist loadgroup $(PYTEST_ARGS)
 
 test: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)

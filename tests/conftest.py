@@ -7,6 +7,24 @@ import os
 import pytest
 
 
+def pytest_configure(config):
+    # Under pytest-xdist each worker is one of several processes sharing the cores: torch's
+    # default of one thread per core would oversubscribe them.
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        import torch
+
+        torch.set_num_threads(1)
+
+
+def pytest_collection_modifyitems(config, items):
+    # Tests marked slow start Ray, train or spawn processes. Under `--dist loadgroup` they all go
+    # to one worker, one after another: two local Ray instances at once would compete for the
+    # same cores and ports, while the fast tests spread over the other workers.
+    for item in items:
+        if item.get_closest_marker("slow"):
+            item.add_marker(pytest.mark.xdist_group("serial"))
+
+
 @pytest.fixture(scope="module")
 def local_ray(tmp_path_factory):
     """A local Ray (loopback only) for one test module, with the tiny models written under a cache

@@ -43,6 +43,7 @@ def _cost_plan(sweep: str, results: Path, card: str = "h100", gpus: int = 8):
 
 # --- FLOPs -----------------------------------------------------------------------------------------
 
+@pytest.mark.slow  # builds SD 2.1's full-size UNet (3.5 GB)
 def test_the_unet_flops_of_the_plan_are_those_of_running_the_real_unet(real_unet, meta_sd):
     # Running the real UNet at 64x64 latents takes too long on a CPU; at 8x8 (64-pixel frames) it
     # takes a second. The small shape stands for the large one because the meta count is the same
@@ -63,6 +64,7 @@ def test_the_unet_flops_of_the_plan_are_those_of_running_the_real_unet(real_unet
     assert 7e11 < plan_unet.stage_flops["unet"] < 9e11  # ~0.8 TFLOP per pass, as widely quoted for SD at 512
 
 
+@pytest.mark.slow  # builds SD 2.1's full-size UNet (3.5 GB)
 def test_a_cpu_count_without_the_math_path_drops_the_attention(real_unet):
     # Why count_flops forces SDPA's math path: on a CPU, SDPA runs a fused kernel that the counter
     # does not register, and its FLOPs vanish without a word.

@@ -119,6 +119,7 @@ def test_the_profile_view_turns_with_the_dog(dog):
     assert overlap(frames[0.0][1], frames[1.3][1]) < 0.6
 
 
+@pytest.mark.slow  # spawns two collector processes
 def test_collected_dog_frames_are_captioned_by_the_rules_from_their_stored_state():
     from tadpol.rewards.pocket.data import collect_parallel
     from tadpol.rewards.pocket.dog import DOG_SOURCES
