@@ -7,15 +7,6 @@ import os
 import pytest
 
 
-def pytest_configure(config):
-    # Under pytest-xdist each worker is one of several processes sharing the cores: torch's
-    # default of one thread per core would oversubscribe them.
-    if os.environ.get("PYTEST_XDIST_WORKER"):
-        import torch
-
-        torch.set_num_threads(1)
-
-
 def pytest_collection_modifyitems(config, items):
     # Tests marked slow start Ray, train or spawn processes. Under `--dist loadgroup` they all go
     # to one worker, one after another: two local Ray instances at once would compete for the
@@ -23,6 +14,22 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.get_closest_marker("slow"):
             item.add_marker(pytest.mark.xdist_group("serial"))
+
+
+@pytest.fixture(autouse=True)
+def _torch_threads(request):
+    """Under pytest-xdist the fast tests run one torch thread each: with torch's default of one
+    thread per core, the workers would oversubscribe the cores. The slow tests (training among
+    them) keep the default."""
+    if os.environ.get("PYTEST_XDIST_WORKER") and not request.node.get_closest_marker("slow"):
+        import torch
+
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        yield
+        torch.set_num_threads(threads)
+    else:
+        yield
 
 
 @pytest.fixture(scope="module")
