@@ -8,12 +8,12 @@ import pytest
 
 
 def pytest_collection_modifyitems(config, items):
-    # Tests marked slow start Ray, train or spawn processes. Under `--dist loadgroup` they all go
-    # to one worker, one after another: two local Ray instances at once would compete for the
-    # same cores and ports, while the fast tests spread over the other workers.
+    # Under `--dist loadgroup` a module's slow tests (Ray, training, processes) stay on one worker,
+    # in order, so that its module-scoped fixtures (a local Ray, a trained model) are made once;
+    # the fast tests spread over every worker.
     for item in items:
         if item.get_closest_marker("slow"):
-            item.add_marker(pytest.mark.xdist_group("serial"))
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
 
 
 @pytest.fixture(autouse=True)
