@@ -22,13 +22,14 @@ $(STAMP): pyproject.toml
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
-# Between edits: the linter and the tests not marked slow (nothing that starts Ray, trains or runs
-# a CLI in a subprocess). `make test` runs every test.
+# Between edits: the linter and the tests not marked slow (nothing that starts Ray, trains, spawns
+# processes or builds a full-size model), spread over one pytest-xdist worker per core. `make test`
+# runs every test.
 check: lint
 	$(PY) -m pytest -q -m "not slow" -n auto --dist loadgroup $(PYTEST_ARGS)
 
 test: $(STAMP)
-	$(PY) -m pytest $(PYTEST_ARGS)
+	$(PY) -m pytest -n auto --dist loadgroup $(PYTEST_ARGS)
 
 # What every sweep costs under the paper profile on a GPU cluster (frames, FLOPs, memory per
 # service, GPU-hours, wall-clock): GPUS and CARD name the cluster. Runs nothing.

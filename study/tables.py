@@ -636,7 +636,7 @@ def prompt_posture_checks(sweep: Sweep, trials: pd.DataFrame, env: str) -> list[
 
     prompts = sweep.prompts.get(env, [])
     aliases = dict(DOG_RULES.aliases)
-    quantity_of = {m.caption: m.quantity for m in DOG_RULES.measures}
+    quantity_of = {m.caption: m.quantity for m in DOG_RULES.selection_measures}
     posture_of_quantity = {quantity: key for key, (quantity, _) in POSTURE.items()}
     lines = []
     for m in sweep.methods:

@@ -38,7 +38,7 @@ def test_dog_caption_rules_on_hand_made_states(state, caption):
 
 def test_dog_rules_name_five_captions_and_a_measure_for_each_posture_prompt():
     assert len(RULES.captions) == 5 and len(set(RULES.captions)) == 5
-    named = {m.caption: m.quantity for m in RULES.measures}
+    named = {m.caption: m.quantity for m in RULES.selection_measures}
     assert named == {DOG_STANDING: "height", DOG_HIND_LEGS: "angle", DOG_ROLLING: "abs_roll", DOG_WALKING: "vx"}
     assert len(RULES.describe()) == 6
 
@@ -169,3 +169,28 @@ def test_the_caption_ceiling_is_the_rank_correlation_of_the_caption_indicator():
     # centred (-.5, -.5, -.5, 1.5) and (-1, .5, -1, 1.5): covariance 3, norms sqrt(3), sqrt(4.5).
     assert out["rolling~abs(roll) raw"] == pytest.approx(3 / np.sqrt(13.5))
     assert out["accuracy"] == 1.0
+
+
+def test_the_level_height_measure_leaves_the_pitched_and_rolled_frames_out():
+    """Five hand-made frames: standing at 0.40 and 0.44 m, lying at 0.20 m (all level), on its
+    hind legs at 0.70 m (pitch 1.1) and rolling at 0.15 m (roll 1.6). On all five, the standing
+    indicator ranks (4.5, 4.5, 2, 2, 2) against the heights' (3, 4, 2, 5, 1): centred
+    (1.5, 1.5, -1, -1, -1) and (0, 1, -1, 2, -2), covariance 2.5, norms sqrt(7.5) and sqrt(10).
+    Among the three level frames: (2.5, 2.5, 1) against (2, 3, 1), covariance 1.5, norms
+    sqrt(1.5) and sqrt(2)."""
+    from tadpol.rewards.pocket.data import FrameSet
+    from tadpol.rewards.pocket.evaluate import caption_ceiling
+
+    captions = list(RULES.captions)
+    label = np.array([captions.index(c) for c in (DOG_STANDING, DOG_STANDING, DOG_LYING, DOG_HIND_LEGS, DOG_ROLLING)])
+    n = len(label)
+    frames = FrameSet(frames=np.zeros((n, 2, 2, 3), np.uint8), episode=np.zeros(n, int), step=np.arange(n),
+                      height=np.array([0.40, 0.44, 0.20, 0.70, 0.15]), angle=np.array([0.0, 0.1, 0.0, 1.1, 0.05]),
+                      vx=np.zeros(n), label=label, source=np.zeros(n, int), captions=tuple(captions),
+                      roll=np.array([0.0, 0.1, 0.0, 0.0, 1.6]))
+    level_height = next(m for m in RULES.measures if m.name == "standing~level height")
+    states = {q: frames[q] for q in ("height", "angle", "vx", "roll")}
+    assert np.isnan(level_height.values(states)).tolist() == [False, False, False, True, True]
+    out = caption_ceiling(frames, np.arange(n), captions, RULES)
+    assert out["standing~height contrastive"] == pytest.approx(2.5 / np.sqrt(75))
+    assert out["standing~level height contrastive"] == pytest.approx(1.5 / np.sqrt(3))

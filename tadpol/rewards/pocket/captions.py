@@ -62,9 +62,18 @@ class Measure:
     caption: str
     quantity: str   # a key of QUANTITIES
     sign: float = 1.0
+    # Only frames whose |torso pitch| and |torso roll| are below this (rad); the others are NaN and
+    # left out of the correlation. Torso height means "standing" only while the torso is level:
+    # a dog on its hind legs holds its torso higher than a standing one.
+    level_below: float | None = None
 
     def values(self, states) -> np.ndarray:
-        return self.sign * QUANTITIES[self.quantity](states)
+        values = self.sign * QUANTITIES[self.quantity](states)
+        if self.level_below is None:
+            return values
+        level = (np.abs(np.asarray(states["angle"])) < self.level_below) & \
+            (np.abs(np.asarray(states["roll"])) < self.level_below)
+        return np.where(level, values, np.nan)
 
 
 @dataclass(frozen=True)
@@ -158,14 +167,17 @@ class DogCaptionRules:
 
     @property
     def measures(self) -> tuple[Measure, ...]:
-        """All four select checkpoints too (torso height for standing, pitch for the hind legs, |roll|
-        for rolling, forward speed for walking)."""
-        return (Measure("standing~height", DOG_STANDING, "height"), Measure("hind legs~pitch", DOG_HIND_LEGS, "angle"),
-                Measure("rolling~abs(roll)", DOG_ROLLING, "abs_roll"), Measure("walking~vx", DOG_WALKING, "vx"))
+        """The four that select checkpoints, then torso height among the level frames only (the
+        frames where height tells standing from lying; on all frames the hind legs top it)."""
+        return (*self.selection_measures,
+                Measure("standing~level height", DOG_STANDING, "height", level_below=self.upright))
 
     @property
     def selection_measures(self) -> tuple[Measure, ...]:
-        return self.measures
+        """Torso height for standing, pitch for the hind legs, |roll| for rolling, forward speed for
+        walking: one measure per posture prompt."""
+        return (Measure("standing~height", DOG_STANDING, "height"), Measure("hind legs~pitch", DOG_HIND_LEGS, "angle"),
+                Measure("rolling~abs(roll)", DOG_ROLLING, "abs_roll"), Measure("walking~vx", DOG_WALKING, "vx"))
 
     def describe(self) -> list[str]:
         h = self.stand_height

@@ -44,7 +44,12 @@ def spearman(a, b) -> float:
 def measure_correlations(rewards: np.ndarray, states, captions: list[str], measures) -> dict[str, float]:
     """{measure name: Spearman of its caption's reward with its signed quantity} (rewards [N, K], one
     column per caption; `states`: root-state columns by name, one row per reward row)."""
-    return {m.name: spearman(rewards[:, captions.index(m.caption)], m.values(states)) for m in measures}
+    out = {}
+    for m in measures:
+        values = m.values(states)
+        kept = ~np.isnan(values)  # a measure may leave frames out (Measure.level_below)
+        out[m.name] = spearman(rewards[kept, captions.index(m.caption)], values[kept])
+    return out
 
 
 def held_out(env: str, n_frames: int, seed: int, workers: int = 1, camera: str | None = None) -> FrameSet:
