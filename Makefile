@@ -6,6 +6,8 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 PROFILE ?= local
 PYTEST_ARGS ?=
+# One pytest worker per core; a module's slow tests stay on one worker (tests/conftest.py).
+XDIST := -n auto --dist loadgroup --no-loadscope-reorder
 export MUJOCO_GL ?= egl
 
 .PHONY: install lint check test plan rehearsal bench bench-render bench-reward bench-train bench-tdmpc gpu-wheels cleanrl-deps contact-sheet clean-venv table1 table2 figure3 table3 prompts ablations tables pocket pocket-eval pocket-table pocket-2x pocket-walker2d pocket-dog hopper-1m
@@ -26,10 +28,10 @@ lint: $(STAMP)
 # processes or builds a full-size model), spread over one pytest-xdist worker per core. `make test`
 # runs every test.
 check: lint
-	$(PY) -m pytest -q -m "not slow" -n auto --dist loadgroup $(PYTEST_ARGS)
+	$(PY) -m pytest -q -m "not slow" $(XDIST) $(PYTEST_ARGS)
 
 test: $(STAMP)
-	$(PY) -m pytest -n auto --dist loadgroup $(PYTEST_ARGS)
+	$(PY) -m pytest $(XDIST) $(PYTEST_ARGS)
 
 # What every sweep costs under the paper profile on a GPU cluster (frames, FLOPs, memory per
 # service, GPU-hours, wall-clock): GPUS and CARD name the cluster. Runs nothing.
