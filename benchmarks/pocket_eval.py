@@ -35,11 +35,16 @@ def main() -> int:
     p.add_argument("--frames", type=int, default=3000, help="held-out frames to collect")
     p.add_argument("--per-caption", type=int, default=450, help="frames scored per caption (balanced)")
     p.add_argument("--noise-levels", type=int, nargs="+", default=[300, 450, 600])
+    p.add_argument("--noise-draws", type=int, nargs="+", default=[1],
+                   help="rows with the errors averaged over this many source-noise draws (1: the training reward)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--out", type=Path, default=None, help="markdown table (a .csv beside it)")
     args = p.parse_args()
 
+    if min(args.noise_draws) < 1:
+        print(f"error: --noise-draws must be 1 or more, got {min(args.noise_draws)}", file=sys.stderr)
+        return 2
     import torch
 
     from tadpol.errors import TadpolError
@@ -60,13 +65,14 @@ def main() -> int:
             folders[f"{name} (random weights)"] = str(random_control(folder, Path(tmp) / f"{name}-random"))
         try:
             table = evaluate(folders, args.env, n_frames=args.frames, per_caption=args.per_caption,
-                             noise_levels=tuple(args.noise_levels), seed=args.seed)
+                             noise_levels=tuple(args.noise_levels), seed=args.seed,
+                             draws=tuple(args.noise_draws))
         except TadpolError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
     from tadpol.rewards.pocket.captions import rules_for
 
-    cols = ["model", "camera", "noise_level", "frames", "accuracy", "chance",
+    cols = ["model", "camera", "noise_level", "noise_draws", "frames", "accuracy", "chance",
             *[f"{m.name} {form}" for m in rules_for(args.env).measures for form in ("raw", "contrastive")],
             "caption effect (median |mse_u - mse_c|)", "median mse"]
     lines = [f"# Pocket model evaluation: {args.env}, held-out frames",
@@ -80,7 +86,9 @@ def main() -> int:
              "`lean` is the torso pitch, which one frame can show in place of speed; `pitch` the dog's torso pitch, "
              "`abs(roll)` the magnitude of its torso roll (0 upright, pi on its back). The row "
              f"`{CEILING}` is the ceiling: the correlations of a reward that knows each frame's caption and "
-             "nothing else.",
+             "nothing else. `noise_draws`: the errors averaged over that many source-noise draws per frame "
+             "(1 is the reward training uses). `standing~level height` reads torso height on the level frames "
+             "only (|pitch| and |roll| under the rules' upright bound), where height tells standing from lying.",
              "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for row in table.itertuples(index=False):
@@ -91,11 +99,12 @@ def main() -> int:
             else f"{d[c]:.2f}" if isinstance(d[c], float) else str(d[c]) for c in cols) + " |")
     recall = [c for c in table.columns if c.startswith("recall: ")]
     lines += ["", "Per-caption recall (the share of a caption's frames whose highest reward is that caption):", "",
-              "| model | noise_level | " + " | ".join(c[len("recall: "):] for c in recall) + " |",
-              "|" + "---|" * (2 + len(recall))]
+              "| model | noise_level | noise_draws | " + " | ".join(c[len("recall: "):] for c in recall) + " |",
+              "|" + "---|" * (3 + len(recall))]
     for _, d in table.iterrows():
         if d["model"] != CEILING:
-            lines.append(f"| {d['model']} | {d['noise_level']} | " + " | ".join(f"{d[c]:.2f}" for c in recall) + " |")
+            lines.append(f"| {d['model']} | {d['noise_level']} | {d['noise_draws']} | "
+                         + " | ".join(f"{d[c]:.2f}" for c in recall) + " |")
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:

@@ -194,3 +194,21 @@ def test_the_level_height_measure_leaves_the_pitched_and_rolled_frames_out():
     out = caption_ceiling(frames, np.arange(n), captions, RULES)
     assert out["standing~height contrastive"] == pytest.approx(2.5 / np.sqrt(75))
     assert out["standing~level height contrastive"] == pytest.approx(1.5 / np.sqrt(3))
+
+
+def test_errors_averaged_over_noise_draws_are_the_mean_of_each_draws_errors():
+    from tadpol.rewards.pocket import model_for
+    from tadpol.rewards.pocket.data import FrameSet
+    from tadpol.rewards.pocket.evaluate import mean_of_draws, score_captions
+
+    folder = model_for("dog-stand", "pair")
+    n = 4
+    frames = FrameSet(frames=np.random.default_rng(0).integers(0, 255, (n, 32, 32, 3), dtype=np.uint8),
+                      episode=np.zeros(n, int), step=np.arange(n), height=np.full(n, 0.4), angle=np.zeros(n),
+                      vx=np.zeros(n), label=np.zeros(n, int), source=np.zeros(n, int), captions=tuple(RULES.captions))
+    one, two = mean_of_draws(folder, frames, 450, seed=3, draws=2)
+    first, second = score_captions(folder, frames, 450, 3), score_captions(folder, frames, 450, 4)
+    assert np.array_equal(one["mse_c"], first["mse_c"]) and np.array_equal(one["mse_u"], first["mse_u"])
+    assert not np.allclose(first["mse_c"], second["mse_c"])  # another seed, another noise draw
+    assert np.allclose(two["mse_c"], (first["mse_c"] + second["mse_c"]) / 2, rtol=1e-12)
+    assert np.allclose(two["mse_u"], (first["mse_u"] + second["mse_u"]) / 2, rtol=1e-12)

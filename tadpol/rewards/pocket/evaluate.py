@@ -143,10 +143,25 @@ def metrics(frames: FrameSet, scores: dict, rows: np.ndarray, captions: list[str
     return out
 
 
+def mean_of_draws(folder: str | Path, frames: FrameSet, noise_level: int, seed: int, draws: int) -> list[dict]:
+    """`score_captions` under `draws` source-noise draws (noise seeds seed, seed + 1, ...): element
+    d - 1 holds the errors averaged over the first d draws. One draw is the reward training uses;
+    more show how much of what a model misses is the noise of a single draw."""
+    total, out = None, []
+    for d in range(draws):
+        s = score_captions(folder, frames, noise_level, seed + d)
+        if total is not None:
+            s = {**s, "mse_c": total["mse_c"] + s["mse_c"], "mse_u": total["mse_u"] + s["mse_u"]}
+        total = s
+        out.append({**total, "mse_c": total["mse_c"] / (d + 1), "mse_u": total["mse_u"] / (d + 1)})
+    return out
+
+
 def evaluate(folders: dict[str, str | Path], env: str, n_frames: int = 3000, per_caption: int = 450,
-             noise_levels=NOISE_LEVELS, seed: int = 0, progress=print) -> pd.DataFrame:
-    """One row per (model, noise level); `folders` maps a label to a pocket folder. Each model is
-    shown the held-out episodes rendered from its own camera."""
+             noise_levels=NOISE_LEVELS, seed: int = 0, draws: tuple[int, ...] = (1,),
+             progress=print) -> pd.DataFrame:
+    """One row per (model, noise level, number of noise draws averaged); `folders` maps a label to
+    a pocket folder. Each model is shown the held-out episodes rendered from its own camera."""
     rules = rules_for(env)
     by_camera: dict[str, tuple[FrameSet, np.ndarray]] = {}
     out = []
@@ -159,12 +174,14 @@ def evaluate(folders: dict[str, str | Path], env: str, n_frames: int = 3000, per
             progress(f"  {len(frames)} frames; scoring {len(rows)} class-balanced: {frames.counts()}")
             by_camera[info.camera] = frames, rows
             out.append({"model": CEILING, "variant": "-", "camera": info.camera, "noise_level": "-",
-                        **caption_ceiling(frames, rows, info.captions, rules)})
+                        "noise_draws": "-", **caption_ceiling(frames, rows, info.captions, rules)})
         frames, rows = by_camera[info.camera]
         for t in noise_levels:
-            scores = score_captions(folder, frames, t, seed)
-            m = metrics(frames, scores, rows, info.captions, rules)
-            out.append({"model": label, "variant": info.variant, "camera": info.camera, "noise_level": t, **m})
-            progress(f"  {label} t={t}: accuracy {m['accuracy']:.2f}, contrastive "
-                     + ", ".join(f"{x.name} {m[x.name + ' contrastive']:.2f}" for x in rules.measures))
+            averaged = mean_of_draws(folder, frames, t, seed, max(draws))
+            for d in sorted(draws):
+                m = metrics(frames, averaged[d - 1], rows, info.captions, rules)
+                out.append({"model": label, "variant": info.variant, "camera": info.camera, "noise_level": t,
+                            "noise_draws": d, **m})
+                progress(f"  {label} t={t}, {d} noise draw(s): accuracy {m['accuracy']:.2f}, contrastive "
+                         + ", ".join(f"{x.name} {m[x.name + ' contrastive']:.2f}" for x in rules.measures))
     return pd.DataFrame(out)
