@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 PROFILE ?= local
 PYTEST_ARGS ?=
 # One pytest worker per core; a module's slow tests stay on one worker (tests/conftest.py).
-XDIST := -n auto --dist loadgroup --no-loadscope-reorder
+XDIST := -n auto --dist loadgroup
 export MUJOCO_GL ?= egl
 
 .PHONY: install lint check test plan rehearsal bench bench-render bench-reward bench-train bench-tdmpc gpu-wheels cleanrl-deps contact-sheet clean-venv table1 table2 figure3 table3 prompts ablations tables pocket pocket-eval pocket-table pocket-2x pocket-walker2d pocket-dog hopper-1m

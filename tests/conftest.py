@@ -6,27 +6,14 @@ import os
 
 import pytest
 
-# The modules whose slow tests take longest (`pytest --durations`), longest first.
-LONGEST_FIRST = ("test_tdmpc_rllib", "test_study", "test_rehearsal", "test_reproducible_runs", "test_cli_score",
-                 "test_pocket", "test_train_rpo")
-
 
 def pytest_collection_modifyitems(config, items):
     # Under `--dist loadgroup` a module's slow tests (Ray, training, processes) stay on one worker,
     # in order, so that its module-scoped fixtures (a local Ray, a trained model) are made once;
-    # the fast tests spread over every worker. The slow modules go first, longest first, and the
-    # fast tests last, so that the workers finish together instead of one running a long module
-    # alone at the end (make test keeps this order: --no-loadscope-reorder).
-    def order(item):
-        if not item.get_closest_marker("slow"):
-            return 1, 0
-        name = item.module.__name__.rpartition(".")[2]
-        return 0, LONGEST_FIRST.index(name) if name in LONGEST_FIRST else len(LONGEST_FIRST)
-
+    # the fast tests spread over every worker.
     for item in items:
         if item.get_closest_marker("slow"):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
-    items.sort(key=order)  # stable: each module keeps its own order
 
 
 @pytest.fixture(autouse=True)
