@@ -50,7 +50,7 @@ def main() -> int:
     from tadpol.errors import TadpolError
     from tadpol.io import atomic_path, write_text
     from tadpol.rewards.pocket import VARIANTS, model_for
-    from tadpol.rewards.pocket.evaluate import CEILING, evaluate, random_control
+    from tadpol.rewards.pocket.evaluate import CEILING, SEPARATOR, evaluate, random_control
 
     torch.set_num_threads(args.threads)
     folders = model_labels(args.models) if args.models else \
@@ -86,9 +86,13 @@ def main() -> int:
              "`lean` is the torso pitch, which one frame can show in place of speed; `pitch` the dog's torso pitch, "
              "`abs(roll)` the magnitude of its torso roll (0 upright, pi on its back). The row "
              f"`{CEILING}` is the ceiling: the correlations of a reward that knows each frame's caption and "
-             "nothing else. `noise_draws`: the errors averaged over that many source-noise draws per frame "
-             "(1 is the reward training uses). `standing~level height` reads torso height on the level frames "
-             "only (|pitch| and |roll| under the rules' upright bound), where height tells standing from lying.",
+             f"nothing else; `{SEPARATOR}` the same reward with its ties broken at random (a continuous reward "
+             "that separates the captions perfectly and orders nothing within a caption). "
+             "`noise_draws`: the errors averaged over that many source-noise draws per frame "
+             "(1 is the reward training uses)."
+             + (" `standing~level height` reads torso height on the level frames only (|pitch| and |roll| under the "
+                "rules' upright bound), where height tells standing from lying."
+                if any(m.name == "standing~level height" for m in rules_for(args.env).measures) else ""),
              "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for row in table.itertuples(index=False):
@@ -102,7 +106,7 @@ def main() -> int:
               "| model | noise_level | noise_draws | " + " | ".join(c[len("recall: "):] for c in recall) + " |",
               "|" + "---|" * (3 + len(recall))]
     for _, d in table.iterrows():
-        if d["model"] != CEILING:
+        if d["model"] not in (CEILING, SEPARATOR):
             lines.append(f"| {d['model']} | {d['noise_level']} | {d['noise_draws']} | "
                          + " | ".join(f"{d[c]:.2f}" for c in recall) + " |")
     text = "\n".join(lines) + "\n"

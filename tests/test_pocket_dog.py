@@ -212,3 +212,17 @@ def test_errors_averaged_over_noise_draws_are_the_mean_of_each_draws_errors():
     assert not np.allclose(first["mse_c"], second["mse_c"])  # another seed, another noise draw
     assert np.allclose(two["mse_c"], (first["mse_c"] + second["mse_c"]) / 2, rtol=1e-12)
     assert np.allclose(two["mse_u"], (first["mse_u"] + second["mse_u"]) / 2, rtol=1e-12)
+
+
+def test_the_tie_broken_indicator_separates_every_caption_and_orders_frames_within_one_at_random():
+    from tadpol.rewards.pocket.evaluate import caption_indicator
+
+    label = np.repeat(np.arange(5), 40)
+    tied, broken = caption_indicator(label, 5), caption_indicator(label, 5, tie_noise=0.5, seed=1)
+    assert set(np.unique(tied)) == {0.0, 1.0}
+    for k in range(5):
+        own, others = broken[label == k, k], broken[label != k, k]
+        assert own.min() > others.max()          # every frame of the caption above every other frame
+        assert len(np.unique(own)) == len(own)   # and no ties left among them
+    assert np.array_equal(broken, caption_indicator(label, 5, tie_noise=0.5, seed=1))
+    assert not np.array_equal(broken, caption_indicator(label, 5, tie_noise=0.5, seed=2))

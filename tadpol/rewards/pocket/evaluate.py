@@ -15,7 +15,9 @@ training uses), with per-frame source noise shared by all captions of a frame. R
 `random_control(folder, out)` writes the same architecture with freshly initialised weights, the
 control that should sit at chance. `caption_ceiling` is the other end: the rank correlations of a
 reward that knows each frame's caption and nothing else (1 on the frame's own caption, 0 on the
-others), on the same frames. A measure no caption follows closely (the dog's torso height, which
+others), on the same frames; and of the same reward with its ties broken at random, which is
+what a continuous reward that separates the captions perfectly and orders nothing within them
+reaches. A measure no caption follows closely (the dog's torso height, which
 the hind-legs frames top) caps what any reward trained on those captions can reach.
 """
 
@@ -102,6 +104,18 @@ def score_captions(folder: str | Path, frames: FrameSet, noise_level: int, seed:
 
 
 CEILING = "caption rules (1 on the frame's caption, 0 elsewhere)"
+SEPARATOR = "caption rules, ties broken at random"
+
+
+def caption_indicator(label: np.ndarray, n_captions: int, tie_noise: float = 0.0, seed: int = 0) -> np.ndarray:
+    """[N, K]: 1 on each frame's own caption, 0 elsewhere, plus uniform noise in [0, tie_noise).
+    With 0 < tie_noise < 1, every frame of a caption still scores above every other frame under
+    that caption, in random order among themselves: what a continuous reward that separates the
+    captions perfectly, and knows nothing else, would give."""
+    indicator = (label[:, None] == np.arange(n_captions)[None, :]).astype(np.float64)
+    if tie_noise:
+        indicator += tie_noise * np.random.default_rng(seed).random(indicator.shape)
+    return indicator
 
 
 def root_states(frames: FrameSet, rows: np.ndarray) -> dict[str, np.ndarray]:
@@ -109,10 +123,12 @@ def root_states(frames: FrameSet, rows: np.ndarray) -> dict[str, np.ndarray]:
     return {q: frames[q][rows] for q in ("height", "angle", "vx", "roll")}
 
 
-def caption_ceiling(frames: FrameSet, rows: np.ndarray, captions: list[str], rules) -> dict:
-    """The correlations `metrics` reports, for the reward that is the caption indicator itself."""
+def caption_ceiling(frames: FrameSet, rows: np.ndarray, captions: list[str], rules, tie_noise: float = 0.0,
+                    seed: int = 0) -> dict:
+    """The correlations `metrics` reports, for the reward that is the caption indicator itself
+    (`caption_indicator`; with tie_noise, its ties broken at random)."""
     label = frames.label[rows]
-    indicator = (label[:, None] == np.arange(len(captions))[None, :]).astype(np.float64)
+    indicator = caption_indicator(label, len(captions), tie_noise, seed)
     states = root_states(frames, rows)
     out = {"frames": int(len(rows)), "accuracy": 1.0, "chance": 1.0 / len(captions)}
     for k, caption in enumerate(captions):
@@ -173,8 +189,10 @@ def evaluate(folders: dict[str, str | Path], env: str, n_frames: int = 3000, per
             rows = balanced_rows(frames, per_caption, seed)
             progress(f"  {len(frames)} frames; scoring {len(rows)} class-balanced: {frames.counts()}")
             by_camera[info.camera] = frames, rows
-            out.append({"model": CEILING, "variant": "-", "camera": info.camera, "noise_level": "-",
-                        "noise_draws": "-", **caption_ceiling(frames, rows, info.captions, rules)})
+            for name, tie_noise in ((CEILING, 0.0), (SEPARATOR, 0.5)):
+                out.append({"model": name, "variant": "-", "camera": info.camera, "noise_level": "-",
+                            "noise_draws": "-",
+                            **caption_ceiling(frames, rows, info.captions, rules, tie_noise, seed)})
         frames, rows = by_camera[info.camera]
         for t in noise_levels:
             averaged = mean_of_draws(folder, frames, t, seed, max(draws))
