@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import os
+import sys
+from pathlib import Path
 
 import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def pytest_collection_modifyitems(config, items):
@@ -66,3 +70,24 @@ def refused(capsys):
         return err
 
     return check
+
+
+@pytest.fixture
+def study_here(capsys, monkeypatch):
+    """`study_here(*args)`: `python -m study ARGS` in-process (study.__main__.main, what the
+    command runs), from the repository root, for the commands that start no Ray: returns (exit
+    code, stdout, stderr) and checks that Ray did not start. A Python start per case would be
+    most of their time."""
+    from study.__main__ import main
+
+    monkeypatch.chdir(ROOT)
+
+    def run(*args):
+        capsys.readouterr()
+        code = main(list(args))
+        captured = capsys.readouterr()
+        ray = sys.modules.get("ray")
+        assert ray is None or not ray.is_initialized(), f"study {args[0]} started Ray in-process"
+        return code, captured.out, captured.err
+
+    return run

@@ -40,20 +40,16 @@ def test_the_rehearsal_keeps_every_trial_and_seed_of_the_paper_grid(name):
     assert {t.steps for t in rehearsal} == {budget.tdmpc_steps if sweep.agent == "tdmpc" else budget.steps}
 
 
-def test_bad_rehearsal_input_is_one_line(tmp_path, capsys):
-    from study.__main__ import main  # in-process: refused before any cluster starts
-
+def test_bad_rehearsal_input_is_one_line(tmp_path, study_here):
+    # In-process: refused before any cluster starts.
     for args, message in ((["--sweeps", "table9"], "unknown sweep"),
                           (["--sweeps", "table1", "--seeds", "7"], "not in the sweep's grid"),
                           (["--gpu-nodes", "0"], "at least one GPU node"),
                           (["--sweeps", "table2", "--gpus-per-node", "2"],
                            "3 reward services reserve 3 GPUs; the cluster shape advertises 2")):
-        assert main(["rehearse", *args, "--results", str(tmp_path)]) == 2
-        err = capsys.readouterr().err
-        assert message in err and len(err.strip().splitlines()) == 1, err
+        code, _, err = study_here("rehearse", *args, "--results", str(tmp_path))
+        assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "rehearsal" / "README.md").exists()
-    ray = sys.modules.get("ray")
-    assert ray is None or not ray.is_initialized()
 
 
 @pytest.mark.slow

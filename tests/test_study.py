@@ -43,25 +43,12 @@ def study(*args, env=None, **kw):
 
 
 @pytest.fixture
-def study_here(capsys, monkeypatch, env):
-    """`python -m study ARGS` in-process (study.__main__.main, what the command runs) for the
-    commands that start no Ray: (exit code, stdout, stderr). A Python start per case would be
-    most of their time; the sweeps that train run in real processes (`study`)."""
-    from study.__main__ import main
-
+def study_here(study_here, monkeypatch, env):
+    """The shared in-process `python -m study` (conftest), with this module's model cache; the
+    sweeps that train run in real processes (`study`)."""
     for name in ("TADPOL_CACHE", "RAY_AUTH_MODE"):
         monkeypatch.setenv(name, env[name])
-    monkeypatch.chdir(ROOT)
-
-    def run(*args):
-        capsys.readouterr()
-        code = main(list(args))
-        captured = capsys.readouterr()
-        ray = sys.modules.get("ray")
-        assert ray is None or not ray.is_initialized(), f"study {args[0]} started Ray in-process"
-        return code, captured.out, captured.err
-
-    return run
+    return study_here
 
 
 @pytest.fixture(scope="module")
