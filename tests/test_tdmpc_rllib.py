@@ -48,13 +48,13 @@ def _random_return(episodes=10, seed=100) -> float:
 
 
 # Pendulum swing-up on the small preset (batch 64): 500 random seed steps, 250 pretraining
-# updates, then one update per agent step. Budget: 4000 agent steps (measured: swung up and
-# balanced, about -170, from ~2500 steps); a random policy scores about -1200. Evaluated every
-# 500 steps from 3000 on (each evaluation plans 600 steps: a third of the test's time when it
-# started at 2000).
+# updates, then one update per agent step. A random policy scores about -1250. Measured over
+# 3 evaluation episodes: -1182 at 1500 agent steps, -1115 at 2000, then swung up: -302 at 2500,
+# -283 at 3000 (-198 at 4000). So the budget is 3000 steps, evaluated at 2500 and 3000 (each
+# evaluation plans 600 steps).
 LEARN_HP = dict(seed_steps=500, pretrain_updates=250, batch_size=64, std_steps=2000,
                 rollout_steps=100)
-LEARN_STEPS = 4000
+LEARN_STEPS = 3000
 
 
 def test_tdmpc_learns_pendulum_swing_up_from_the_env_reward():
@@ -65,7 +65,7 @@ def test_tdmpc_learns_pendulum_swing_up_from_the_env_reward():
     try:
         while algo.agent_steps < LEARN_STEPS:
             algo.train()
-            if algo.agent_steps >= 3000 and algo.agent_steps % 500 == 0:
+            if algo.agent_steps >= 2500 and algo.agent_steps % 500 == 0:
                 rows = rollout(algo.inference_module(), env, 3, seed=100)
                 evals.append(float(np.mean([r["episode_return_gt"] for r in rows])))
     finally:
