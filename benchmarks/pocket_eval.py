@@ -50,7 +50,7 @@ def main() -> int:
     from tadpol.errors import TadpolError
     from tadpol.io import atomic_path, write_text
     from tadpol.rewards.pocket import VARIANTS, model_for
-    from tadpol.rewards.pocket.evaluate import CEILING, SEPARATOR, evaluate, random_control
+    from tadpol.rewards.pocket.evaluate import CAPTION_REFERENCE, TIE_BROKEN_REFERENCE, evaluate, random_control
 
     torch.set_num_threads(args.threads)
     folders = model_labels(args.models) if args.models else \
@@ -85,8 +85,9 @@ def main() -> int:
              "state quantity b, for the raw reward exp(-kappa mse) and the contrastive mse_u - mse_c. "
              "`lean` is the torso pitch, which one frame can show in place of speed; `pitch` the dog's torso pitch, "
              "`abs(roll)` the magnitude of its torso roll (0 upright, pi on its back). The row "
-             f"`{CEILING}` is the ceiling: the correlations of a reward that knows each frame's caption and "
-             f"nothing else; `{SEPARATOR}` the same reward with its ties broken at random (a continuous reward "
+             f"`{CAPTION_REFERENCE}` is a reference: the correlations of a reward that knows each frame's caption and "
+             "nothing else (a model passes it where its reward follows the quantity within a caption); "
+             f"`{TIE_BROKEN_REFERENCE}` the same reward with its ties broken at random (a continuous reward "
              "that separates the captions perfectly and orders nothing within a caption). "
              "`noise_draws`: the errors averaged over that many source-noise draws per frame "
              "(1 is the reward training uses)."
@@ -106,7 +107,7 @@ def main() -> int:
               "| model | noise_level | noise_draws | " + " | ".join(c[len("recall: "):] for c in recall) + " |",
               "|" + "---|" * (3 + len(recall))]
     for _, d in table.iterrows():
-        if d["model"] not in (CEILING, SEPARATOR):
+        if d["model"] not in (CAPTION_REFERENCE, TIE_BROKEN_REFERENCE):
             lines.append(f"| {d['model']} | {d['noise_level']} | {d['noise_draws']} | "
                          + " | ".join(f"{d[c]:.2f}" for c in recall) + " |")
     text = "\n".join(lines) + "\n"

@@ -143,14 +143,14 @@ def test_a_dog_task_that_shares_the_model_of_dog_stand_is_refused_a_model_of_its
         PocketRecipe(env="dog-walk")
 
 
-def test_the_caption_ceiling_is_the_rank_correlation_of_the_caption_indicator():
+def test_the_caption_reference_is_the_rank_correlation_of_the_caption_indicator():
     """Four hand-made frames: two standing (torso 0.40, 0.44 m), one on its hind legs (0.70 m),
     one rolling (0.15 m). The standing indicator (1, 1, 0, 0) against the heights: ranks
     (3.5, 3.5, 1.5, 1.5) and (2, 3, 4, 1), whose Pearson correlation is 0 (the hind legs top the
     height the standing caption names). Pitch: the hind-legs indicator ranks first on the
     hind legs' largest pitch, a correlation of sqrt(3)/3 * 3 / 3 computed below."""
     from tadpol.rewards.pocket.data import FrameSet
-    from tadpol.rewards.pocket.evaluate import caption_ceiling
+    from tadpol.rewards.pocket.evaluate import caption_reference
 
     captions = list(RULES.captions)
     label = np.array([captions.index(DOG_STANDING), captions.index(DOG_STANDING),
@@ -160,7 +160,7 @@ def test_the_caption_ceiling_is_the_rank_correlation_of_the_caption_indicator():
                       height=np.array([0.40, 0.44, 0.70, 0.15]), angle=np.array([0.0, 0.1, 1.1, 0.05]),
                       vx=np.zeros(n), label=label, source=np.zeros(n, int), captions=tuple(captions),
                       roll=np.array([0.0, 0.1, 0.0, 1.6]))
-    out = caption_ceiling(frames, np.arange(n), captions, RULES)
+    out = caption_reference(frames, np.arange(n), captions, RULES)
     assert out["standing~height contrastive"] == pytest.approx(0.0, abs=1e-12)
     # hind legs: indicator ranks (2, 2, 4, 2) vs pitch ranks (1, 3, 4, 2): centred (-.5,-.5,1.5,-.5)
     # and (-1.5, .5, 1.5, -.5): covariance 3, norms sqrt(3) and sqrt(5) -> 3 / sqrt(15).
@@ -179,7 +179,7 @@ def test_the_level_height_measure_leaves_the_pitched_and_rolled_frames_out():
     Among the three level frames: (2.5, 2.5, 1) against (2, 3, 1), covariance 1.5, norms
     sqrt(1.5) and sqrt(2)."""
     from tadpol.rewards.pocket.data import FrameSet
-    from tadpol.rewards.pocket.evaluate import caption_ceiling
+    from tadpol.rewards.pocket.evaluate import caption_reference
 
     captions = list(RULES.captions)
     label = np.array([captions.index(c) for c in (DOG_STANDING, DOG_STANDING, DOG_LYING, DOG_HIND_LEGS, DOG_ROLLING)])
@@ -191,7 +191,7 @@ def test_the_level_height_measure_leaves_the_pitched_and_rolled_frames_out():
     level_height = next(m for m in RULES.measures if m.name == "standing~level height")
     states = {q: frames[q] for q in ("height", "angle", "vx", "roll")}
     assert np.isnan(level_height.values(states)).tolist() == [False, False, False, True, True]
-    out = caption_ceiling(frames, np.arange(n), captions, RULES)
+    out = caption_reference(frames, np.arange(n), captions, RULES)
     assert out["standing~height contrastive"] == pytest.approx(2.5 / np.sqrt(75))
     assert out["standing~level height contrastive"] == pytest.approx(1.5 / np.sqrt(3))
 

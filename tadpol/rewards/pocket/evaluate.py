@@ -13,12 +13,13 @@ training uses), with per-frame source noise shared by all captions of a frame. R
   torso pitch, rolling with |torso roll|, walking with vx.
 
 `random_control(folder, out)` writes the same architecture with freshly initialised weights, the
-control that should sit at chance. `caption_ceiling` is the other end: the rank correlations of a
-reward that knows each frame's caption and nothing else (1 on the frame's own caption, 0 on the
-others), on the same frames; and of the same reward with its ties broken at random, which is
-what a continuous reward that separates the captions perfectly and orders nothing within them
-reaches. A measure no caption follows closely (the dog's torso height, which
-the hind-legs frames top) caps what any reward trained on those captions can reach.
+control that should sit at chance. `caption_reference` is a reference at the other end: the rank
+correlations of a reward that knows each frame's caption and nothing else (1 on the frame's own
+caption, 0 on the others), on the same frames; and of the same reward with its ties broken at
+random, what a continuous reward that separates the captions perfectly and orders nothing
+within them reaches. Where no caption follows a measure closely (the dog's torso height, which
+the hind-legs frames top) the reference sits low, and a model passes it only where its reward
+follows the quantity within or across captions on its own, which the captions never taught it.
 """
 
 from __future__ import annotations
@@ -103,8 +104,8 @@ def score_captions(folder: str | Path, frames: FrameSet, noise_level: int, seed:
             "kappa": backbone.default_kappa}
 
 
-CEILING = "caption rules (1 on the frame's caption, 0 elsewhere)"
-SEPARATOR = "caption rules, ties broken at random"
+CAPTION_REFERENCE = "caption rules (1 on the frame's caption, 0 elsewhere)"
+TIE_BROKEN_REFERENCE = "caption rules, ties broken at random"
 
 
 def caption_indicator(label: np.ndarray, n_captions: int, tie_noise: float = 0.0, seed: int = 0) -> np.ndarray:
@@ -123,7 +124,7 @@ def root_states(frames: FrameSet, rows: np.ndarray) -> dict[str, np.ndarray]:
     return {q: frames[q][rows] for q in ("height", "angle", "vx", "roll")}
 
 
-def caption_ceiling(frames: FrameSet, rows: np.ndarray, captions: list[str], rules, tie_noise: float = 0.0,
+def caption_reference(frames: FrameSet, rows: np.ndarray, captions: list[str], rules, tie_noise: float = 0.0,
                     seed: int = 0) -> dict:
     """The correlations `metrics` reports, for the reward that is the caption indicator itself
     (`caption_indicator`; with tie_noise, its ties broken at random)."""
@@ -189,10 +190,10 @@ def evaluate(folders: dict[str, str | Path], env: str, n_frames: int = 3000, per
             rows = balanced_rows(frames, per_caption, seed)
             progress(f"  {len(frames)} frames; scoring {len(rows)} class-balanced: {frames.counts()}")
             by_camera[info.camera] = frames, rows
-            for name, tie_noise in ((CEILING, 0.0), (SEPARATOR, 0.5)):
+            for name, tie_noise in ((CAPTION_REFERENCE, 0.0), (TIE_BROKEN_REFERENCE, 0.5)):
                 out.append({"model": name, "variant": "-", "camera": info.camera, "noise_level": "-",
                             "noise_draws": "-",
-                            **caption_ceiling(frames, rows, info.captions, rules, tie_noise, seed)})
+                            **caption_reference(frames, rows, info.captions, rules, tie_noise, seed)})
         frames, rows = by_camera[info.camera]
         for t in noise_levels:
             averaged = mean_of_draws(folder, frames, t, seed, max(draws))
