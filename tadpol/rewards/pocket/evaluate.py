@@ -125,7 +125,7 @@ def root_states(frames: FrameSet, rows: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def caption_reference(frames: FrameSet, rows: np.ndarray, captions: list[str], rules, tie_noise: float = 0.0,
-                    seed: int = 0) -> dict:
+                      seed: int = 0) -> dict:
     """The correlations `metrics` reports, for the reward that is the caption indicator itself
     (`caption_indicator`; with tie_noise, its ties broken at random)."""
     label = frames.label[rows]
