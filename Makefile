@@ -90,6 +90,10 @@ tables: table1 table2 figure3 table3 prompts ablations pocket-table
 # `make pocket-eval` scores them on held-out frames; `make pocket-table` trains RPO on them alone
 # (the miniature of Table 1 and of the prompt study).
 POCKET_ENVS ?= hopper walker2d dog-stand
+# Each env's evaluation settings, those its committed results/local/pocket_eval_<env>.md records.
+POCKET_EVAL_hopper := --threads 2
+POCKET_EVAL_walker2d := --threads 1 --frames 2000 --per-caption 300
+POCKET_EVAL_dog-stand := --frames 3000 --per-caption 300 --noise-levels 450 --noise-draws 1 4 --threads 1
 
 pocket: $(STAMP)
 	for card in models/pocket/*/pocket.json; do \
@@ -98,9 +102,8 @@ pocket: $(STAMP)
 	done
 
 pocket-eval: $(STAMP)
-	for env in $(POCKET_ENVS); do \
-	  $(PY) benchmarks/pocket_eval.py --env $$env --out results/local/pocket_eval_$$env.md || exit 1; \
-	done
+	$(foreach env,$(POCKET_ENVS),$(PY) benchmarks/pocket_eval.py --env $(env) $(POCKET_EVAL_$(env)) \
+	  --out results/local/pocket_eval_$(env).md &&) true
 
 pocket-table: $(STAMP)
 	$(PY) -m study run sweeps/pocket.yaml --profile $(PROFILE)
