@@ -72,8 +72,9 @@ def main() -> int:
             return 2
     from tadpol.rewards.pocket.captions import rules_for
 
+    measures = rules_for(args.env).measures
     cols = ["model", "camera", "noise_level", "noise_draws", "frames", "accuracy", "chance",
-            *[f"{m.name} {form}" for m in rules_for(args.env).measures for form in ("raw", "contrastive")],
+            *[f"{m.name} {form}" for m in measures for form in ("raw", "contrastive")],
             "caption effect (median |mse_u - mse_c|)", "median mse"]
     lines = [f"# Pocket model evaluation: {args.env}, held-out frames",
              "",
@@ -93,7 +94,7 @@ def main() -> int:
              "(1 is the reward training uses)."
              + (" `standing~level height` reads torso height on the level frames only (|pitch| and |roll| under the "
                 "rules' upright bound), where height tells standing from lying."
-                if any(m.name == "standing~level height" for m in rules_for(args.env).measures) else ""),
+                if any(m.name == "standing~level height" for m in measures) else ""),
              "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for row in table.itertuples(index=False):

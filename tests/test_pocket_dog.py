@@ -143,24 +143,30 @@ def test_a_dog_task_that_shares_the_model_of_dog_stand_is_refused_a_model_of_its
         PocketRecipe(env="dog-walk")
 
 
+def _hand_made(captions, height, angle, roll, frames=None):
+    """A FrameSet of hand-made root states, one frame per caption given (blank 2x2 images unless
+    `frames`), episode 0, steps 0, 1, ..."""
+    from tadpol.rewards.pocket.data import FrameSet
+
+    n = len(captions)
+    label = np.array([RULES.captions.index(c) for c in captions])
+    return FrameSet(frames=np.zeros((n, 2, 2, 3), np.uint8) if frames is None else frames,
+                    episode=np.zeros(n, int), step=np.arange(n), height=np.asarray(height, float),
+                    angle=np.asarray(angle, float), vx=np.zeros(n), label=label, source=np.zeros(n, int),
+                    captions=tuple(RULES.captions), roll=np.asarray(roll, float))
+
+
 def test_the_caption_reference_is_the_rank_correlation_of_the_caption_indicator():
     """Four hand-made frames: two standing (torso 0.40, 0.44 m), one on its hind legs (0.70 m),
     one rolling (0.15 m). The standing indicator (1, 1, 0, 0) against the heights: ranks
     (3.5, 3.5, 1.5, 1.5) and (2, 3, 4, 1), whose Pearson correlation is 0 (the hind legs top the
     height the standing caption names). Pitch: the hind-legs indicator ranks first on the
     hind legs' largest pitch, a correlation of sqrt(3)/3 * 3 / 3 computed below."""
-    from tadpol.rewards.pocket.data import FrameSet
     from tadpol.rewards.pocket.evaluate import caption_reference
 
-    captions = list(RULES.captions)
-    label = np.array([captions.index(DOG_STANDING), captions.index(DOG_STANDING),
-                      captions.index(DOG_HIND_LEGS), captions.index(DOG_ROLLING)])
-    n = len(label)
-    frames = FrameSet(frames=np.zeros((n, 2, 2, 3), np.uint8), episode=np.zeros(n, int), step=np.arange(n),
-                      height=np.array([0.40, 0.44, 0.70, 0.15]), angle=np.array([0.0, 0.1, 1.1, 0.05]),
-                      vx=np.zeros(n), label=label, source=np.zeros(n, int), captions=tuple(captions),
-                      roll=np.array([0.0, 0.1, 0.0, 1.6]))
-    out = caption_reference(frames, np.arange(n), captions, RULES)
+    frames = _hand_made((DOG_STANDING, DOG_STANDING, DOG_HIND_LEGS, DOG_ROLLING), height=[0.40, 0.44, 0.70, 0.15],
+                        angle=[0.0, 0.1, 1.1, 0.05], roll=[0.0, 0.1, 0.0, 1.6])
+    out = caption_reference(frames, np.arange(len(frames)), list(RULES.captions), RULES)
     assert out["standing~height contrastive"] == pytest.approx(0.0, abs=1e-12)
     # hind legs: indicator ranks (2, 2, 4, 2) vs pitch ranks (1, 3, 4, 2): centred (-.5,-.5,1.5,-.5)
     # and (-1.5, .5, 1.5, -.5): covariance 3, norms sqrt(3) and sqrt(5) -> 3 / sqrt(15).
@@ -178,34 +184,26 @@ def test_the_level_height_measure_leaves_the_pitched_and_rolled_frames_out():
     (1.5, 1.5, -1, -1, -1) and (0, 1, -1, 2, -2), covariance 2.5, norms sqrt(7.5) and sqrt(10).
     Among the three level frames: (2.5, 2.5, 1) against (2, 3, 1), covariance 1.5, norms
     sqrt(1.5) and sqrt(2)."""
-    from tadpol.rewards.pocket.data import FrameSet
-    from tadpol.rewards.pocket.evaluate import caption_reference
+    from tadpol.rewards.pocket.evaluate import caption_reference, root_states
 
-    captions = list(RULES.captions)
-    label = np.array([captions.index(c) for c in (DOG_STANDING, DOG_STANDING, DOG_LYING, DOG_HIND_LEGS, DOG_ROLLING)])
-    n = len(label)
-    frames = FrameSet(frames=np.zeros((n, 2, 2, 3), np.uint8), episode=np.zeros(n, int), step=np.arange(n),
-                      height=np.array([0.40, 0.44, 0.20, 0.70, 0.15]), angle=np.array([0.0, 0.1, 0.0, 1.1, 0.05]),
-                      vx=np.zeros(n), label=label, source=np.zeros(n, int), captions=tuple(captions),
-                      roll=np.array([0.0, 0.1, 0.0, 0.0, 1.6]))
+    frames = _hand_made((DOG_STANDING, DOG_STANDING, DOG_LYING, DOG_HIND_LEGS, DOG_ROLLING),
+                        height=[0.40, 0.44, 0.20, 0.70, 0.15], angle=[0.0, 0.1, 0.0, 1.1, 0.05],
+                        roll=[0.0, 0.1, 0.0, 0.0, 1.6])
+    rows = np.arange(len(frames))
     level_height = next(m for m in RULES.measures if m.name == "standing~level height")
-    states = {q: frames[q] for q in ("height", "angle", "vx", "roll")}
-    assert np.isnan(level_height.values(states)).tolist() == [False, False, False, True, True]
-    out = caption_reference(frames, np.arange(n), captions, RULES)
+    assert np.isnan(level_height.values(root_states(frames, rows))).tolist() == [False, False, False, True, True]
+    out = caption_reference(frames, rows, list(RULES.captions), RULES)
     assert out["standing~height contrastive"] == pytest.approx(2.5 / np.sqrt(75))
     assert out["standing~level height contrastive"] == pytest.approx(1.5 / np.sqrt(3))
 
 
 def test_errors_averaged_over_noise_draws_are_the_mean_of_each_draws_errors():
     from tadpol.rewards.pocket import model_for
-    from tadpol.rewards.pocket.data import FrameSet
     from tadpol.rewards.pocket.evaluate import mean_of_draws, score_captions
 
     folder = model_for("dog-stand", "pair")
-    n = 4
-    frames = FrameSet(frames=np.random.default_rng(0).integers(0, 255, (n, 32, 32, 3), dtype=np.uint8),
-                      episode=np.zeros(n, int), step=np.arange(n), height=np.full(n, 0.4), angle=np.zeros(n),
-                      vx=np.zeros(n), label=np.zeros(n, int), source=np.zeros(n, int), captions=tuple(RULES.captions))
+    frames = _hand_made([DOG_STANDING] * 4, height=[0.4] * 4, angle=[0.0] * 4, roll=[0.0] * 4,
+                        frames=np.random.default_rng(0).integers(0, 255, (4, 32, 32, 3), dtype=np.uint8))
     one, two = mean_of_draws(folder, frames, 450, seed=3, draws=2)
     first, second = score_captions(folder, frames, 450, 3), score_captions(folder, frames, 450, 4)
     assert np.array_equal(one["mse_c"], first["mse_c"]) and np.array_equal(one["mse_u"], first["mse_u"])

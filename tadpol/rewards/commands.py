@@ -34,6 +34,7 @@ INPUT_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 # given override the preset (`reward_spec_from_args`).
 PRESET_FIELDS = ("noise_level", "noise_level_range", "schedule", "contrastive")
 
+
 def add_reward_flags(parser: argparse.ArgumentParser, families=None) -> None:
     from tadpol.rewards.spec import FAMILIES
 

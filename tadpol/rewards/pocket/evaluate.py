@@ -164,13 +164,11 @@ def mean_of_draws(folder: str | Path, frames: FrameSet, noise_level: int, seed: 
     """`score_captions` under `draws` source-noise draws (noise seeds seed, seed + 1, ...): element
     d - 1 holds the errors averaged over the first d draws. One draw is the reward training uses;
     more show how much of what a model misses is the noise of a single draw."""
-    total, out = None, []
+    out, sum_c, sum_u = [], 0.0, 0.0
     for d in range(draws):
-        s = score_captions(folder, frames, noise_level, seed + d)
-        if total is not None:
-            s = {**s, "mse_c": total["mse_c"] + s["mse_c"], "mse_u": total["mse_u"] + s["mse_u"]}
-        total = s
-        out.append({**total, "mse_c": total["mse_c"] / (d + 1), "mse_u": total["mse_u"] / (d + 1)})
+        scores = score_captions(folder, frames, noise_level, seed + d)
+        sum_c, sum_u = sum_c + scores["mse_c"], sum_u + scores["mse_u"]
+        out.append({**scores, "mse_c": sum_c / (d + 1), "mse_u": sum_u / (d + 1)})
     return out
 
 
