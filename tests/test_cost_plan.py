@@ -5,6 +5,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import ROOT
 from torch.nn.attention import SDPBackend, sdpa_kernel
 from torch.utils.flop_counter import FlopCounterMode
 
@@ -13,7 +14,6 @@ from study.__main__ import main
 from study.sweep import load_sweep, profile_named
 from tadpol.rewards.architectures import SD21_BASE_UNET, build_paper_modules
 
-ROOT = Path(__file__).resolve().parent.parent
 SWEEPS = ROOT / "sweeps"
 
 

@@ -6,7 +6,6 @@ import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,9 +18,6 @@ from tadpol.rewards.pocket import COMMITTED_DIR, VARIANTS, knows, resolve_model
 from tadpol.rewards.pocket.backbone import previous_rows
 from tadpol.rewards.pocket.captions import RULES, RootState, resolve_prompt, rules_for
 from tadpol.rewards.pocket.model import POCKET_FILE, WEIGHTS_FILE, file_sha256, read_info
-
-ROOT = Path(__file__).resolve().parent.parent
-
 
 # --- caption rules ---------------------------------------------------------------------------------
 

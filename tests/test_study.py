@@ -8,16 +8,14 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import ROOT
 
 from study.sweep import SweepError, load_profiles, load_sweep
 from study.tables import collect, trial_metrics
-
-ROOT = Path(__file__).resolve().parent.parent
 
 TINY = """\
 name: tinysweep
