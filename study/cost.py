@@ -638,10 +638,12 @@ class CostPlan:
 
     @property
     def scoring_hours(self) -> float:
-        """Wall-clock of the scoring: the services score side by side, each one actor on one GPU
-        (its cuda:0; a reservation above one GPU leaves the rest idle, one below shares a card)."""
+        """Wall-clock of the scoring: the services score side by side, each one actor per replica
+        on one GPU (its cuda:0; a reservation above one GPU leaves the rest idle, one below shares
+        a card), its replicas splitting its frames evenly."""
         share = min(self.profile.service_gpus, 1.0) or 1.0
-        return max((s.gpu_hours / share for s in self.services.values()), default=0.0)
+        replicas = self.profile.service_replicas
+        return max((s.gpu_hours / share / replicas for s in self.services.values()), default=0.0)
 
     @property
     def stepping_hours(self) -> float:
@@ -685,11 +687,16 @@ class CostPlan:
                            f"{s.gpu_hours:,.1f} | {c.weights_bytes / GIB:.1f} | {c.activation_bytes / GIB:.1f} "
                            f"(batch {c.batch}, {c.dtype}) | {c.need_bytes / GIB:.1f} |")
             out.append("")
-        reserved = len(self.services) * profile.service_gpus
+        replicas = profile.service_replicas
+        reserved = len(self.services) * replicas * profile.service_gpus
+        each = f"{profile.service_gpus:g} GPU"
+        if replicas > 1:
+            each = f"{replicas} replicas of {each}"
         out.append(f"- scoring: {self.gpu_hours:,.1f} GPU-hours; {len(self.services)} service(s) side by side, "
-                   f"{profile.service_gpus:g} GPU each: {self.scoring_hours:,.1f} h"
-                   + (f"; {cluster.gpus - reserved:g} of the {cluster.gpus} GPUs score nothing (one replica "
-                      "per service)" if cluster.gpus > reserved else ""))
+                   f"{each} each: {self.scoring_hours:,.1f} h"
+                   + (f"; {cluster.gpus - reserved:g} of the {cluster.gpus} GPUs score nothing "
+                      f"({'one replica' if replicas == 1 else f'{replicas} replicas'} per service: the "
+                      "profile's service_replicas)" if cluster.gpus > reserved else ""))
         evals = sum(t.eval_env_steps for t in self.trials)
         out.append(f"- stepping: {len(self.trials)} trials, {self.env_steps:,} env steps (+ {evals:,} in "
                    f"evaluation episodes), {self.concurrent} at once: {self.stepping_hours:,.1f} h")
@@ -719,11 +726,12 @@ def cost_plan(sweep, profile, trials, results: Path, cluster: Cluster) -> CostPl
     from tadpol.service import service_name
 
     specs = service_specs(trials, profile)
-    needed = len(specs) * profile.service_gpus
+    needed = len(specs) * profile.service_replicas * profile.service_gpus
     if needed > cluster.gpus:
+        each = (f"{profile.service_replicas} replicas of {profile.service_gpus:g}" if profile.service_replicas > 1
+                else f"{profile.service_gpus:g}")
         raise CapacityError(f"sweep {sweep.name}, profile {profile.name}: its {len(specs)} reward service(s) "
-                            f"reserve {needed:g} GPU ({profile.service_gpus:g} each); --gpus {cluster.gpus} "
-                            "is fewer")
+                            f"reserve {needed:g} GPU ({each} each); --gpus {cluster.gpus} is fewer")
     services = {name: ServiceCost(name, spec, model_cost_for(spec) if costed(spec) else None)
                 for name, spec in specs.items()}
     card = cluster.card

@@ -158,41 +158,53 @@ def check_gpus(n_services: int, profile: Profile, wait_for_gpus: bool = False) -
     (an autoscaling cluster that adds GPU nodes on demand passes wait_for_gpus)."""
     import ray
 
-    needed = n_services * profile.service_gpus
+    needed = n_services * profile.service_replicas * profile.service_gpus
     have = ray.cluster_resources().get("GPU", 0.0)
     if needed and have < needed and not wait_for_gpus:
         from study.sweep import SweepError
 
-        raise SweepError(f"profile {profile.name}: the sweep's {n_services} reward service(s) reserve "
+        replicas = f" ({profile.service_replicas} replicas each)" if profile.service_replicas > 1 else ""
+        raise SweepError(f"profile {profile.name}: the sweep's {n_services} reward service(s){replicas} reserve "
                          f"{needed:g} GPU, the Ray cluster has {have:g}; run it on a cluster with "
                          "GPUs (`python -m study plan` lists what it needs), or pass --wait-for-gpus "
                          "on one that adds GPU nodes on demand")
 
 
 def create_services(specs: dict, profile: Profile) -> dict:
-    """The sweep's reward services (service_specs), created before any trial runs;
-    {service name: actor handle}."""
+    """The sweep's reward services (service_specs), created before any trial runs, each with the
+    profile's replicas; {service name: [actor handle of each replica]}."""
     from tadpol.service import ServiceOptions, get_or_create
 
-    return {name: get_or_create(spec, ServiceOptions(num_gpus=profile.service_gpus or None))[0]
-            for name, spec in specs.items()}
+    options = ServiceOptions(replicas=profile.service_replicas, num_gpus=profile.service_gpus or None)
+    return {name: get_or_create(spec, options) for name, spec in specs.items()}
+
+
+# Counters of tadpol.service's stats that add up over a service's replicas.
+REPLICA_SUMS = ("frames", "requests", "forward_calls", "busy_s")
 
 
 def service_report(handles: dict, specs: dict) -> dict:
     """{service name: its model, node, GPUs, device note and counters}, from the actors
-    themselves (tadpol.service's stats)."""
+    themselves (tadpol.service's stats). With several replicas: the first one's placement and
+    batch sizes, the counters (and frames per busy second) over all of them, and each replica's
+    own stats under `replicas`."""
     import ray
 
     from tadpol.rewards.profiles import describe_model
 
     report = {}
-    for name, handle in handles.items():
+    for name, replicas in handles.items():
         try:
-            stats = ray.get(handle.stats.remote(), timeout=120)
+            stats = ray.get([h.stats.remote() for h in replicas], timeout=120)
         except Exception as error:  # noqa: BLE001 - a report, not a reason to fail the sweep
-            stats = {"error": f"{type(error).__name__}: {str(error).splitlines()[0][:200]}"}
-        report[name] = {"family": specs[name].family, "model": specs[name].resolved_model,
-                        "describes_as": describe_model(specs[name]), **stats}
+            stats = [{"error": f"{type(error).__name__}: {str(error).splitlines()[0][:200]}"}]
+        entry = {"family": specs[name].family, "model": specs[name].resolved_model,
+                 "describes_as": describe_model(specs[name]), **stats[0]}
+        if len(stats) > 1:
+            entry.update({k: sum(s[k] for s in stats) for k in REPLICA_SUMS})
+            entry["frames_per_s_busy"] = entry["frames"] / entry["busy_s"] if entry["busy_s"] else 0.0
+            entry["replicas"] = stats
+        report[name] = entry
     return report
 
 

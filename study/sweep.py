@@ -194,6 +194,8 @@ class Profile:
     eval_every: int              # iterations between deterministic evaluations
     eval_episodes: int
     tdmpc_preset: str = "small"  # TD-MPC hyperparameter preset for agent: tdmpc sweeps
+    service_replicas: int = 1    # actors per reward service, each reserving service_gpus; a
+                                 # trial's scoring calls are spread over them (tadpol.service)
     family_substitutes: dict = field(default_factory=dict)  # family -> family for this profile
     stand_in: bool = False       # text-reward numbers from stub/tiny models (pipeline check)
     pocket: bool = False         # TADPol trials with no model use the env's committed pocket model
@@ -273,6 +275,7 @@ def load_profiles(path: Path = PROFILES_FILE) -> dict[str, Profile]:
             service_gpus=float(r.get("service_gpus", float, base.get("service_gpus", 0.0))),
             eval_every=r.get("eval_every", int, base.get("eval_every", 5)),
             eval_episodes=_positive(r, "eval_episodes", base.get("eval_episodes", 5)),
+            service_replicas=_positive(r, "service_replicas", base.get("service_replicas", 1)),
             tdmpc_preset=r.get("tdmpc_preset", str, base.get("tdmpc_preset", "small"),
                                allowed=agent_named("tdmpc").preset_names),
             family_substitutes=substitutes,

@@ -11,6 +11,9 @@ local:
   trial_cpus: 1
   max_concurrent_trials: 2
   service_gpus: 0
+  service_replicas: 2          # one per core: a text-reward trial waits on its scoring, and one
+                               # actor scores on one core (two pocket-reward Walker2d trials: 57
+                               # -> 75 env steps/s each, the same rows)
   eval_every: 1
   eval_episodes: 3
   tdmpc_preset: small          # TD-MPC sized for a CPU

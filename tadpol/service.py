@@ -263,6 +263,41 @@ def get_or_create(spec: RewardSpec, options: ServiceOptions = ServiceOptions()) 
     return handles
 
 
+def further_replicas(spec: RewardSpec, start: int) -> list:
+    """Handles of the replicas of `spec`'s service numbered `start` and up that exist (a sweep's
+    driver creates as many as its profile says; a trial's client finds them by name)."""
+    import ray
+
+    handles = []
+    while True:
+        try:
+            handles.append(ray.get_actor(service_name(spec, start + len(handles)), namespace=NAMESPACE))
+        except ValueError:  # no actor of that name
+            return handles
+
+
+def episode_requests(episode_ids: np.ndarray, parts: int, max_rows: int) -> list[np.ndarray]:
+    """The rows of each request one scoring call is sent as (row indices, ascending): whole
+    episodes only, since a pair or video model reads a frame's predecessors from its own request
+    (an episode cut in two scores differently); at least `parts` requests when there are as many
+    episodes, so every replica gets a share; about max_rows rows at most each, unless one
+    episode is longer. Episodes go, longest first, to the request with the fewest rows so far."""
+    ids = np.asarray(episode_ids)
+    n = len(ids)
+    if n == 0:
+        return []
+    _, first, inverse = np.unique(ids, return_index=True, return_inverse=True)
+    sizes = np.bincount(inverse)
+    bins = max(1, parts, -(-n // max_rows))
+    members: list[list[int]] = [[] for _ in range(bins)]
+    loads = np.zeros(bins, dtype=np.int64)
+    for episode in sorted(range(len(sizes)), key=lambda e: (-sizes[e], first[e])):
+        k = int(np.argmin(loads))
+        members[k].append(episode)
+        loads[k] += sizes[episode]
+    return [np.flatnonzero(np.isin(inverse, m)) for m in members if m]
+
+
 def shutdown_services() -> int:
     """Kill every reward service in the cluster; returns how many there were."""
     import ray
@@ -294,8 +329,10 @@ class RewardClient:
     """Scores frames for one RewardSpec: through the shared service, or in-process.
 
     `score(frames, episode_ids, steps) -> float32 [B]` is the same call either way, so the
-    relabelling code, the CLI and the tests do not care where the model runs. Large inputs are
-    sent in chunks of `request_rows` so a replica set shares one big fragment's work.
+    relabelling code, the CLI and the tests do not care where the model runs. Through the service,
+    a call goes out as requests of whole episodes (`episode_requests`): one per replica of the
+    service at least (every replica a driver made, found by name), each of about `request_rows`
+    rows at most, so a replica set shares one fragment's work and scores it as one actor would.
     """
 
     def __init__(self, spec: RewardSpec, use_service: bool = True,
@@ -328,7 +365,8 @@ class RewardClient:
     def _ensure(self):
         if self.use_service:
             if self._handles is None:
-                self._handles = get_or_create(self.spec, self.options)
+                handles = get_or_create(self.spec, self.options)
+                self._handles = handles + further_replicas(self.spec, len(handles))
         elif self._local is None:
             from tadpol.rewards import build
 
@@ -349,15 +387,18 @@ class RewardClient:
         else:
             import ray
 
-            cuts = range(0, len(frames), self.request_rows)
+            requests = episode_requests(episode_ids, len(self._handles), self.request_rows)
+            whole = len(requests) == 1  # the call as it came: no copies
             refs = [
                 self._handles[next(self._round_robin) % len(self._handles)].score.remote(
-                    self._spec_dict, frames[i:i + self.request_rows],
-                    episode_ids[i:i + self.request_rows], steps[i:i + self.request_rows])
-                for i in cuts
+                    self._spec_dict, *((frames, episode_ids, steps) if whole
+                                       else (frames[rows], episode_ids[rows], steps[rows])))
+                for rows in requests
             ]
             try:
-                rewards = np.concatenate(ray.get(refs))
+                rewards = np.empty(len(frames), dtype=np.float32)
+                for rows, scores in zip(requests, ray.get(refs)):
+                    rewards[rows] = scores
             except ray.exceptions.RayTaskError as error:
                 # The service's own one-line refusal (e.g. a missing model), not a traceback.
                 if isinstance(error.cause, ValueError):

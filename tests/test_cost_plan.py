@@ -178,6 +178,22 @@ def test_gpu_hours_are_flops_over_peak_times_utilisation(tmp_path):
     assert plan.scoring_hours == pytest.approx(by_hand, rel=1e-9)  # one service on one GPU
 
 
+def test_replicas_split_a_services_scoring_and_reserve_a_gpu_each(tmp_path):
+    import dataclasses
+
+    sweep = load_sweep(SWEEPS / "table1.yaml")
+    one = sweep.profile_for(profile_named("paper"))
+    two = dataclasses.replace(one, service_replicas=2)
+    plans = [cost.cost_plan(sweep, p, sweep.trials(p), tmp_path, cost.Cluster.create("h100", 8)) for p in (one, two)]
+    assert plans[1].gpu_hours == pytest.approx(plans[0].gpu_hours, rel=1e-12)  # the same work
+    assert plans[1].scoring_hours == pytest.approx(plans[0].scoring_hours / 2, rel=1e-12)  # on two GPUs
+    (scoring,) = [line for line in plans[1].lines() if line.startswith("- scoring:")]
+    assert "1 service(s) side by side, 2 replicas of 1 GPU each" in scoring
+    assert "6 of the 8 GPUs score nothing (2 replicas per service" in scoring
+    with pytest.raises(cost.CapacityError, match=r"reserve 2 GPU \(2 replicas of 1 each\); --gpus 1 is fewer"):
+        cost.cost_plan(sweep, two, sweep.trials(two), tmp_path, cost.Cluster.create("h100", 1))
+
+
 def test_a_gpu_measurement_in_results_sets_the_utilisation(tmp_path):
     # The format benchmarks/reward_service.py writes on a GPU (its unet_share note).
     (tmp_path / "gpu").mkdir()

@@ -222,6 +222,11 @@ def test_a_sweep_run_twice_trains_the_same_trials(tmp_path):
         assert rows and rows[0]["charts/text_return_mean"] is not None
         assert comparable(rows) == comparable(read_rows(second))
         assert_same(checkpoints(first), checkpoints(second), f"trial {trial_id}'s checkpoints")
+    # The local profile's two service replicas shared the trial's scoring (by whole episodes,
+    # so the numbers are one actor's: tests/test_service.py).
+    (service,) = json.loads((run_dirs[0][trial_id].parent / "services.json").read_text()).values()
+    assert len(service["replicas"]) == 2 and all(r["frames"] > 0 for r in service["replicas"])
+    assert service["frames"] == sum(r["frames"] for r in service["replicas"])
 
 
 # --- 2. a resumed run goes on from its checkpoint --------------------------------------------------

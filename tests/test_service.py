@@ -117,6 +117,33 @@ def test_the_authors_preset_through_the_service_equals_in_process(ray_cluster, t
     assert not np.allclose(served, fixed, rtol=1e-4, atol=1e-5)
 
 
+def test_replicas_share_a_call_by_whole_episodes_and_score_as_one_model(ray_cluster):
+    # A pair model reads each frame's predecessor from its own request, so a call cut inside an
+    # episode would score differently: cut by whole episodes over two replicas, it gives the
+    # in-process numbers bit for bit.
+    from tadpol.rewards.pocket import resolve_model
+    from tadpol.service import ServiceOptions
+
+    spec = RewardSpec(family="tadpol", prompt="walking forward", model=resolve_model("pocket", "walker2d"),
+                      noise_level=450, contrastive=True, options={"contrastive_form": "sigmoid"})
+    made = get_or_create(spec, ServiceOptions(replicas=2))  # what a sweep's driver does
+    client = RewardClient(spec)  # what a trial does: it asks for one and finds both by name
+    assert len(client.handles) == 2
+    assert len({ray.get(h.ping.remote()) for h in made}) == 2, "the replicas are one actor"
+    lengths = [250, 301, 97, 400, 333, 167]
+    episodes = np.repeat(np.arange(len(lengths)), lengths)
+    steps = np.concatenate([np.arange(n) for n in lengths])
+    frames = _frames(len(episodes), size=(32, 32))
+    by_hand = build(spec).score(frames, episodes, steps)
+    before = [s["frames"] for s in client.service_stats()]
+    np.testing.assert_array_equal(client.score(frames, episodes, steps), by_hand)
+    shares = [s["frames"] - b for s, b in zip(client.service_stats(), before)]
+    assert sorted(shares) == [747, 801]  # whole episodes each (tests/test_service_requests.py)
+    # Requests of at most ~400 rows: four, still whole episodes, still the same numbers.
+    small = RewardClient(spec, request_rows=400)
+    np.testing.assert_array_equal(small.score(frames, episodes, steps), by_hand)
+
+
 def test_concurrent_requests_are_coalesced(ray_cluster):
     spec = RewardSpec(family="stub", prompt="a stick balancing vertically")
     (handle,) = get_or_create(spec)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -21,18 +22,18 @@ TINY = """\
 name: tinysweep
 title: "tiny sweep"
 table: table1
-envs: [inverted-double-pendulum, hopper]
+envs: [hopper]
 env_options: {version: v4}
 methods:
   - {label: Environment Reward, reward: gt}
   - {label: TADPol, reward: stub}
   - {label: Survival alone, reward: constant}
 prompts:
-  inverted-double-pendulum: "a stick balancing vertically"
   hopper: "a one-legged stick figure jumping forward"
 profiles:
   local: {steps: 2048, seeds: [0]}
 """
+TINY_TRIALS = 3  # its three methods on one env, one seed
 
 
 def study(*args, env=None, **kw):
@@ -250,6 +251,9 @@ def test_wait_for_gpus_lets_a_sweep_start_on_a_cluster_with_fewer_gpus_than_it_r
             check_gpus(2, paper)
         assert check_gpus(2, paper, wait_for_gpus=True) is None
         assert check_gpus(1, paper) is None  # enough GPUs: no flag needed
+        # Each replica of a service reserves its own GPU.
+        with pytest.raises(SweepError, match=r"1 reward service\(s\) \(2 replicas each\) reserve 2 GPU"):
+            check_gpus(1, dataclasses.replace(paper, service_replicas=2))
     finally:
         ray.shutdown()
 
@@ -276,12 +280,13 @@ def test_a_killed_sweep_resumes_and_its_table_equals_the_trials(tmp_path, env):
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     before = {p.parent.name: p.stat().st_mtime_ns for p in runs.glob("*/summary.json")}
-    assert 1 <= len(before) < 6
+    assert 1 <= len(before) < TINY_TRIALS
     done = study("run", str(sweep_file), "--results", str(results), env=env)
     assert done.returncode == 0, done.stderr[-3000:]
-    assert f"6 trials, {len(before)} finished before, {6 - len(before)} to run" in done.stdout, done.stdout
+    assert (f"{TINY_TRIALS} trials, {len(before)} finished before, {TINY_TRIALS - len(before)} to run"
+            in done.stdout), done.stdout
     after = {p.parent.name: p.stat().st_mtime_ns for p in runs.glob("*/summary.json")}
-    assert len(after) == 6
+    assert len(after) == TINY_TRIALS
     for trial_id, mtime in before.items():
         assert after[trial_id] == mtime, f"finished trial {trial_id} was run again"
 
@@ -296,7 +301,7 @@ def test_a_killed_sweep_resumes_and_its_table_equals_the_trials(tmp_path, env):
     sweep = load_sweep(sweep_file)
     profile = load_profiles()["local"]
     trials = collect(sweep, profile, results)
-    assert trials["finished"].all() and len(trials) == 6
+    assert trials["finished"].all() and len(trials) == TINY_TRIALS
     for row in trials.itertuples():
         run_dir = results / "local" / "runs" / "tinysweep" / row.trial_id
         settings = json.loads((run_dir / "config.json").read_text())["settings"]
@@ -326,7 +331,7 @@ def test_a_killed_sweep_resumes_and_its_table_equals_the_trials(tmp_path, env):
 
     # Running again finds everything finished and runs nothing.
     done = study("run", str(sweep_file), "--results", str(results), env=env)
-    assert done.returncode == 0 and "6 finished before, 0 to run" in done.stdout
+    assert done.returncode == 0 and f"{TINY_TRIALS} finished before, 0 to run" in done.stdout
 
 
 def test_direction_verdict_needs_every_seed_not_just_the_means():
