@@ -130,7 +130,7 @@ def test_replicas_share_a_call_by_whole_episodes_and_score_as_one_model(ray_clus
     client = RewardClient(spec)  # what a trial does: it asks for one and finds both by name
     assert len(client.handles) == 2
     assert len({ray.get(h.ping.remote()) for h in made}) == 2, "the replicas are one actor"
-    lengths = [250, 301, 97, 400, 333, 167]
+    lengths = [25, 30, 10, 40, 33, 17]
     episodes = np.repeat(np.arange(len(lengths)), lengths)
     steps = np.concatenate([np.arange(n) for n in lengths])
     frames = _frames(len(episodes), size=(32, 32))
@@ -138,9 +138,10 @@ def test_replicas_share_a_call_by_whole_episodes_and_score_as_one_model(ray_clus
     before = [s["frames"] for s in client.service_stats()]
     np.testing.assert_array_equal(client.score(frames, episodes, steps), by_hand)
     shares = [s["frames"] - b for s, b in zip(client.service_stats(), before)]
-    assert sorted(shares) == [747, 801]  # whole episodes each (tests/test_service_requests.py)
-    # Requests of at most ~400 rows: four, still whole episodes, still the same numbers.
-    small = RewardClient(spec, request_rows=400)
+    # Whole episodes each, longest first to the lighter: {40, 25, 10} and {33, 30, 17}.
+    assert sorted(shares) == [75, 80]
+    # Requests of at most ~40 rows: four, still whole episodes, still the same numbers.
+    small = RewardClient(spec, request_rows=40)
     np.testing.assert_array_equal(small.score(frames, episodes, steps), by_hand)
 
 
