@@ -1,5 +1,6 @@
-"""`python -m study run SWEEP.yaml [--profile P]`, `python -m study table NAME [--profile P]`,
-`python -m study plan SWEEP.yaml... [--profile P] [--gpus N --card C] [--out FILE]` (what a run
+"""`python -m study run SWEEP.yaml [--profile P] [--service-replicas N]`, `python -m study table
+NAME [--profile P]`, `python -m study plan SWEEP.yaml... [--profile P] [--gpus N --card C]
+[--service-replicas N] [--out FILE]` (what a run
 would do and cost, without running it), `python -m study figure3 [--profile P]` (the paper's
 Figure 3 view) and `python -m study rehearse [--sweeps ...]` (the paper profile on a local
 multi-node cluster with stand-in weights)."""
@@ -54,6 +55,10 @@ def main(argv=None) -> int:
                        help="only these seeds of the sweep's grid (default: all)")
     for p in (run, table, plan, fig3):
         p.add_argument("--profile", default="local", help="local (default), paper or rehearsal")
+    for p in (run, plan):
+        p.add_argument("--service-replicas", type=int, default=None, metavar="N",
+                       help="actors per reward service, each reserving the profile's service_gpus "
+                            "(default: the profile's service_replicas; the numbers are the same)")
     for p in (run, table, plan, fig3, rehearse):
         p.add_argument("--results", type=Path, default=None,
                        help="results folder (default: the repository's results/)")
@@ -66,7 +71,7 @@ def main(argv=None) -> int:
             from study.run import run_sweep
 
             run_sweep(args.sweep, args.profile, results, wait_for_gpus=args.wait_for_gpus,
-                      seeds=args.seeds)
+                      seeds=args.seeds, service_replicas=args.service_replicas)
         elif args.command == "table":
             from study.tables import write_table
 
@@ -90,8 +95,9 @@ def main(argv=None) -> int:
             from study.plan import plans, write_plan
 
             cluster = Cluster.create(args.card, args.gpus, args.cpus)  # a bad card fails before any sweep
-            text = plan_text(args.sweeps[0], args.profile, results, cluster) if len(args.sweeps) == 1 \
-                else plans(args.sweeps, args.profile, results, cluster)
+            text = plan_text(args.sweeps[0], args.profile, results, cluster, args.service_replicas) \
+                if len(args.sweeps) == 1 else plans(args.sweeps, args.profile, results, cluster,
+                                                   args.service_replicas)
             print(text, end="")
             if args.out is not None:
                 print(f"wrote {write_plan(args.out, text)}")

@@ -83,20 +83,23 @@ def _not_cached(reason: str) -> str:
     return f"no: {reason}; put it in the hub cache of the nodes that score"
 
 
-def plan(sweep_path: str | Path, profile_name: str, results: Path, cluster: Cluster | None = None) -> str:
+def plan(sweep_path: str | Path, profile_name: str, results: Path, cluster: Cluster | None = None,
+         service_replicas: int | None = None) -> str:
     """The plan of one sweep as markdown text (the trial settings are validated on the way)."""
-    title, body, _ = sweep_plan(sweep_path, profile_name, results, cluster or Cluster.create())
+    title, body, _ = sweep_plan(sweep_path, profile_name, results, cluster or Cluster.create(),
+                                service_replicas)
     return "\n".join([f"# {title}", ""] + body + ["", "## how the cost is counted", ""]
                       + [f"- {note}" for note in NOTES] + [""] + card_lines()) + "\n"
 
 
-def plans(sweep_paths: list, profile_name: str, results: Path, cluster: Cluster | None = None) -> str:
+def plans(sweep_paths: list, profile_name: str, results: Path, cluster: Cluster | None = None,
+          service_replicas: int | None = None) -> str:
     """One report of several sweeps: their totals, then each sweep's plan. Every sweep is planned
     (and every refusal raised) before any text is returned."""
     cluster = cluster or Cluster.create()
     # `sweeps/*.yaml` names the profiles file too: it is no sweep.
     sweep_paths = [p for p in sweep_paths if Path(p).resolve() != PROFILES_FILE.resolve()]
-    parts = [sweep_plan(path, profile_name, results, cluster) for path in sweep_paths]
+    parts = [sweep_plan(path, profile_name, results, cluster, service_replicas) for path in sweep_paths]
     costs: list[CostPlan] = [cost for _, _, cost in parts]
     lines = [f"# plan: {len(parts)} sweep(s), profile {profile_name}, {cluster.gpus} x {cluster.card_name}", "",
              "Totals per sweep (sweeps run one after another, so the wall-clock adds up; GPU-hours are "
@@ -107,14 +110,15 @@ def plans(sweep_paths: list, profile_name: str, results: Path, cluster: Cluster 
     return "\n".join(lines) + "\n"
 
 
-def sweep_plan(sweep_path: str | Path, profile_name: str, results: Path,
-               cluster: Cluster) -> tuple[str, list[str], CostPlan]:
-    """(title, markdown lines, cost) of one sweep's plan."""
+def sweep_plan(sweep_path: str | Path, profile_name: str, results: Path, cluster: Cluster,
+               service_replicas: int | None = None) -> tuple[str, list[str], CostPlan]:
+    """(title, markdown lines, cost) of one sweep's plan, its services with `service_replicas`
+    actors each (None: the profile's)."""
     from tadpol.rewards.kinds import DESCRIPTIONS
     from tadpol.rewards.profiles import describe_model, model_kind
 
     sweep = load_sweep(sweep_path)
-    profile: Profile = sweep.profile_for(profile_named(profile_name))
+    profile: Profile = sweep.profile_for(profile_named(profile_name)).with_service_replicas(service_replicas)
     trials: list[Trial] = sweep.trials(profile)
     for trial in trials:
         settings_for(trial, profile)  # the same validation `study run` does first

@@ -209,14 +209,16 @@ def service_report(handles: dict, specs: dict) -> dict:
 
 
 def run_sweep(sweep_path: str | Path, profile_name: str = "local", results: Path = DEFAULT_RESULTS,
-              verbose: int = 1, wait_for_gpus: bool = False, seeds=None) -> dict:
+              verbose: int = 1, wait_for_gpus: bool = False, seeds=None,
+              service_replicas: int | None = None) -> dict:
     """Run every trial of the sweep not finished yet (of `seeds` only, when given: the same trials
-    as the full grid's, so a later full run reuses them); returns {trial_id: run_dir}."""
+    as the full grid's, so a later full run reuses them), its reward services with
+    `service_replicas` actors each (None: the profile's); returns {trial_id: run_dir}."""
     import ray
     from ray import tune
 
     sweep: Sweep = load_sweep(sweep_path)
-    profile = sweep.profile_for(profile_named(profile_name))
+    profile = sweep.profile_for(profile_named(profile_name)).with_service_replicas(service_replicas)
     trials = select_seeds(sweep.trials(profile), seeds)
     # Validate every trial's settings before anything starts (bad options fail here, at once).
     for trial in trials:

@@ -213,6 +213,15 @@ class Profile:
         """The default budget of `agent`'s trials (its `<agent>_steps` where set, else `steps`)."""
         return getattr(self, f"{agent}_steps", None) or self.steps
 
+    def with_service_replicas(self, replicas: int | None) -> Profile:
+        """This profile with `replicas` actors per reward service (None: its own); what
+        `--service-replicas` sets for one run or plan (replicas change no number a trial makes)."""
+        if replicas is None:
+            return self
+        if replicas < 1:
+            raise SweepError(f"--service-replicas must be a positive integer, got {replicas}")
+        return dataclasses.replace(self, service_replicas=int(replicas))
+
     def rehearsal_changes(self, base: Profile) -> list[str]:
         """'key: base value -> this value' for every setting a rehearsal changes (its header)."""
         skip = ("name", "description", "rehearses")

@@ -178,6 +178,16 @@ def test_gpu_hours_are_flops_over_peak_times_utilisation(tmp_path):
     assert plan.scoring_hours == pytest.approx(by_hand, rel=1e-9)  # one service on one GPU
 
 
+def test_service_replicas_on_the_command_line(tmp_path, capsys):
+    args = ["plan", str(SWEEPS / "table1.yaml"), "--profile", "paper", "--results", str(tmp_path)]
+    assert main(args + ["--service-replicas", "2"]) == 0
+    assert "1 service(s) side by side, 2 replicas of 1 GPU each" in capsys.readouterr().out
+    assert main(args + ["--service-replicas", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("--service-replicas must be a positive integer, got 0") and len(err.splitlines()) == 1
+    assert not any(tmp_path.iterdir()), "a plan must write nothing"
+
+
 def test_replicas_split_a_services_scoring_and_reserve_a_gpu_each(tmp_path):
     import dataclasses
 
