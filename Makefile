@@ -114,7 +114,7 @@ pocket-2x: $(STAMP)
 	$(PY) -m study run sweeps/pocket-2x.yaml --profile $(PROFILE)
 	$(PY) -m study table pocket-2x --profile $(PROFILE)
 
-# The same on Walker2d with its pocket model (contrastive reward; ~60 min): forward vs backward.
+# The same on Walker2d with its pocket model (contrastive reward; 66 min on 2 cores): forward vs backward.
 pocket-walker2d: $(STAMP)
 	$(PY) -m study run sweeps/pocket-walker2d.yaml --profile $(PROFILE)
 	$(PY) -m study table pocket-walker2d --profile $(PROFILE)
