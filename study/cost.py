@@ -688,7 +688,7 @@ class CostPlan:
                            f"(batch {c.batch}, {c.dtype}) | {c.need_bytes / GIB:.1f} |")
             out.append("")
         replicas = profile.service_replicas
-        reserved = len(self.services) * replicas * profile.service_gpus
+        reserved = profile.gpus_reserved(len(self.services))
         each = f"{profile.service_gpus:g} GPU"
         if replicas > 1:
             each = f"{replicas} replicas of {each}"
@@ -726,7 +726,7 @@ def cost_plan(sweep, profile, trials, results: Path, cluster: Cluster) -> CostPl
     from tadpol.service import service_name
 
     specs = service_specs(trials, profile)
-    needed = len(specs) * profile.service_replicas * profile.service_gpus
+    needed = profile.gpus_reserved(len(specs))
     if needed > cluster.gpus:
         each = (f"{profile.service_replicas} replicas of {profile.service_gpus:g}" if profile.service_replicas > 1
                 else f"{profile.service_gpus:g}")

@@ -158,7 +158,7 @@ def check_gpus(n_services: int, profile: Profile, wait_for_gpus: bool = False) -
     (an autoscaling cluster that adds GPU nodes on demand passes wait_for_gpus)."""
     import ray
 
-    needed = n_services * profile.service_replicas * profile.service_gpus
+    needed = profile.gpus_reserved(n_services)
     have = ray.cluster_resources().get("GPU", 0.0)
     if needed and have < needed and not wait_for_gpus:
         from study.sweep import SweepError

@@ -213,6 +213,10 @@ class Profile:
         """The default budget of `agent`'s trials (its `<agent>_steps` where set, else `steps`)."""
         return getattr(self, f"{agent}_steps", None) or self.steps
 
+    def gpus_reserved(self, n_services: int) -> float:
+        """GPUs that `n_services` reward services reserve: service_gpus for each replica."""
+        return n_services * self.service_replicas * self.service_gpus
+
     def with_service_replicas(self, replicas: int | None) -> Profile:
         """This profile with `replicas` actors per reward service (None: its own); what
         `--service-replicas` sets for one run or plan (replicas change no number a trial makes)."""

@@ -286,9 +286,11 @@ def episode_requests(episode_ids: np.ndarray, parts: int, max_rows: int) -> list
     n = len(ids)
     if n == 0:
         return []
+    bins = max(1, parts, -(-n // max_rows))
+    if bins == 1:  # one replica, a call that fits one request: the call as it came
+        return [np.arange(n)]
     _, first, inverse = np.unique(ids, return_index=True, return_inverse=True)
     sizes = np.bincount(inverse)
-    bins = max(1, parts, -(-n // max_rows))
     members: list[list[int]] = [[] for _ in range(bins)]
     loads = np.zeros(bins, dtype=np.int64)
     for episode in sorted(range(len(sizes)), key=lambda e: (-sizes[e], first[e])):
