@@ -24,7 +24,7 @@ def test_it_starts_with_the_two_commands_and_ci_runs_the_second():
 
 
 def test_it_is_an_entry_point_not_a_notebook():
-    assert len(README.encode()) < 10 * 1024
+    assert len(README.encode()) < 10_000  # under 10 KB, read either way (kB or KiB)
 
 
 def test_every_make_target_it_names_exists():
