@@ -78,7 +78,7 @@ ablations: $(STAMP)
 	done
 
 # The long check of the agent itself: RPO on Hopper's own reward for 1M steps (two seeds,
-# about 25 minutes on 2 cores), beside CleanRL's PPO and RPO results.
+# 16 minutes on 2 cores), beside CleanRL's PPO and RPO results.
 hopper-1m: $(STAMP)
 	$(PY) -m study run sweeps/hopper-1m.yaml --profile $(PROFILE)
 	$(PY) -m study table hopper-1m --profile $(PROFILE)

@@ -1,7 +1,7 @@
 # The agent's long reference run: RPO (CleanRL's hyperparameters, alpha 0.5) on Hopper with the
 # env's own reward for the paper's 1M steps, beside CleanRL's published PPO result and CleanRL's
 # RPO run beside it on the same machine. It checks the agent, not TADPol: no text reward here, so the
-# local profile runs the paper's budget (about 25 minutes for both seeds on 2 cores).
+# local profile runs the paper's budget (16 minutes for both seeds on 2 cores).
 name: hopper-1m
 title: "Hopper, ground-truth reward, 1M steps: our RPO beside CleanRL's"
 table: reference
