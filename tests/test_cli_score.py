@@ -1,4 +1,7 @@
-"""`tadpol score` and `tadpol models tiny` as a user runs them."""
+"""`tadpol score` and `tadpol models tiny` as a user runs them: the first rollout and the
+undecodable video in real processes (the entry point, and stderr as a shell sees it), the rest
+in-process (`tadpol.cli.main`, what the command runs): a Python start per command would be most
+of their time."""
 
 from __future__ import annotations
 
@@ -26,17 +29,35 @@ def cache_env(tmp_path_factory):
     return dict(os.environ, TADPOL_CACHE=str(tmp_path_factory.mktemp("cache")))
 
 
+@pytest.fixture
+def tadpol_here(capsys, monkeypatch, cache_env):
+    """`tadpol_here(*args)`: `tadpol ARGS` in-process with the module's model cache, answered as
+    a finished process (returncode, stdout, stderr)."""
+    from tadpol.cli import main
+
+    monkeypatch.setenv("TADPOL_CACHE", cache_env["TADPOL_CACHE"])
+
+    def run(*args):
+        capsys.readouterr()
+        code = main([str(a) for a in args])
+        captured = capsys.readouterr()
+        return subprocess.CompletedProcess(args, code, captured.out, captured.err)
+
+    return run
+
+
 def read(path):
     return pd.read_csv(path)  # plain csv: pandas' defaults, as any reader would
 
 
-def test_rollout_is_reproducible_and_prompts_differ(tmp_path, cache_env):
+def test_rollout_is_reproducible_and_prompts_differ(tmp_path, cache_env, tadpol_here):
     args = ["score", "--reward", "stub", "--prompt", "a stick figure walking", "--prompt",
             "a dog", "--env", "walker2d", "--steps", "30", "--seed", "3", "--size", "32"]
     first, second = tmp_path / "a.csv", tmp_path / "b.csv"
     done = tadpol(*args, "--out", str(first), "--plot", str(tmp_path / "a.png"), env=cache_env)
     assert done.returncode == 0, done.stderr
-    assert tadpol(*args, "--out", str(second), env=cache_env).returncode == 0
+    # The same command in another process (in-process here) writes the same bytes.
+    assert tadpol_here(*args, "--out", str(second)).returncode == 0
     # Byte for byte: the rewards are written with every digit of their float (a float32 widened
     # to a float64, printed by its shortest round-trip repr), so equal files are equal numbers.
     assert first.read_bytes() == second.read_bytes()
@@ -53,11 +74,11 @@ def test_rollout_is_reproducible_and_prompts_differ(tmp_path, cache_env):
     assert (tmp_path / "a.png").stat().st_size > 10_000
 
 
-def test_tiny_tadpol_noise_seeds_and_schedules(tmp_path, cache_env):
+def test_tiny_tadpol_noise_seeds_and_schedules(tmp_path, tadpol_here):
     out = tmp_path / "r.csv"
-    done = tadpol("score", "--reward", "tadpol", "--prompt", "a dog walking", "--noise-seed", "0",
+    done = tadpol_here("score", "--reward", "tadpol", "--prompt", "a dog walking", "--noise-seed", "0",
                   "--noise-seed", "1", "--env", "hopper", "--steps", "12", "--size", "32",
-                  "--out", str(out), env=cache_env)
+                       "--out", str(out))
     assert done.returncode == 0, done.stderr
     table = read(out)
     # The kappa line: median error of the frames and 1/median, computed here from the rewards
@@ -73,11 +94,10 @@ def test_tiny_tadpol_noise_seeds_and_schedules(tmp_path, cache_env):
     assert {"x_position", "x_velocity", "gt_reward"} <= set(table.columns)
 
 
-def test_the_authors_preset_records_each_rows_drawn_noise_level(tmp_path, cache_env):
+def test_the_authors_preset_records_each_rows_drawn_noise_level(tmp_path, tadpol_here):
     out = tmp_path / "authors.csv"
-    done = tadpol("score", "--reward", "tadpol", "--reward-preset", "authors", "--prompt", "a dog walking",
-                  "--env", "inverted-double-pendulum", "--steps", "40", "--size", "32", "--out", str(out),
-                  env=cache_env)
+    done = tadpol_here("score", "--reward", "tadpol", "--reward-preset", "authors", "--prompt", "a dog walking",
+                       "--env", "inverted-double-pendulum", "--steps", "40", "--size", "32", "--out", str(out))
     assert done.returncode == 0, done.stderr
     table = read(out)
     levels = table.groupby("episode_id")["noise_level"]
@@ -89,8 +109,8 @@ def test_the_authors_preset_records_each_rows_drawn_noise_level(tmp_path, cache_
     assert "t drawn per episode from [400, 500)" in done.stdout
 
 
-def test_models_tiny_then_score_a_png_folder_and_a_video_by_path(tmp_path, cache_env):
-    done = tadpol("models", "tiny", "--out", str(tmp_path / "models"), env=cache_env)
+def test_models_tiny_then_score_a_png_folder_and_a_video_by_path(tmp_path, tadpol_here):
+    done = tadpol_here("models", "tiny", "--out", str(tmp_path / "models"))
     assert done.returncode == 0, done.stderr
     frames_dir = tmp_path / "frames"
     frames_dir.mkdir()
@@ -99,19 +119,16 @@ def test_models_tiny_then_score_a_png_folder_and_a_video_by_path(tmp_path, cache
     for i, frame in enumerate(clip):
         imageio.imwrite(frames_dir / f"{i:03d}.png", frame)
     out = tmp_path / "png.csv"
-    done = tadpol("score", str(frames_dir), "--reward", "tadpol", "--model",
-                  str(tmp_path / "models" / "tiny-sd"), "--prompt", "a dog", "--out", str(out),
-                  env=cache_env)
+    done = tadpol_here("score", str(frames_dir), "--reward", "tadpol", "--model",
+                       str(tmp_path / "models" / "tiny-sd"), "--prompt", "a dog", "--out", str(out))
     assert done.returncode == 0, done.stderr
     assert read(out)["step"].tolist() == [0, 1, 2, 3, 4]
 
     video = tmp_path / "walk.mp4"
-    assert tadpol("render", "walker2d", "--steps", "7", "--size", "32", "--out", str(video),
-                  env=cache_env).returncode == 0
+    assert tadpol_here("render", "walker2d", "--steps", "7", "--size", "32", "--out", str(video)).returncode == 0
     out = tmp_path / "clip.csv"
-    done = tadpol("score", str(video), "--reward", "clip", "--model",
-                  str(tmp_path / "models" / "tiny-clip"), "--prompt", "a dog", "--out", str(out),
-                  env=cache_env)
+    done = tadpol_here("score", str(video), "--reward", "clip", "--model",
+                       str(tmp_path / "models" / "tiny-clip"), "--prompt", "a dog", "--out", str(out))
     assert done.returncode == 0, done.stderr
     assert len(read(out)) == 8
 

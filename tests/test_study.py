@@ -259,17 +259,19 @@ def test_wait_for_gpus_lets_a_sweep_start_on_a_cluster_with_fewer_gpus_than_it_r
 
 
 @pytest.mark.slow
-def test_a_killed_sweep_resumes_and_its_table_equals_the_trials(tmp_path, env):
+def test_a_killed_sweep_resumes_and_its_table_equals_the_trials(tmp_path, env, study_here):
     """One tiny sweep, end to end: its driver killed after the first trial finishes (the driver
     and everything it started), run again (the finished trials are kept untouched, the rest
-    run), tabled (the table's numbers are the trials' own), and run a third time (nothing to run)."""
+    run), tabled (the table's numbers are the trials' own), and run a third time (nothing to run).
+    Its stub reward runs as one service replica (the local profile's two: test_reproducible_runs)."""
     sweep_file = tmp_path / "tiny.yaml"
     sweep_file.write_text(TINY)
     results = tmp_path / "results"
     runs = results / "local" / "runs" / "tinysweep"
-    proc = subprocess.Popen([sys.executable, "-m", "study", "run", str(sweep_file), "--results",
-                             str(results)], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
+    run = ["run", str(sweep_file), "--results", str(results), "--service-replicas", "1"]
+    proc = subprocess.Popen([sys.executable, "-m", "study", *run], cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
     deadline = time.time() + 600
     while time.time() < deadline:
         finished = list(runs.glob("*/summary.json")) if runs.exists() else []
@@ -281,7 +283,7 @@ def test_a_killed_sweep_resumes_and_its_table_equals_the_trials(tmp_path, env):
     proc.wait()
     before = {p.parent.name: p.stat().st_mtime_ns for p in runs.glob("*/summary.json")}
     assert 1 <= len(before) < TINY_TRIALS
-    done = study("run", str(sweep_file), "--results", str(results), env=env)
+    done = study(*run, env=env)
     assert done.returncode == 0, done.stderr[-3000:]
     assert (f"{TINY_TRIALS} trials, {len(before)} finished before, {TINY_TRIALS - len(before)} to run"
             in done.stdout), done.stdout
@@ -290,8 +292,9 @@ def test_a_killed_sweep_resumes_and_its_table_equals_the_trials(tmp_path, env):
     for trial_id, mtime in before.items():
         assert after[trial_id] == mtime, f"finished trial {trial_id} was run again"
 
-    done = study("table", str(sweep_file), "--results", str(results), env=env)
-    assert done.returncode == 0, done.stderr[-3000:]
+    # Tabling and the run with nothing left to do start no Ray: in-process (study_here checks).
+    code, _, err = study_here("table", str(sweep_file), "--results", str(results))
+    assert code == 0, err[-3000:]
     md = (results / "local" / "tinysweep.md").read_text()
     assert "test the pipeline, not the paper" in md and "missing" not in md
     # The paper's task versions ran, and the table says which beside the paper's.
@@ -330,8 +333,8 @@ def test_a_killed_sweep_resumes_and_its_table_equals_the_trials(tmp_path, env):
             assert cell["n"].iloc[0] == 1
 
     # Running again finds everything finished and runs nothing.
-    done = study("run", str(sweep_file), "--results", str(results), env=env)
-    assert done.returncode == 0 and f"{TINY_TRIALS} finished before, 0 to run" in done.stdout
+    code, out, _ = study_here(*run)
+    assert code == 0 and f"{TINY_TRIALS} finished before, 0 to run" in out
 
 
 def test_direction_verdict_needs_every_seed_not_just_the_means():

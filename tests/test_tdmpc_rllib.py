@@ -50,30 +50,32 @@ def _random_return(episodes=10, seed=100) -> float:
 # Pendulum swing-up on the small preset (batch 64): 500 random seed steps, 250 pretraining
 # updates, then one update per agent step. A random policy scores about -1250. Measured over
 # 3 evaluation episodes: -1182 at 1500 agent steps, -1115 at 2000, then swung up: -302 at 2500,
-# -283 at 3000 (-198 at 4000). So the budget is 3000 steps, evaluated at 2500 and 3000 (each
-# evaluation plans 600 steps).
+# -283 at 3000 (-198 at 4000). So it is evaluated every 500 steps from 2500 (each evaluation
+# plans 600 steps) and stops at the first swung-up evaluation; 4000 steps at most.
 LEARN_HP = dict(seed_steps=500, pretrain_updates=250, batch_size=64, std_steps=2000,
                 rollout_steps=100)
-LEARN_STEPS = 3000
+LEARN_STEPS = 4000
+EVAL_FROM, EVAL_EVERY = 2500, 500
 
 
 def test_tdmpc_learns_pendulum_swing_up_from_the_env_reward():
     random_return = _random_return()
+    # Far above random: a swung-up, balanced pendulum scores about -150 (random ~ -1250); one
+    # that never swings up stays near random (-1115 at 2000 steps).
+    swung_up = 0.4 * random_return
     algo = _config(preset("small").replace(**LEARN_HP)).build_algo()
     env = gym.make(PENDULUM)
     evals = []
     try:
-        while algo.agent_steps < LEARN_STEPS:
+        while algo.agent_steps < LEARN_STEPS and not (evals and evals[-1] > swung_up):
             algo.train()
-            if algo.agent_steps >= 2500 and algo.agent_steps % 500 == 0:
+            if algo.agent_steps >= EVAL_FROM and algo.agent_steps % EVAL_EVERY == 0:
                 rows = rollout(algo.inference_module(), env, 3, seed=100)
                 evals.append(float(np.mean([r["episode_return_gt"] for r in rows])))
     finally:
         algo.stop()
     print("random", random_return, "evals", evals)
-    # Far above random: a swung-up, balanced pendulum scores about -150 (random ~ -1200).
-    assert max(evals) > 0.4 * random_return, (evals, random_return)
-    assert evals[-1] > 0.5 * random_return, (evals, random_return)
+    assert evals and evals[-1] > swung_up, (evals, random_return)
 
 
 def _obs(n=4, dim=3, seed=0):

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 
 import pytest
 
@@ -41,15 +39,14 @@ def test_short_train_with_each_family(tmp_path, local_ray, family):
 
 
 @pytest.mark.parametrize("agent", ["rpo", "tdmpc"])
-def test_a_missing_reward_model_is_refused_before_anything_is_written(tmp_path, cache_env, agent):
+def test_a_missing_reward_model_is_refused_before_anything_is_written(tmp_path, cache_env, refused, monkeypatch,
+                                                                      agent):
+    # In-process (tadpol.cli.main): the refusal comes before Ray or any model starts, so a Python
+    # start would be all of this test's time.
+    monkeypatch.setenv("TADPOL_CACHE", cache_env["TADPOL_CACHE"])
     out = tmp_path / "run"
     env = "hopper" if agent == "rpo" else "dog-run"
-    done = subprocess.run(
-        [sys.executable, "-m", "tadpol.cli", "train", "--env", env, "--agent", agent,
-         "--reward", "tadpol", "--prompt", PROMPT, "--model", str(tmp_path / "no-such-sd"),
-         "--steps", "64", "--out", str(out)],
-        capture_output=True, text=True, timeout=300, env=cache_env)
-    assert done.returncode == 2, done.stderr[-2000:]
-    assert "does not exist" in done.stderr and "tadpol models tiny" in done.stderr
-    assert "Traceback" not in done.stderr
+    refused(["train", "--env", env, "--agent", agent, "--reward", "tadpol", "--prompt", PROMPT,
+             "--model", str(tmp_path / "no-such-sd"), "--steps", "64", "--out", str(out)],
+            "does not exist", "tadpol models tiny")
     assert not out.exists()

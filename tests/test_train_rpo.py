@@ -1,5 +1,7 @@
 """Training on RLlib: RPO learns from the env reward, text rewards reach the learner exactly,
-resume restores everything, and the train/video commands run end to end. One Ray session."""
+the non-text rewards pay what they say, the train/video commands run end to end, and a damaged
+checkpoint is refused. That two runs of one seed are one run, and what a resume restores:
+tests/test_reproducible_runs.py. One Ray session."""
 
 from __future__ import annotations
 
@@ -134,41 +136,6 @@ def test_learner_batch_rewards_are_the_service_scores_plus_shaping(tmp_path):
         algo.stop()
 
 
-def _learner_batches(settings, spec, iterations):
-    """The learner's batch rewards and the chunks' episode ids after each of `iterations`."""
-    algo = build_algorithm(settings, keep_last_batch=True,
-                           callbacks=[FrameRecorder, relabel_callback(spec, None, use_service=True)])
-    FrameRecorder.chunks = []
-    try:
-        rewards = []
-        for _ in range(iterations):
-            algo.train()
-            rewards.append(np.array(algo.learner_group._learner.last_batch[Columns.REWARDS]))
-        return rewards, [c["id"] for c in FrameRecorder.chunks]
-    finally:
-        algo.stop()
-
-
-def test_a_text_reward_run_reproduces_bit_for_bit_with_its_seed():
-    # The per-episode source noise is keyed by the episode id: with RLlib's random uuids two runs
-    # of one seed scored the same frames with different noise. Seeded ids make them identical.
-    spec = RewardSpec(family="tadpol", prompt="a stick balancing vertically", seed=1, profile="local",
-                      resolution=32)
-    settings = RunSettings.create(
-        env=IDP, reward="tadpol", prompt=spec.prompt, steps=10_000, seed=6, reward_spec=spec,
-        render={"size": 32}, overrides={"rollout_steps": 200, "update_epochs": 1})
-    first, first_ids = _learner_batches(settings, spec, 2)
-    second, second_ids = _learner_batches(settings, spec, 2)
-    assert first_ids == second_ids and first_ids[0] == "6.0.1"
-    assert len(set(first_ids)) > 2  # IDP episodes end inside 200 steps: several ids per run
-    for a, b in zip(first, second):
-        np.testing.assert_array_equal(a, b)
-    other, _ = _learner_batches(RunSettings.create(
-        env=IDP, reward="tadpol", prompt=spec.prompt, steps=10_000, seed=7, reward_spec=spec,
-        render={"size": 32}, overrides={"rollout_steps": 200, "update_epochs": 1}), spec, 1)
-    assert not np.array_equal(other[0], first[0])
-
-
 class VelocityRecorder(RLlibCallback):
     """Runs before the relabeller: keeps every step's x velocity, and whether any frame was rendered."""
 
@@ -240,64 +207,6 @@ def test_reward_constant_run_logs_ground_truth_and_text_returns(tmp_path):
     assert done and all(r["charts/text_return_mean"] == r["charts/episode_length_mean"] for r in done)
     assert all(0 < r["charts/gt_return_mean"] for r in done)
     assert all(r["charts/text_reward_per_step"] == 1.0 for r in rows)
-
-
-def _small(steps, **kw):
-    return RunSettings.create(
-        env=IDP, reward="gt", prompt=None, steps=steps, seed=4, eval_every=0, eval_episodes=1,
-        checkpoint_every=1, overrides={"rollout_steps": 256, "update_epochs": 2}, **kw)
-
-
-def test_resume_continues_steps_optimizer_and_normalizers(tmp_path):
-    run = tmp_path / "run"
-    seen = {}
-
-    def capture(algo, row):
-        learner = algo.learner_group._learner
-        optimizer = learner.get_optimizer("default_policy")
-        seen[row["env_steps"]] = {
-            "adam_step": float(next(iter(optimizer.state.values()))["step"]),
-            "exp_avg": next(iter(optimizer.state.values()))["exp_avg"].clone(),
-            "lr": optimizer.param_groups[0]["lr"],
-            "obs": algo.env_runner.obs_normalizer.get_state(),
-            "reward": algo.env_runner.reward_normalizer.get_state(),
-            "weights": {k: v.copy() for k, v in algo.env_runner.module.get_state().items()},
-            "episodes_started": algo.env_runner._episode_ids.count,
-        }
-
-    train(_small(512), run, progress=False, on_iteration=capture)
-    at_checkpoint = seen[512]
-    # A fresh Algorithm restored from the newest checkpoint holds exactly that state.
-    algo = build_algorithm(_small(1024))
-    try:
-        algo.restore_from_path(str(latest_checkpoint(run).resolve()))
-        optimizer = algo.learner_group._learner.get_optimizer("default_policy")
-        state = next(iter(optimizer.state.values()))
-        assert algo.env_runner.num_env_steps_sampled_lifetime == 512
-        assert float(state["step"]) == at_checkpoint["adam_step"] == 16
-        np.testing.assert_array_equal(state["exp_avg"].numpy(), at_checkpoint["exp_avg"].numpy())
-        obs = algo.env_runner.obs_normalizer.get_state()
-        assert obs["count"] == at_checkpoint["obs"]["count"]
-        np.testing.assert_array_equal(obs["mean"], at_checkpoint["obs"]["mean"])
-        np.testing.assert_array_equal(obs["var"], at_checkpoint["obs"]["var"])
-        assert algo.env_runner.reward_normalizer.get_state()["returns"] == at_checkpoint["reward"]["returns"]
-        for k, v in algo.env_runner.module.get_state().items():
-            np.testing.assert_array_equal(v, at_checkpoint["weights"][k])
-        # Episode ids go on from the checkpoint's count: a resumed run reuses no episode's noise.
-        assert algo.env_runner._episode_ids.count == at_checkpoint["episodes_started"] > 0
-    finally:
-        algo.stop()
-    # And a resumed run continues from there: the step counter, Adam's step and the lr schedule.
-    seen.clear()
-    summary = train(_small(1024), run, resume=True, progress=False, on_iteration=capture)
-    assert sorted(seen) == [768, 1024] and summary["env_steps"] == 1024
-    assert seen[768]["adam_step"] == 24
-    assert seen[768]["obs"]["count"] > at_checkpoint["obs"]["count"]
-    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
-    assert [r["env_steps"] for r in rows if "iteration" in r and "charts/episodes" in r] == [256, 512, 768, 1024]
-    assert [r["iteration"] for r in rows if "charts/episodes" in r] == [1, 2, 3, 4]
-    config = json.loads((run / "config.json").read_text())
-    assert config["resumes"][0]["from"] == "step_0000000512"
 
 
 def test_train_and_video_commands_end_to_end(tmp_path, capsys):
