@@ -28,7 +28,7 @@ def model_labels(paths: list[str]) -> dict[str, str]:
     return {(name if names.count(name) == 1 else str(p)): str(p) for name, p in zip(names, paths)}
 
 
-def main() -> int:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--env", default="hopper")
     p.add_argument("--models", nargs="*", default=None, help="pocket folders (default: the committed ones)")
@@ -40,69 +40,80 @@ def main() -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--out", type=Path, default=None, help="markdown table (a .csv beside it)")
-    args = p.parse_args()
+    return p.parse_args(argv)
 
-    if min(args.noise_draws) < 1:
-        print(f"error: --noise-draws must be 1 or more, got {min(args.noise_draws)}", file=sys.stderr)
-        return 2
-    import torch
 
-    from tadpol.errors import TadpolError
-    from tadpol.io import atomic_path, write_text
+def models_to_score(args: argparse.Namespace) -> dict[str, str]:
+    """{table label: folder}: the folders given, else the env's committed pocket models."""
     from tadpol.rewards.pocket import VARIANTS, model_for
-    from tadpol.rewards.pocket.evaluate import CAPTION_REFERENCE, TIE_BROKEN_REFERENCE, evaluate, random_control
 
-    torch.set_num_threads(args.threads)
-    folders = model_labels(args.models) if args.models else \
-        {f"{args.env}-{v}": model_for(args.env, v) for v in VARIANTS if model_for(args.env, v)}
-    if not folders:
-        print(f"error: no pocket model for {args.env}; make one with: tadpol models pocket --env {args.env}",
-              file=sys.stderr)
-        return 2
-    started = time.time()
+    if args.models:
+        return model_labels(args.models)
+    return {f"{args.env}-{v}": model_for(args.env, v) for v in VARIANTS if model_for(args.env, v)}
+
+
+def score_with_random_twins(folders: dict[str, str], args: argparse.Namespace):
+    """The evaluation table of every model and of its random-weights twin (same architecture and
+    card, weights drawn afresh: the bar a trained model has to clear)."""
+    from tadpol.rewards.pocket.evaluate import evaluate, random_control
+
     with tempfile.TemporaryDirectory() as tmp:
+        folders = dict(folders)
         for name, folder in list(folders.items()):
             folders[f"{name} (random weights)"] = str(random_control(folder, Path(tmp) / f"{name}-random"))
-        try:
-            table = evaluate(folders, args.env, n_frames=args.frames, per_caption=args.per_caption,
-                             noise_levels=tuple(args.noise_levels), seed=args.seed,
-                             draws=tuple(args.noise_draws))
-        except TadpolError as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
-    from tadpol.rewards.pocket.captions import rules_for
+        return evaluate(folders, args.env, n_frames=args.frames, per_caption=args.per_caption,
+                        noise_levels=tuple(args.noise_levels), seed=args.seed, draws=tuple(args.noise_draws))
 
-    measures = rules_for(args.env).measures
+
+def how_to_read(env: str, chance: float) -> str:
+    """The paragraph under the command: what each column and reference row means."""
+    from tadpol.rewards.pocket.captions import rules_for
+    from tadpol.rewards.pocket.evaluate import CAPTION_REFERENCE, TIE_BROKEN_REFERENCE
+
+    level_height = any(m.name == "standing~level height" for m in rules_for(env).measures)
+    return ("Held-out frames from fresh seeds, class-balanced; every frame scored under every caption with the "
+            "same per-frame source noise. accuracy: the highest-reward caption is the true one (chance "
+            f"{chance:.2f}). Columns `a~b`: Spearman rank correlation of caption a's reward with "
+            "state quantity b, for the raw reward exp(-kappa mse) and the contrastive mse_u - mse_c. "
+            "`lean` is the torso pitch, which one frame can show in place of speed; `pitch` the dog's torso pitch, "
+            "`abs(roll)` the magnitude of its torso roll (0 upright, pi on its back). The row "
+            f"`{CAPTION_REFERENCE}` is a reference: the correlations of a reward that knows each frame's caption and "
+            "nothing else (a model passes it where its reward follows the quantity within a caption); "
+            f"`{TIE_BROKEN_REFERENCE}` the same reward with its ties broken at random (a continuous reward "
+            "that separates the captions perfectly and orders nothing within a caption). "
+            "`noise_draws`: the errors averaged over that many source-noise draws per frame "
+            "(1 is the reward training uses)."
+            + (" `standing~level height` reads torso height on the level frames only (|pitch| and |roll| under the "
+               "rules' upright bound), where height tells standing from lying." if level_height else ""))
+
+
+def cell(value, column: str) -> str:
+    """A table cell: '-' for a correlation or recall that has no value (NaN: a constant reward, or
+    no frame of a caption), errors to three significant digits, other numbers to two decimals."""
+    if isinstance(value, float) and value != value:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.3g}" if column in SMALL_NUMBERS else f"{value:.2f}"
+    return str(value)
+
+
+def markdown_report(table, env: str, command: str, seconds: float) -> str:
+    """The evaluation as markdown: the command, how to read it, one row per model, noise level
+    and draw count, then each model's per-caption recall."""
+    from tadpol.rewards.pocket.captions import rules_for
+    from tadpol.rewards.pocket.evaluate import CAPTION_REFERENCE, TIE_BROKEN_REFERENCE
+
+    measures = rules_for(env).measures
     cols = ["model", "camera", "noise_level", "noise_draws", "frames", "accuracy", "chance",
             *[f"{m.name} {form}" for m in measures for form in ("raw", "contrastive")],
             "caption effect (median |mse_u - mse_c|)", "median mse"]
-    lines = [f"# Pocket model evaluation: {args.env}, held-out frames",
-             "",
-             f"command: `python benchmarks/pocket_eval.py {' '.join(sys.argv[1:])}` ({time.time() - started:.0f} s)",
-             "",
-             "Held-out frames from fresh seeds, class-balanced; every frame scored under every caption with the "
-             "same per-frame source noise. accuracy: the highest-reward caption is the true one (chance "
-             f"{table['chance'].iloc[0]:.2f}). Columns `a~b`: Spearman rank correlation of caption a's reward with "
-             "state quantity b, for the raw reward exp(-kappa mse) and the contrastive mse_u - mse_c. "
-             "`lean` is the torso pitch, which one frame can show in place of speed; `pitch` the dog's torso pitch, "
-             "`abs(roll)` the magnitude of its torso roll (0 upright, pi on its back). The row "
-             f"`{CAPTION_REFERENCE}` is a reference: the correlations of a reward that knows each frame's caption and "
-             "nothing else (a model passes it where its reward follows the quantity within a caption); "
-             f"`{TIE_BROKEN_REFERENCE}` the same reward with its ties broken at random (a continuous reward "
-             "that separates the captions perfectly and orders nothing within a caption). "
-             "`noise_draws`: the errors averaged over that many source-noise draws per frame "
-             "(1 is the reward training uses)."
-             + (" `standing~level height` reads torso height on the level frames only (|pitch| and |roll| under the "
-                "rules' upright bound), where height tells standing from lying."
-                if any(m.name == "standing~level height" for m in measures) else ""),
-             "",
+    lines = [f"# Pocket model evaluation: {env}, held-out frames", "",
+             f"command: `{command}` ({seconds:.0f} s)", "",
+             how_to_read(env, table["chance"].iloc[0]), "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for row in table.itertuples(index=False):
         d = dict(zip(table.columns, row))
-        lines.append("| " + " | ".join(
-            "-" if isinstance(d[c], float) and d[c] != d[c]
-            else f"{d[c]:.3g}" if isinstance(d[c], float) and c in SMALL_NUMBERS
-            else f"{d[c]:.2f}" if isinstance(d[c], float) else str(d[c]) for c in cols) + " |")
+        lines.append("| " + " | ".join(cell(d[c], c) for c in cols) + " |")
     recall = [c for c in table.columns if c.startswith("recall: ")]
     lines += ["", "Per-caption recall (the share of a caption's frames whose highest reward is that caption):", "",
               "| model | noise_level | noise_draws | " + " | ".join(c[len("recall: "):] for c in recall) + " |",
@@ -110,8 +121,34 @@ def main() -> int:
     for _, d in table.iterrows():
         if d["model"] not in (CAPTION_REFERENCE, TIE_BROKEN_REFERENCE):
             lines.append(f"| {d['model']} | {d['noise_level']} | {d['noise_draws']} | "
-                         + " | ".join(f"{d[c]:.2f}" for c in recall) + " |")
-    text = "\n".join(lines) + "\n"
+                         + " | ".join(cell(d[c], c) for c in recall) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    if min(args.noise_draws) < 1:
+        print(f"error: --noise-draws must be 1 or more, got {min(args.noise_draws)}", file=sys.stderr)
+        return 2
+    import torch
+
+    from tadpol.errors import TadpolError
+    from tadpol.io import atomic_path, write_text
+
+    torch.set_num_threads(args.threads)
+    folders = models_to_score(args)
+    if not folders:
+        print(f"error: no pocket model for {args.env}; make one with: tadpol models pocket --env {args.env}",
+              file=sys.stderr)
+        return 2
+    started = time.time()
+    try:
+        table = score_with_random_twins(folders, args)
+    except TadpolError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    command = "python benchmarks/pocket_eval.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    text = markdown_report(table, args.env, command, time.time() - started)
     print(text)
     if args.out:
         write_text(args.out, text)

@@ -1,0 +1,46 @@
+"""The held-out evaluation's report (benchmarks/pocket_eval.py): every row of its table, NaN
+shown as '-', errors to three significant digits, the reference rows left out of the recall."""
+
+import importlib.util
+import math
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+from tadpol.rewards.pocket.captions import rules_for
+from tadpol.rewards.pocket.evaluate import CAPTION_REFERENCE
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "pocket_eval.py"
+spec = importlib.util.spec_from_file_location("pocket_eval", SCRIPT)
+pocket_eval = importlib.util.module_from_spec(spec)
+sys.modules[spec.name] = pocket_eval
+spec.loader.exec_module(pocket_eval)
+
+
+def test_the_report_has_a_row_per_table_row_and_a_recall_row_per_model():
+    rules = rules_for("hopper")
+    row = {"variant": "pair", "camera": "raised", "noise_level": 450, "noise_draws": 1, "frames": 100,
+           "accuracy": 0.876, "chance": 0.25, "caption effect (median |mse_u - mse_c|)": 0.000595,
+           "median mse": 0.05041}
+    for m in rules.measures:
+        row[f"{m.name} raw"], row[f"{m.name} contrastive"] = 0.5, math.nan
+    for caption in rules.captions:
+        row[f"recall: {caption}"] = 0.8
+    table = pd.DataFrame([{**row, "model": "hopper-pair"}, {**row, "model": CAPTION_REFERENCE}])
+    table.loc[0, f"recall: {rules.captions[0]}"] = math.nan  # no frame of that caption
+    text = pocket_eval.markdown_report(table, "hopper", "python benchmarks/pocket_eval.py --env hopper", 12.4)
+    lines = text.splitlines()
+    assert lines[0] == "# Pocket model evaluation: hopper, held-out frames"
+    assert lines[2] == "command: `python benchmarks/pocket_eval.py --env hopper` (12 s)"
+    main = [line for line in lines if line.startswith("| hopper-pair | raised |")]
+    assert len(main) == 1 and len([line for line in lines if line.startswith(f"| {CAPTION_REFERENCE} |")]) == 1
+    cells = main[0].strip("|").split(" | ")
+    # model, camera, level, draws, frames, accuracy, chance, then (raw, contrastive) per measure.
+    assert cells[5:7] == ["0.88", "0.25"]
+    assert cells[7:7 + 2 * len(rules.measures):2] == ["0.50"] * len(rules.measures)
+    assert cells[8:8 + 2 * len(rules.measures):2] == ["-"] * len(rules.measures)
+    assert [c.strip() for c in cells[-2:]] == ["0.000595", "0.0504"]
+    recall = lines[lines.index("| model | noise_level | noise_draws | " + " | ".join(rules.captions) + " |"):]
+    assert recall[2] == "| hopper-pair | 450 | 1 | - | " + " | ".join(["0.80"] * (len(rules.captions) - 1)) + " |"
+    assert len(recall) == 3  # the reference row has no recall of its own
