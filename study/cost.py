@@ -689,11 +689,8 @@ class CostPlan:
             out.append("")
         replicas = profile.service_replicas
         reserved = profile.gpus_reserved(len(self.services))
-        each = f"{profile.service_gpus:g} GPU"
-        if replicas > 1:
-            each = f"{replicas} replicas of {each}"
         out.append(f"- scoring: {self.gpu_hours:,.1f} GPU-hours; {len(self.services)} service(s) side by side, "
-                   f"{each} each: {self.scoring_hours:,.1f} h"
+                   f"{profile.service_reservation()} each: {self.scoring_hours:,.1f} h"
                    + (f"; {cluster.gpus - reserved:g} of the {cluster.gpus} GPUs score nothing "
                       f"({'one replica' if replicas == 1 else f'{replicas} replicas'} per service: the "
                       "profile's service_replicas)" if cluster.gpus > reserved else ""))
@@ -728,10 +725,9 @@ def cost_plan(sweep, profile, trials, results: Path, cluster: Cluster) -> CostPl
     specs = service_specs(trials, profile)
     needed = profile.gpus_reserved(len(specs))
     if needed > cluster.gpus:
-        each = (f"{profile.service_replicas} replicas of {profile.service_gpus:g}" if profile.service_replicas > 1
-                else f"{profile.service_gpus:g}")
         raise CapacityError(f"sweep {sweep.name}, profile {profile.name}: its {len(specs)} reward service(s) "
-                            f"reserve {needed:g} GPU ({each} each); --gpus {cluster.gpus} is fewer")
+                            f"reserve {needed:g} GPU ({profile.service_reservation()} each); "
+                            f"--gpus {cluster.gpus} is fewer")
     services = {name: ServiceCost(name, spec, model_cost_for(spec) if costed(spec) else None)
                 for name, spec in specs.items()}
     card = cluster.card
@@ -837,8 +833,9 @@ NOTES = [
     "GPU-hours = FLOPs / (card's fp16 dense peak x utilisation) / 3600; the utilisation is a GPU run "
     "of benchmarks/reward_service.py in results/ (the UNet's TFLOP/s over its card's peak) when one "
     f"exists, else {ASSUMED_UTILISATION:g} (assumed)",
-    "wall-clock: scoring = the largest service's GPU-hours (services score side by side, one actor "
-    "on one GPU each); stepping = the trials' env steps and evaluation steps at the env steps/s "
+    "wall-clock: scoring = the largest service's GPU-hours (services score side by side, one actor per "
+    "replica on one GPU each, a service's GPU-hours split over its replicas); stepping = the "
+    "trials' env steps and evaluation steps at the env steps/s "
     "given per trial, as many trials at once as the cluster's CPUs allow (CPUs / the profile's "
     f"trial_cpus, default {CPUS_PER_GPU} CPUs per GPU) and the profile's max_concurrent_trials; "
     "the plan gives the larger of the two, which assumes the trials step while others wait on "

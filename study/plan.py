@@ -150,9 +150,9 @@ def sweep_plan(sweep_path: str | Path, profile_name: str, results: Path, cluster
                                  weights_here(spec))
                 for name, spec in service_specs(trials, profile).items()}
 
-    gpus = profile.service_gpus * len(services)
+    gpus = profile.gpus_reserved(len(services))
     lines += ["", f"reward services: {len(services)} (one per reward model, shared by every trial), "
-              f"{profile.service_gpus:g} GPU each", ""]
+              f"{profile.service_reservation()} each", ""]
     if services:
         lines += ["| service | family | model | kind | weights on this machine |", "|---|---|---|---|---|"]
         lines += [f"| {name} | {m.family} | {m.model} | {m.kind} | {m.here} |"

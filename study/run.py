@@ -163,10 +163,10 @@ def check_gpus(n_services: int, profile: Profile, wait_for_gpus: bool = False) -
     if needed and have < needed and not wait_for_gpus:
         from study.sweep import SweepError
 
-        replicas = f" ({profile.service_replicas} replicas each)" if profile.service_replicas > 1 else ""
-        raise SweepError(f"profile {profile.name}: the sweep's {n_services} reward service(s){replicas} reserve "
-                         f"{needed:g} GPU, the Ray cluster has {have:g}; run it on a cluster with "
-                         "GPUs (`python -m study plan` lists what it needs), or pass --wait-for-gpus "
+        raise SweepError(f"profile {profile.name}: the sweep's {n_services} reward service(s) reserve "
+                         f"{needed:g} GPU ({profile.service_reservation()} each), the Ray cluster has {have:g}; "
+                         "run it on a cluster with GPUs (`python -m study plan` lists what it needs), "
+                         "or pass --wait-for-gpus "
                          "on one that adds GPU nodes on demand")
 
 

@@ -217,6 +217,12 @@ class Profile:
         """GPUs that `n_services` reward services reserve: service_gpus for each replica."""
         return n_services * self.service_replicas * self.service_gpus
 
+    def service_reservation(self) -> str:
+        """What one reward service reserves, as the plan and the GPU checks say it: '1 GPU', or
+        '2 replicas of 1 GPU'."""
+        one = f"{self.service_gpus:g} GPU"
+        return one if self.service_replicas == 1 else f"{self.service_replicas} replicas of {one}"
+
     def with_service_replicas(self, replicas: int | None) -> Profile:
         """This profile with `replicas` actors per reward service (None: its own); what
         `--service-replicas` sets for one run or plan (replicas change no number a trial makes)."""

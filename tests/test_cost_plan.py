@@ -181,7 +181,11 @@ def test_gpu_hours_are_flops_over_peak_times_utilisation(tmp_path):
 def test_service_replicas_on_the_command_line(tmp_path, capsys):
     args = ["plan", str(SWEEPS / "table1.yaml"), "--profile", "paper", "--results", str(tmp_path)]
     assert main(args + ["--service-replicas", "2"]) == 0
-    assert "1 service(s) side by side, 2 replicas of 1 GPU each" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "1 service(s) side by side, 2 replicas of 1 GPU each" in out
+    # Table 1's one SD service, two replicas of one GPU: two GPUs, in every line that counts them.
+    assert "shared by every trial), 2 replicas of 1 GPU each" in out
+    assert "the services reserve 2 GPU in all" in out and "fewer GPUs than 2 unless" in out
     assert main(args + ["--service-replicas", "0"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.endswith("--service-replicas must be a positive integer, got 0") and len(err.splitlines()) == 1
@@ -200,7 +204,7 @@ def test_replicas_split_a_services_scoring_and_reserve_a_gpu_each(tmp_path):
     (scoring,) = [line for line in plans[1].lines() if line.startswith("- scoring:")]
     assert "1 service(s) side by side, 2 replicas of 1 GPU each" in scoring
     assert "6 of the 8 GPUs score nothing (2 replicas per service" in scoring
-    with pytest.raises(cost.CapacityError, match=r"reserve 2 GPU \(2 replicas of 1 each\); --gpus 1 is fewer"):
+    with pytest.raises(cost.CapacityError, match=r"reserve 2 GPU \(2 replicas of 1 GPU each\); --gpus 1 is fewer"):
         cost.cost_plan(sweep, two, sweep.trials(two), tmp_path, cost.Cluster.create("h100", 1))
 
 

@@ -229,7 +229,7 @@ def test_a_sweep_whose_services_need_absent_gpus_is_refused_before_any_trial(tmp
     results = tmp_path / "results"
     done = study("run", str(sweep_file), "--profile", "paper", "--results", str(results), env=env)
     assert done.returncode == 2, done.stderr[-2000:]
-    assert "reserve 1 GPU, the Ray cluster has 0" in done.stderr and "--wait-for-gpus" in done.stderr
+    assert "reserve 1 GPU (1 GPU each), the Ray cluster has 0" in done.stderr and "--wait-for-gpus" in done.stderr
     assert "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) == 1
     assert not (results / "paper").exists()
 
@@ -247,12 +247,13 @@ def test_wait_for_gpus_lets_a_sweep_start_on_a_cluster_with_fewer_gpus_than_it_r
     init_ray(num_cpus=1, num_gpus=1, include_dashboard=False)  # a logical GPU: no device needed
     try:
         assert ray.cluster_resources().get("GPU") == 1
-        with pytest.raises(SweepError, match="2 reward service.* reserve 2 GPU, the Ray cluster has 1"):
+        with pytest.raises(SweepError, match=r"2 reward service.* reserve 2 GPU \(1 GPU each\), the Ray cluster has 1"):
             check_gpus(2, paper)
         assert check_gpus(2, paper, wait_for_gpus=True) is None
         assert check_gpus(1, paper) is None  # enough GPUs: no flag needed
         # Each replica of a service reserves its own GPU.
-        with pytest.raises(SweepError, match=r"1 reward service\(s\) \(2 replicas each\) reserve 2 GPU"):
+        with pytest.raises(SweepError, match=r"1 reward service\(s\) reserve 2 GPU "
+                                              r"\(2 replicas of 1 GPU each\), the Ray cluster has 1"):
             check_gpus(1, dataclasses.replace(paper, service_replicas=2))
     finally:
         ray.shutdown()
