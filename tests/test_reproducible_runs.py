@@ -208,12 +208,14 @@ profiles:
 
 
 def test_a_sweep_run_twice_trains_the_same_trials(tmp_path):
+    # The first run with the local profile's two service replicas, the second with one: the
+    # replicas change no number (`--service-replicas`), so the two train the same trials.
     from study.run import run_sweep
 
     sweep_file = tmp_path / "repro.yaml"
     sweep_file.write_text(REPRO_SWEEP)
-    run_dirs = [run_sweep(sweep_file, "local", results=tmp_path / name, verbose=0)
-                for name in ("a", "b")]
+    run_dirs = [run_sweep(sweep_file, "local", results=tmp_path / name, verbose=0, service_replicas=replicas)
+                for name, replicas in (("a", None), ("b", 1))]
     assert sorted(run_dirs[0]) == sorted(run_dirs[1]) and len(run_dirs[0]) == 1
     for trial_id, first in run_dirs[0].items():
         second = run_dirs[1][trial_id]
@@ -227,6 +229,8 @@ def test_a_sweep_run_twice_trains_the_same_trials(tmp_path):
     (service,) = json.loads((run_dirs[0][trial_id].parent / "services.json").read_text()).values()
     assert len(service["replicas"]) == 2 and all(r["frames"] > 0 for r in service["replicas"])
     assert service["frames"] == sum(r["frames"] for r in service["replicas"])
+    (alone,) = json.loads((run_dirs[1][trial_id].parent / "services.json").read_text()).values()
+    assert "replicas" not in alone and alone["frames"] > 0
 
 
 # --- 2. a resumed run goes on from its checkpoint --------------------------------------------------
