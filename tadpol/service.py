@@ -243,8 +243,10 @@ def get_or_create(spec: RewardSpec, options: ServiceOptions = ServiceOptions()) 
     """Handles of the service replicas for `spec`'s weights, creating any that do not exist.
 
     Actors are detached, so they outlive the trial or runner that happened to create them and
-    are shared by every later one; `shutdown_services()` (the study driver calls it at the end)
-    or the end of the Ray cluster removes them.
+    are shared by every later one, other sweeps' drivers on the same cluster included (a later
+    client finds every replica that exists by name, `further_replicas`). `shutdown_services()`
+    or the end of the Ray cluster removes them; a local `study run` starts its own Ray, which
+    ends with it.
     """
     import ray
 

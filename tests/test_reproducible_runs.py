@@ -210,12 +210,19 @@ profiles:
 def test_a_sweep_run_twice_trains_the_same_trials(tmp_path):
     # The first run with the local profile's two service replicas, the second with one: the
     # replicas change no number (`--service-replicas`), so the two train the same trials.
+    # Services are detached and found by name: the first run's second replica is stopped before
+    # the second run (else its client would find it and use it); its first is used again.
+    import ray
+
     from study.run import run_sweep
+    from tadpol.service import NAMESPACE
 
     sweep_file = tmp_path / "repro.yaml"
     sweep_file.write_text(REPRO_SWEEP)
-    run_dirs = [run_sweep(sweep_file, "local", results=tmp_path / name, verbose=0, service_replicas=replicas)
-                for name, replicas in (("a", None), ("b", 1))]
+    run_dirs = [run_sweep(sweep_file, "local", results=tmp_path / "a", verbose=0)]
+    (name,) = json.loads((tmp_path / "a" / "local" / "runs" / "reprosweep" / "services.json").read_text())
+    ray.kill(ray.get_actor(name.rsplit("-", 1)[0] + "-1", namespace=NAMESPACE))  # service_name(spec, 1)
+    run_dirs.append(run_sweep(sweep_file, "local", results=tmp_path / "b", verbose=0, service_replicas=1))
     assert sorted(run_dirs[0]) == sorted(run_dirs[1]) and len(run_dirs[0]) == 1
     for trial_id, first in run_dirs[0].items():
         second = run_dirs[1][trial_id]
@@ -230,7 +237,8 @@ def test_a_sweep_run_twice_trains_the_same_trials(tmp_path):
     assert len(service["replicas"]) == 2 and all(r["frames"] > 0 for r in service["replicas"])
     assert service["frames"] == sum(r["frames"] for r in service["replicas"])
     (alone,) = json.loads((run_dirs[1][trial_id].parent / "services.json").read_text()).values()
-    assert "replicas" not in alone and alone["frames"] > 0
+    # The same frames again, all on the first replica (its counters go on from the first run).
+    assert "replicas" not in alone and alone["frames"] == service["replicas"][0]["frames"] + service["frames"]
 
 
 # --- 2. a resumed run goes on from its checkpoint --------------------------------------------------
