@@ -141,6 +141,7 @@ def test_both_spellings_of_the_clip_model_map_to_vit_big_g():
 
 # --- memory ---------------------------------------------------------------------------------------------
 
+@pytest.mark.slow  # builds SD 2.1's full-size UNet (3.5 GB)
 def test_the_meta_activation_estimate_matches_the_cpu_allocations(real_unet, meta_sd):
     # The estimate tracks live tensor bytes on the meta device; on real CPU tensors the profiler's
     # allocation events give the peak independently (SDPA on a CPU is a fused kernel too).
