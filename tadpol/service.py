@@ -22,6 +22,7 @@ Fault tolerance is exact, not approximate: the source noise is a pure function o
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import hashlib
 import itertools
 import json
@@ -302,17 +303,27 @@ def episode_requests(episode_ids: np.ndarray, parts: int, max_rows: int) -> list
     return [np.flatnonzero(np.isin(inverse, m)) for m in members if m]
 
 
-def shutdown_services() -> int:
-    """Kill every reward service in the cluster; returns how many there were."""
-    import ray
+def _service_names() -> list[str]:
     from ray.util import list_named_actors
 
-    killed = 0
-    for entry in list_named_actors(all_namespaces=True):
-        if entry.get("namespace") == NAMESPACE and entry["name"].startswith(NAME_PREFIX):
-            ray.kill(ray.get_actor(entry["name"], namespace=NAMESPACE), no_restart=True)
-            killed += 1
-    return killed
+    return [entry["name"] for entry in list_named_actors(all_namespaces=True)
+            if entry.get("namespace") == NAMESPACE and entry["name"].startswith(NAME_PREFIX)]
+
+
+def shutdown_services(timeout_s: float = 30.0) -> int:
+    """Kill every reward service in the cluster and wait (up to `timeout_s`) until their names
+    are free, so that a service created right after is a new actor, not a dying one found by
+    name; returns how many there were."""
+    import ray
+
+    names = _service_names()
+    for name in names:
+        with contextlib.suppress(ValueError):  # gone already
+            ray.kill(ray.get_actor(name, namespace=NAMESPACE), no_restart=True)
+    deadline = time.monotonic() + timeout_s
+    while names and _service_names() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return len(names)
 
 
 _LOCAL_BACKBONES: dict = {}
