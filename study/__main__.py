@@ -1,9 +1,9 @@
 """`python -m study run SWEEP.yaml [--profile P] [--service-replicas N]`, `python -m study table
 NAME [--profile P]`, `python -m study plan SWEEP.yaml... [--profile P] [--gpus N --card C]
-[--service-replicas N] [--out FILE]` (what a run
-would do and cost, without running it), `python -m study figure3 [--profile P]` (the paper's
-Figure 3 view) and `python -m study rehearse [--sweeps ...]` (the paper profile on a local
-multi-node cluster with stand-in weights)."""
+[--service-replicas N] [--out FILE]` (what a run would do and cost, without running it),
+`python -m study figure3 [--profile P]` (the paper's Figure 3 view), `python -m study services
+[--stop]` (the reward services on the cluster) and `python -m study rehearse [--sweeps ...]`
+(the paper profile on a local multi-node cluster with stand-in weights)."""
 
 from __future__ import annotations
 
@@ -45,6 +45,9 @@ def main(argv=None) -> int:
     from study.rehearse import add_arguments
 
     add_arguments(rehearse)
+    services = sub.add_parser("services", help="the reward services alive on the Ray cluster (they "
+                                                "outlive a sweep and keep their GPUs); --stop ends them")
+    services.add_argument("--stop", action="store_true", help="stop every reward service")
     fig3 = sub.add_parser("figure3", help="the paper's Figure 3: one Walker2d trajectory scored by "
                                           "CLIP-SimPol and by TADPol under several noise draws")
     fig3.add_argument("--steps", type=int, default=200, help="trajectory length")
@@ -66,7 +69,7 @@ def main(argv=None) -> int:
         args = parser.parse_args(argv)
         from study.run import DEFAULT_RESULTS
 
-        results = args.results or DEFAULT_RESULTS
+        results = getattr(args, "results", None) or DEFAULT_RESULTS
         if args.command == "run":
             from study.run import run_sweep
 
@@ -89,6 +92,10 @@ def main(argv=None) -> int:
                            seed=args.seed)
             print(path.read_text())
             print(f"wrote {path}, {path.with_suffix('.csv')} and {path.with_suffix('.png')}")
+        elif args.command == "services":
+            from study.run import services_command
+
+            services_command(stop=args.stop)
         elif args.command == "plan":
             from study.cost import Cluster
             from study.plan import plan as plan_text

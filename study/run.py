@@ -299,6 +299,26 @@ def run_sweep(sweep_path: str | Path, profile_name: str = "local", results: Path
     return run_dirs
 
 
+def services_command(stop: bool = False) -> None:
+    """`python -m study services [--stop]`: list (and stop) the reward services of the Ray
+    cluster this process runs in, or of the one RAY_ADDRESS names."""
+    import ray
+
+    from tadpol.service import services_running, shutdown_services
+
+    if not ray.is_initialized():
+        if not os.environ.get("RAY_ADDRESS"):
+            from study.sweep import SweepError
+
+            raise SweepError("no Ray cluster to look at: set RAY_ADDRESS to the cluster's address "
+                             "(a local `study run` starts its own Ray, which ends with it)")
+        ray.init(log_to_driver=False, configure_logging=False)
+    lines = services_running()
+    print("\n".join(lines) if lines else "no reward service is running")
+    if stop and lines:
+        print(f"stopped {shutdown_services()} reward service replica(s)")
+
+
 def _worker_env() -> dict:
     keep = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "TADPOL_CACHE", "LP_NUM_THREADS", "HF_HUB_CACHE",
             "HF_HOME")

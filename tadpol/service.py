@@ -310,6 +310,25 @@ def _service_names() -> list[str]:
             if entry.get("namespace") == NAMESPACE and entry["name"].startswith(NAME_PREFIX)]
 
 
+def services_running() -> list[str]:
+    """One line per reward service replica alive in the cluster: its name, node, the GPUs Ray
+    reserved for it and what it has scored. Services are detached: they outlive the sweep that
+    made them (a later sweep with the same weights shares them) and hold their GPUs until
+    `shutdown_services()` or the end of the cluster."""
+    import ray
+
+    lines = []
+    for name in sorted(_service_names()):
+        try:
+            stats = ray.get(ray.get_actor(name, namespace=NAMESPACE).stats.remote(), timeout=60)
+        except (ValueError, ray.exceptions.RayError) as error:  # gone, or dying, since listed
+            lines.append(f"{name}: no answer ({type(error).__name__})")
+            continue
+        lines.append(f"{name}: node {stats['node_id'][:12]}, GPUs [{', '.join(stats['gpu_ids'])}], "
+                     f"{stats['frames']:,} frames in {stats['requests']:,} requests, up {stats['uptime_s']:.0f} s")
+    return lines
+
+
 def shutdown_services(timeout_s: float = 30.0) -> int:
     """Kill every reward service in the cluster and wait (up to `timeout_s`) until their names
     are free, so that a service created right after is a new actor, not a dying one found by

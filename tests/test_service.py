@@ -231,3 +231,27 @@ def test_a_pocket_models_service_is_named_by_its_weights_not_its_folder(tmp_path
     assert spec.resolved_model != moved.resolved_model
     assert service_name(spec) == service_name(moved) != service_name(other)
     assert spec.backbone_key == moved.backbone_key != other.backbone_key  # the service serves both
+
+
+def test_study_services_lists_the_replicas_alive_and_stops_them(ray_cluster, tiny_sd, capsys):
+    # Detached services outlive the sweep that made them and keep their GPUs: `python -m study
+    # services` shows them and `--stop` ends them (in-process here, on this module's Ray).
+    from ray.util import list_named_actors
+
+    from study.__main__ import main
+    from tadpol.service import ServiceOptions
+
+    shutdown_services()
+    spec = _tiny_spec(tiny_sd, prompt="a stick figure walking")
+    get_or_create(spec, ServiceOptions(replicas=2))
+    RewardClient(spec).score(_frames(6), *_keys(6))  # two requests of whole episodes, one per replica
+    assert main(["services"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split(":")[0] for line in lines] == [service_name(spec, 0), service_name(spec, 1)]
+    frames = [int(line.split(", ")[2].split()[0]) for line in lines]
+    assert sum(frames) == 6 and all(frames)  # every frame scored once, each replica a share
+    assert main(["services", "--stop"]) == 0
+    out = capsys.readouterr().out
+    assert out.splitlines()[-1] == "stopped 2 reward service replica(s)"
+    assert not [a for a in list_named_actors(all_namespaces=True) if a["name"].startswith("tadpol-reward")]
+    assert main(["services"]) == 0 and capsys.readouterr().out == "no reward service is running\n"

@@ -508,3 +508,10 @@ def test_the_variance_penalty_sweep_runs_the_constants_its_measurement_derived()
     sweep = load_sweep(ROOT / "sweeps" / "variance-penalty.yaml")
     penalised = [m for m in sweep.methods if "c1" in m.shaping]
     assert penalised and all(m.shaping == derived for m in penalised), (derived, penalised)
+
+
+def test_study_services_without_a_cluster_is_one_line(study_here, monkeypatch):
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    code, _, err = study_here("services", "--stop")
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert "no Ray cluster to look at: set RAY_ADDRESS" in err
