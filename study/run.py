@@ -166,8 +166,7 @@ def check_gpus(n_services: int, profile: Profile, wait_for_gpus: bool = False) -
         raise SweepError(f"profile {profile.name}: the sweep's {n_services} reward service(s) reserve "
                          f"{needed:g} GPU ({profile.service_reservation()} each), the Ray cluster has {have:g}; "
                          "run it on a cluster with GPUs (`python -m study plan` lists what it needs), "
-                         "or pass --wait-for-gpus "
-                         "on one that adds GPU nodes on demand")
+                         "or pass --wait-for-gpus on one that adds GPU nodes on demand")
 
 
 def create_services(specs: dict, profile: Profile) -> dict:

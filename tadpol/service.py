@@ -329,18 +329,19 @@ def services_running() -> list[str]:
     return lines
 
 
-def shutdown_services(timeout_s: float = 30.0) -> int:
-    """Kill every reward service in the cluster and wait (up to `timeout_s`) until their names
-    are free, so that a service created right after is a new actor, not a dying one found by
-    name; returns how many there were."""
+def shutdown_services(names: list[str] | None = None, timeout_s: float = 30.0) -> int:
+    """Kill the reward services named (default: every one in the cluster) and wait (up to
+    `timeout_s`) until their names are free, so that a service created right after is a new
+    actor, not a dying one found by name; returns how many there were."""
     import ray
 
-    names = _service_names()
+    running = _service_names()
+    names = running if names is None else [n for n in names if n in running]
     for name in names:
         with contextlib.suppress(ValueError):  # gone already
             ray.kill(ray.get_actor(name, namespace=NAMESPACE), no_restart=True)
     deadline = time.monotonic() + timeout_s
-    while names and _service_names() and time.monotonic() < deadline:
+    while set(names) & set(_service_names()) and time.monotonic() < deadline:
         time.sleep(0.1)
     return len(names)
 

@@ -17,7 +17,6 @@ import dataclasses
 import json
 import pickle
 import shutil
-import time
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -214,22 +213,18 @@ def test_a_sweep_run_twice_trains_the_same_trials(tmp_path):
     # Services are detached and found by name: the earlier tests' are stopped first (so that the
     # counters below start at 0), and the first run's second replica before the second run (else
     # its client would find it and use it); its first is used again.
-    import ray
-    from ray.util import list_named_actors
-
-    from study.run import run_sweep
-    from tadpol.service import NAMESPACE, shutdown_services
+    from study.run import reward_spec_for, run_sweep
+    from study.sweep import load_sweep, profile_named
+    from tadpol.service import service_name, shutdown_services
 
     sweep_file = tmp_path / "repro.yaml"
     sweep_file.write_text(REPRO_SWEEP)
+    sweep = load_sweep(sweep_file)
+    profile = sweep.profile_for(profile_named("local"))
+    (trial,) = sweep.trials(profile)
     shutdown_services()
     run_dirs = [run_sweep(sweep_file, "local", results=tmp_path / "a", verbose=0)]
-    (name,) = json.loads((tmp_path / "a" / "local" / "runs" / "reprosweep" / "services.json").read_text())
-    second = name.rsplit("-", 1)[0] + "-1"  # service_name(spec, 1)
-    ray.kill(ray.get_actor(second, namespace=NAMESPACE), no_restart=True)
-    deadline = time.monotonic() + 30
-    while second in {a["name"] for a in list_named_actors(all_namespaces=True)} and time.monotonic() < deadline:
-        time.sleep(0.1)  # until its name is free: the next client must not find it
+    assert shutdown_services([service_name(reward_spec_for(trial, profile), 1)]) == 1
     run_dirs.append(run_sweep(sweep_file, "local", results=tmp_path / "b", verbose=0, service_replicas=1))
     assert sorted(run_dirs[0]) == sorted(run_dirs[1]) and len(run_dirs[0]) == 1
     for trial_id, first in run_dirs[0].items():
