@@ -401,12 +401,13 @@ def test_a_tdmpc_budget_inside_the_seed_steps_is_refused(tmp_path, study_here):
 
 
 @pytest.mark.slow
-def test_figure3_scores_one_trajectory_with_table2s_rewards(tmp_path, env):
+def test_figure3_scores_one_trajectory_with_table2s_rewards(tmp_path, study_here):
     """Figure 3: every curve covers the same frames; CLIP's scores do not depend on the noise
-    seed, TADPol's do; the md's top frames are the csv's argmaxes; the stand-in notes are there."""
-    done = study("figure3", "--results", str(tmp_path), "--steps", "12", "--noise-seeds", "0", "5",
-                 env=env)
-    assert done.returncode == 0, done.stderr
+    seed, TADPol's do; the md's top frames are the csv's argmaxes; the stand-in notes are there.
+    In-process: it scores with the models in its own process, no Ray."""
+    code, _, err = study_here("figure3", "--results", str(tmp_path), "--steps", "12",
+                              "--noise-seeds", "0", "5")
+    assert code == 0, err
     out = tmp_path / "local"
     table = pd.read_csv(out / "figure3.csv")
     assert (out / "figure3.png").stat().st_size > 10_000
@@ -421,8 +422,8 @@ def test_figure3_scores_one_trajectory_with_table2s_rewards(tmp_path, env):
         line = md.split(f"| TADPol, noise seed {int(seed)} |")[1].splitlines()[0]
         assert f"| {int(np.argmax(tadpol[seed].to_numpy()))} (" in line
     assert "tests the pipeline, not the paper" in md and "random actions" in md
-    bad = study("figure3", "--results", str(tmp_path), "--noise-seeds", "3", env=env)
-    assert bad.returncode == 2 and "at least two distinct --noise-seeds" in bad.stderr
+    code, _, err = study_here("figure3", "--results", str(tmp_path), "--noise-seeds", "3")
+    assert code == 2 and "at least two distinct --noise-seeds" in err and len(err.strip().splitlines()) == 1
 
 
 def test_table2_velocity_definition_is_derived_from_the_papers_numbers():
