@@ -72,6 +72,8 @@ def test_a_reduced_rehearsal_runs_on_a_three_node_cluster(tmp_path):
     table = (out / "table2.md").read_text()
     assert table.splitlines()[0].startswith("> **REHEARSAL of the paper profile with stand-in weights")
     assert "stand-in at stabilityai/stable-diffusion-2-1-base" in table
+    # Tabled in the rehearsal's own process; the table records the command that remakes it.
+    assert "made by `python -m study table table2 --profile rehearsal --results " in table
     csv = pd.read_csv(out / "table2.csv")
     assert list(csv.columns)[0] == "rehearsal" and csv["rehearsal"].str.startswith("REHEARSAL").all()
     assert len(list((out / "runs" / "table2").glob("*/summary.json"))) == 4
