@@ -36,40 +36,23 @@ def _torch_threads(request):
         yield
 
 
-@pytest.fixture(scope="session")
-def worker_cache(tmp_path_factory):
-    """One model cache per pytest worker: the tiny models are written once, on first use, and
-    read by every module after (TADPOL_CACHE, here and in the Ray workers)."""
-    cache = str(tmp_path_factory.mktemp("cache"))
-    os.environ["TADPOL_CACHE"] = cache
-    return cache
-
-
-@pytest.fixture(scope="session")
-def _ray_of_this_worker():
-    yield
-    ray = sys.modules.get("ray")
-    if ray is not None and ray.is_initialized():
-        ray.shutdown()
-
-
 @pytest.fixture(scope="module")
-def local_ray(worker_cache, _ray_of_this_worker):
-    """A local Ray (loopback only), one per pytest worker: the first module that asks starts it
-    and the next ones find it (a start and its stop are ~10 s of a 2-core machine, once per
-    module before). A test that needs a Ray of another shape stops it; the next module that asks
-    starts it again. Each module's reward services are stopped at its end, so the next module
-    starts from none. Yields the model cache."""
+def local_ray(tmp_path_factory):
+    """A local Ray (loopback only) for one test module, with the tiny models written under a cache
+    of its own: TADPOL_CACHE is set here and in the workers. Stops the reward services and Ray
+    at the module's end."""
     import ray
 
     from tadpol.cluster import init_ray
     from tadpol.service import shutdown_services
 
-    if not ray.is_initialized():
-        init_ray(num_cpus=2, include_dashboard=False, log_to_driver=False,
-                 runtime_env={"env_vars": {"TADPOL_CACHE": worker_cache}})
-    yield worker_cache
+    cache = str(tmp_path_factory.mktemp("cache"))
+    os.environ["TADPOL_CACHE"] = cache
+    init_ray(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"TADPOL_CACHE": cache}})
+    yield cache
     shutdown_services()
+    ray.shutdown()
 
 
 @pytest.fixture
@@ -100,24 +83,11 @@ def study_here(capsys, monkeypatch):
     monkeypatch.chdir(ROOT)
 
     def run(*args):
-        ray = sys.modules.get("ray")
-        was_up = ray is not None and ray.is_initialized()
         capsys.readouterr()
-        with pytest.MonkeyPatch.context() as patch:
-            if was_up:
-                # This worker's Ray is up (local_ray): the command must not see it, nor ask for
-                # one. The project starts or joins Ray through init_ray or ray.init, most after
-                # asking ray.is_initialized().
-                def no_ray(*_, **__):
-                    raise AssertionError(f"study {args[0]} started Ray in-process")
-
-                patch.setattr(ray, "is_initialized", lambda: False)
-                patch.setattr(ray, "init", no_ray)
-                patch.setattr("tadpol.cluster.init_ray", no_ray)
-            code = main(list(args))
+        code = main(list(args))
         captured = capsys.readouterr()
         ray = sys.modules.get("ray")
-        assert ray is None or ray.is_initialized() == was_up, f"study {args[0]} started Ray in-process"
+        assert ray is None or not ray.is_initialized(), f"study {args[0]} started Ray in-process"
         return code, captured.out, captured.err
 
     return run

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import ray
 
+from tadpol.cluster import init_ray
 from tadpol.rewards import RewardSpec, build, load_backbone
 from tadpol.service import RewardClient, get_or_create, service_name, shutdown_services
 
@@ -15,9 +16,12 @@ pytestmark = pytest.mark.slow  # starts Ray, trains or runs the CLI end to end: 
 
 
 @pytest.fixture(scope="module")
-def ray_cluster(local_ray):
-    """This worker's local Ray (conftest), the module's services stopped at its end."""
-    return local_ray
+def ray_cluster(tmp_path_factory):
+    init_ray(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"TADPOL_CACHE": str(tmp_path_factory.mktemp("cache"))}})
+    yield
+    shutdown_services()
+    ray.shutdown()
 
 
 def _frames(n, seed=0, size=(24, 20)):

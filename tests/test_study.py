@@ -43,8 +43,8 @@ def study(*args, env=None, **kw):
 
 @pytest.fixture
 def study_here(study_here, monkeypatch, env):
-    """The shared in-process `python -m study` (conftest), with this module's model cache, for
-    the commands that start no Ray."""
+    """The shared in-process `python -m study` (conftest), with this module's model cache; the
+    sweeps that train run in real processes (`study`)."""
     for name in ("TADPOL_CACHE", "RAY_AUTH_MODE"):
         monkeypatch.setenv(name, env[name])
     return study_here
@@ -244,7 +244,6 @@ def test_wait_for_gpus_lets_a_sweep_start_on_a_cluster_with_fewer_gpus_than_it_r
 
     paper = load_profiles()["paper"]
     assert paper.service_gpus == 1
-    ray.shutdown()  # this worker's local Ray, if up (conftest): a cluster of another shape here
     init_ray(num_cpus=1, num_gpus=1, include_dashboard=False)  # a logical GPU: no device needed
     try:
         assert ray.cluster_resources().get("GPU") == 1
@@ -261,15 +260,11 @@ def test_wait_for_gpus_lets_a_sweep_start_on_a_cluster_with_fewer_gpus_than_it_r
 
 
 @pytest.mark.slow
-def test_a_killed_sweep_resumes_and_its_table_equals_the_trials(tmp_path, env, study_here, local_ray,
-                                                               capsys):
+def test_a_killed_sweep_resumes_and_its_table_equals_the_trials(tmp_path, env, study_here):
     """One tiny sweep, end to end: its driver killed after the first trial finishes (the driver
     and everything it started), run again (the finished trials are kept untouched, the rest
     run), tabled (the table's numbers are the trials' own), and run a third time (nothing to run).
-    Its stub reward runs as one service replica (the local profile's two: test_reproducible_runs).
-    The killed driver is a process of its own; the run after it is `python -m study` in-process,
-    on this worker's Ray (a second Python and Ray start would be a third of the test's time)."""
-    from study.__main__ import main
+    Its stub reward runs as one service replica (the local profile's two: test_reproducible_runs)."""
     sweep_file = tmp_path / "tiny.yaml"
     sweep_file.write_text(TINY)
     results = tmp_path / "results"
@@ -289,11 +284,10 @@ def test_a_killed_sweep_resumes_and_its_table_equals_the_trials(tmp_path, env, s
     proc.wait()
     before = {p.parent.name: p.stat().st_mtime_ns for p in runs.glob("*/summary.json")}
     assert 1 <= len(before) < TINY_TRIALS
-    capsys.readouterr()
-    assert main(run) == 0
-    out = capsys.readouterr().out
+    done = study(*run, env=env)
+    assert done.returncode == 0, done.stderr[-3000:]
     assert (f"{TINY_TRIALS} trials, {len(before)} finished before, {TINY_TRIALS - len(before)} to run"
-            in out), out
+            in done.stdout), done.stdout
     after = {p.parent.name: p.stat().st_mtime_ns for p in runs.glob("*/summary.json")}
     assert len(after) == TINY_TRIALS
     for trial_id, mtime in before.items():
