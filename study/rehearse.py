@@ -207,28 +207,13 @@ def _shown(path: Path) -> str:
         return str(path)
 
 
-def _study(args: list[str], log: Path) -> int:
-    """`python -m study ARGS` in this process (a table or figure after the jobs; a Python start
-    each was ~4 s of a 2-core machine), its output appended to `log`; the exit code. A crash is
-    logged and returned as 1: one table's failure is the README's to report, not the end of the
-    rehearsal."""
-    import contextlib
-    import traceback
-
-    from study.__main__ import main
-
-    argv = sys.argv
-    # The outputs record the command that remakes them (study.tables.this_command): this one.
-    sys.argv = ["study", *args]
-    with (open(log, "a") as out, contextlib.chdir(ROOT), contextlib.redirect_stdout(out),
-          contextlib.redirect_stderr(out)):
-        try:
-            return main(args)
-        except Exception:  # noqa: BLE001 - see the docstring
-            traceback.print_exc(file=out)
-            return 1
-        finally:
-            sys.argv = argv
+def _study(args: list[str], env: dict, log: Path) -> int:
+    # A process of its own, not this one's `main`: huggingface_hub reads HF_HUB_CACHE once, at
+    # import, so only a fresh process finds the stand-ins' markers in the rehearsal's hub cache
+    # (the outputs would name the models without "stand-in at").
+    with open(log, "a") as out:
+        return subprocess.run([sys.executable, "-m", "study", *args], stdout=out,
+                              stderr=subprocess.STDOUT, cwd=ROOT, env={**os.environ, **env}).returncode
 
 
 def rehearse(sweeps=PAPER_SWEEPS, results: Path | None = None, shape: ClusterShape = ClusterShape(),
@@ -308,11 +293,11 @@ def rehearse(sweeps=PAPER_SWEEPS, results: Path | None = None, shape: ClusterSha
     for outcome in outcomes:
         if outcome.finished:
             code = _study(["table", outcome.name, "--profile", PROFILE, "--results",
-                           _shown(results), *seed_args], tables_log)
+                           _shown(results), *seed_args], env, tables_log)
             if code == 0:
                 outcome.tables.append(f"{outcome.name}.md")
     if figure3 and any(o.name == FIGURE3_SWEEP and o.finished for o in outcomes):
-        if _study(["figure3", "--profile", PROFILE, "--results", _shown(results)],
+        if _study(["figure3", "--profile", PROFILE, "--results", _shown(results)], env,
                   tables_log) == 0:
             next(o for o in outcomes if o.name == FIGURE3_SWEEP).tables.append("figure3.md")
     checks = _checks(outcomes, listening, dialed, gpu_nodes, set(node_names))
