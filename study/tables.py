@@ -529,10 +529,22 @@ def direction_verdict(forward_seeds, backward_seeds) -> str:
     """Whether the agents went the way their prompts say: per-seed signed displacements of the
     "forward" and the "backward" prompt. Means of opposite sign can come from agents that all
     stand still (+-0.01 m), so the claim needs every seed's direction to agree with its prompt,
-    and agents that all stay within STILL_M of their start are called what they are."""
+    and agents that stay within STILL_M of their start are called what they are: all of them,
+    or all of one prompt's (then the other prompt's are counted seed by seed)."""
     f, b = np.asarray(forward_seeds, float), np.asarray(backward_seeds, float)
-    if (np.abs(np.concatenate([f, b])) < STILL_M).all():
+    still = {"forward": (np.abs(f) < STILL_M).all(), "backward": (np.abs(b) < STILL_M).all()}
+    if all(still.values()):
         return f"no agent moved (every seed within {STILL_M} m of its start): standing still, whatever the signs"
+    if any(still.values()):
+        side = "backward" if still["forward"] else "forward"
+        moved, sign = (b, -1) if still["forward"] else (f, 1)
+        ways = int((sign * moved >= STILL_M).sum())
+        other = int((sign * moved <= -STILL_M).sum())
+        went = "every seed" if ways == len(moved) else f"{ways} of {len(moved)} seeds"
+        return (f"the {side} prompt's agents went its way on {went}"
+                + (f" and the other way on {other}" if other else "")
+                + f"; the {'forward' if still['forward'] else 'backward'} prompt's stood still "
+                f"(every seed within {STILL_M} m of its start)")
     if (f > 0).all() and (b < 0).all():
         return "opposite signs on every seed"
     if f.mean() > 0 > b.mean():

@@ -341,12 +341,21 @@ def test_a_killed_sweep_resumes_and_its_table_equals_the_trials(tmp_path, env, s
 def test_direction_verdict_needs_every_seed_not_just_the_means():
     from study.tables import direction_verdict
 
-    assert direction_verdict([0.28, 0.79, 1.33], [-0.11, -0.08, -0.10]) == "opposite signs on every seed"
+    assert direction_verdict([0.28, 0.79, 1.33], [-0.41, -0.38, -2.10]) == "opposite signs on every seed"
+    # One prompt's agents all stood still: opposite signs, but only one prompt's agents moved.
+    assert direction_verdict([0.28, 0.79, 1.33], [-0.11, -0.08, -0.10]) == (
+        "the forward prompt's agents went its way on every seed; the backward prompt's stood still "
+        "(every seed within 0.25 m of its start)")
+    assert direction_verdict([0.5, -0.4, 0.05], [0.1, 0.0, -0.1]) == (
+        "the forward prompt's agents went its way on 1 of 3 seeds and the other way on 1; the "
+        "backward prompt's stood still (every seed within 0.25 m of its start)")
+    assert direction_verdict([0.1, 0.0, 0.2], [-1.0, -0.5, -0.3]).startswith(
+        "the backward prompt's agents went its way on every seed; the forward prompt's stood still")
     # Standing agents: means +0.01 / -0.01 from seeds of both signs are no direction at all.
     assert direction_verdict([-0.00, -0.02, 0.04], [0.001, -0.03, -0.01]).startswith("no agent moved")
     assert direction_verdict([0.11, 0.01, -0.01], [-0.00, -0.04, -0.06]).startswith("no agent moved")
     assert direction_verdict([1.25, 1.47, 1.68], [-2.38, -0.00, 0.05]).startswith("opposite signs on average only")
-    assert direction_verdict([0.5, 0.4], [0.1, 0.2]) == "NOT opposite signs"
+    assert direction_verdict([0.5, 0.4], [0.3, 0.6]) == "NOT opposite signs"
 
 
 @pytest.mark.slow
