@@ -1,7 +1,7 @@
 # Beyond the paper: sweeps/pocket.yaml's text rewards at twice its local budget. At 40960 steps
-# (pocket.yaml) the contrastive "moving backward" agents went backward on one seed of three and
-# stood still on the others, which surviving pays for too, and both raw-reward prompts stood still;
-# this asks whether that was the budget.
+# (pocket.yaml) the contrastive "moving backward" agents stood still (in a run of it on another
+# machine, one seed of three went backward), which surviving pays for too, and the raw-reward
+# agents stood still on both prompts; this asks whether that was the budget.
 name: pocket-2x
 title: "Pocket TADPol on Hopper, raw and contrastive rewards, twice the local budget: hopping forward vs moving backward"
 table: pocket
