@@ -303,6 +303,7 @@ def services_command(stop: bool = False) -> None:
     cluster this process runs in, or of the one RAY_ADDRESS names."""
     import ray
 
+    from tadpol.cluster import init_ray
     from tadpol.service import services_running, shutdown_services
 
     if not ray.is_initialized():
@@ -311,7 +312,8 @@ def services_command(stop: bool = False) -> None:
 
             raise SweepError("no Ray cluster to look at: set RAY_ADDRESS to the cluster's address "
                              "(a local `study run` starts its own Ray, which ends with it)")
-        ray.init(log_to_driver=False, configure_logging=False)
+        # The project's one way to join a cluster (a loopback one's address kept as given).
+        init_ray(log_to_driver=False, configure_logging=False)
     lines = services_running()
     print("\n".join(lines) if lines else "no reward service is running")
     if stop and lines:

@@ -536,15 +536,15 @@ def direction_verdict(forward_seeds, backward_seeds) -> str:
     if all(still.values()):
         return f"no agent moved (every seed within {STILL_M} m of its start): standing still, whatever the signs"
     if any(still.values()):
-        side = "backward" if still["forward"] else "forward"
-        moved, sign = (b, -1) if still["forward"] else (f, 1)
+        # The prompt whose agents moved, their seeds and the sign of its way; the one that stood.
+        moved_side, moved, sign, stood = (("backward", b, -1, "forward") if still["forward"]
+                                          else ("forward", f, 1, "backward"))
         ways = int((sign * moved >= STILL_M).sum())
         other = int((sign * moved <= -STILL_M).sum())
         went = "every seed" if ways == len(moved) else f"{ways} of {len(moved)} seeds"
-        return (f"the {side} prompt's agents went its way on {went}"
+        return (f"the {moved_side} prompt's agents went its way on {went}"
                 + (f" and the other way on {other}" if other else "")
-                + f"; the {'forward' if still['forward'] else 'backward'} prompt's stood still "
-                f"(every seed within {STILL_M} m of its start)")
+                + f"; the {stood} prompt's stood still (every seed within {STILL_M} m of its start)")
     if (f > 0).all() and (b < 0).all():
         return "opposite signs on every seed"
     if f.mean() > 0 > b.mean():
