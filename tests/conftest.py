@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -55,15 +56,32 @@ def local_ray(tmp_path_factory):
     ray.shutdown()
 
 
+def _in_process(main, args, capsys) -> subprocess.CompletedProcess:
+    """`main(ARGS)` of a command, answered as a finished process (returncode, stdout, stderr)."""
+    capsys.readouterr()
+    code = main([str(a) for a in args])
+    captured = capsys.readouterr()
+    return subprocess.CompletedProcess(list(args), code, captured.out, captured.err)
+
+
 @pytest.fixture
-def refused(capsys):
-    """`refused(argv, *needles)`: `tadpol ARGV` exits with 2 and one line on stderr that holds
-    every needle; returns that line. The CLI's contract for bad input, checked in one place."""
+def tadpol_here(capsys):
+    """`tadpol_here(*args)`: `tadpol ARGS` in-process (tadpol.cli.main, what the command runs),
+    answered as a finished process. A Python start per case would be most of its time."""
     from tadpol.cli import main
 
+    return lambda *args: _in_process(main, args, capsys)
+
+
+@pytest.fixture
+def refused(tadpol_here):
+    """`refused(argv, *needles)`: `tadpol ARGV` exits with 2 and one line on stderr that holds
+    every needle; returns that line. The CLI's contract for bad input, checked in one place."""
+
     def check(argv, *needles):
-        assert main(argv) == 2
-        err = capsys.readouterr().err.strip()
+        done = tadpol_here(*argv)
+        assert done.returncode == 2
+        err = done.stderr.strip()
         assert len(err.splitlines()) == 1 and "Traceback" not in err, err
         for needle in needles:
             assert needle in err, err
@@ -83,11 +101,9 @@ def study_here(capsys, monkeypatch):
     monkeypatch.chdir(ROOT)
 
     def run(*args):
-        capsys.readouterr()
-        code = main(list(args))
-        captured = capsys.readouterr()
+        done = _in_process(main, args, capsys)
         ray = sys.modules.get("ray")
         assert ray is None or not ray.is_initialized(), f"study {args[0]} started Ray in-process"
-        return code, captured.out, captured.err
+        return done.returncode, done.stdout, done.stderr
 
     return run

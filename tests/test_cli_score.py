@@ -30,20 +30,10 @@ def cache_env(tmp_path_factory):
 
 
 @pytest.fixture
-def tadpol_here(capsys, monkeypatch, cache_env):
-    """`tadpol_here(*args)`: `tadpol ARGS` in-process with the module's model cache, answered as
-    a finished process (returncode, stdout, stderr)."""
-    from tadpol.cli import main
-
+def tadpol_here(tadpol_here, monkeypatch, cache_env):
+    """The shared in-process `tadpol` (conftest), with the module's model cache."""
     monkeypatch.setenv("TADPOL_CACHE", cache_env["TADPOL_CACHE"])
-
-    def run(*args):
-        capsys.readouterr()
-        code = main([str(a) for a in args])
-        captured = capsys.readouterr()
-        return subprocess.CompletedProcess(args, code, captured.out, captured.err)
-
-    return run
+    return tadpol_here
 
 
 def read(path):
@@ -77,7 +67,7 @@ def test_rollout_is_reproducible_and_prompts_differ(tmp_path, cache_env, tadpol_
 def test_tiny_tadpol_noise_seeds_and_schedules(tmp_path, tadpol_here):
     out = tmp_path / "r.csv"
     done = tadpol_here("score", "--reward", "tadpol", "--prompt", "a dog walking", "--noise-seed", "0",
-                  "--noise-seed", "1", "--env", "hopper", "--steps", "12", "--size", "32",
+                       "--noise-seed", "1", "--env", "hopper", "--steps", "12", "--size", "32",
                        "--out", str(out))
     assert done.returncode == 0, done.stderr
     table = read(out)
