@@ -11,11 +11,11 @@ called in turn, call by call, on the same chunks, and rates come from median cal
 actor's compute), and two noise floors paired the same way, the direct path against itself and
 against the same model in a bare actor (what a second process alone costs on this machine), so a
 ratio can be read against what the machine does without any service. All of it is repeated
-with fresh service actors (`--processes`, 3): on a shared-core VM a process keeps its speed for its whole
-life, so one actor is one draw, and the table gives the median and range over draws. Ratios are
-what carry across machines. On a CPU the model is compute-bound, so batching gains little for a
-real model; what the CPU run shows is the service's own cost (service / direct) and, with the
-stub, the per-call cost.
+with fresh service actors (`--processes`, 3): on a virtual machine with shared cores a process
+keeps its speed for its whole life, so one actor is one draw, and the table gives the median and
+range over draws. Ratios are what carry across machines. On a CPU the model is compute-bound, so
+batching gains little for a real model; what the CPU run shows is the service's own cost
+(service / direct) and, with the stub, the per-call cost.
 
     python benchmarks/reward_service.py [--models stub tiny] [--frames 512] [--size 64]
     python benchmarks/reward_service.py --models sd21-random --device cuda --size 512 --processes 1  # GPU
@@ -137,8 +137,9 @@ def paired_call_times(paths: dict, frames, batch: int, rounds: int, max_calls: i
 class BareActor:
     """The direct path in another process: the same model, called on frames the actor already
     holds, timed inside. Paired with the driver's direct path it measures what running in a
-    second process alone does to the compute (on the 2-core VM measured, two identical processes differ by up
-    to ~15%, for their whole life), which no service can do better than."""
+    second process alone does to the compute (on a virtual machine with shared cores two identical
+    processes can differ in speed for their whole life: the report's noise-floor lines measure it),
+    which no service can do better than."""
 
     def __init__(self, spec_dict: dict, frames, threads: int):
         import torch
@@ -377,7 +378,7 @@ def service_rows(args, tmp: str, on_gpu: bool, peak: float | None) -> tuple[list
             cells = {batch: [] for batch in args.batches}
             floors = []
             # Each pass scores through a fresh service actor: on a shared-core VM a process keeps its
-            # speed for its whole life (two identical processes differ by up to ~15%), so one
+            # speed for its whole life (two identical processes can differ by several percent), so one
             # actor is one draw; the table reports the median and range over the draws.
             for process in range(args.processes):
                 served = RewardClient(spec, request_rows=max(args.batches))
