@@ -99,7 +99,8 @@ def cell(value, column: str) -> str:
 
 def markdown_report(table, env: str, command: str, seconds: float) -> str:
     """The evaluation as markdown: the command, how to read it, one row per model, noise level
-    and draw count, then each model's per-caption recall."""
+    and draw count, then each model's per-caption recall and separation, and the correlations its
+    ordering would reach with its captions separated perfectly (where the table holds them)."""
     from tadpol.rewards.pocket.captions import rules_for
     from tadpol.rewards.pocket.evaluate import CAPTION_REFERENCE, TIE_BROKEN_REFERENCE
 
@@ -115,14 +116,33 @@ def markdown_report(table, env: str, command: str, seconds: float) -> str:
         d = dict(zip(table.columns, row))
         lines.append("| " + " | ".join(cell(d[c], c) for c in cols) + " |")
     recall = [c for c in table.columns if c.startswith("recall: ")]
-    lines += ["", "Per-caption recall (the share of a caption's frames whose highest reward is that caption):", "",
-              "| model | noise_level | noise_draws | " + " | ".join(c[len("recall: "):] for c in recall) + " |",
-              "|" + "---|" * (3 + len(recall))]
-    for _, d in table.iterrows():
-        if d["model"] not in (CAPTION_REFERENCE, TIE_BROKEN_REFERENCE):
-            lines.append(f"| {d['model']} | {d['noise_level']} | {d['noise_draws']} | "
-                         + " | ".join(cell(d[c], c) for c in recall) + " |")
+    lines += ["", "Per-caption recall (the share of a caption's frames whose highest reward is that caption):", ""]
+    models = table[~table["model"].isin((CAPTION_REFERENCE, TIE_BROKEN_REFERENCE))]
+    lines += per_model_rows(models, recall, "recall: ")
+    separation = [c for c in table.columns if c.startswith("separation: ")]
+    if separation:
+        lines += ["", "Per-caption separation (the share of (frame of the caption, frame of another caption) pairs "
+                  "whose contrastive reward for that caption ranks its own frame higher: 0.5 is chance, 1 every own "
+                  "frame above every other, as both reference rows do):", ""]
+        lines += per_model_rows(models, separation, "separation: ")
+    separated = [f"{m.name} separated" for m in measures if f"{m.name} separated" in table.columns]
+    if separated:
+        lines += ["", "Each measure's contrastive correlation if its caption were separated perfectly (the caption's "
+                  "frames lifted above all others, the model's order kept within both groups), beside the "
+                  "reference rows: what the model's ordering of frames reaches, apart from how well it tells its "
+                  "caption's frames from the rest:", ""]
+        lines += per_model_rows(table, separated, "")
     return "\n".join(lines) + "\n"
+
+
+def per_model_rows(table, columns: list[str], prefix: str) -> list[str]:
+    """A table of `columns` (headed without `prefix`), one row per row of `table`."""
+    lines = ["| model | noise_level | noise_draws | " + " | ".join(c[len(prefix):] for c in columns) + " |",
+             "|" + "---|" * (3 + len(columns))]
+    for _, d in table.iterrows():
+        lines.append(f"| {d['model']} | {d['noise_level']} | {d['noise_draws']} | "
+                     + " | ".join(cell(d[c], c) for c in columns) + " |")
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:

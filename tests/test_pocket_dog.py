@@ -175,6 +175,11 @@ def test_the_caption_reference_is_the_rank_correlation_of_the_caption_indicator(
     # centred (-.5, -.5, -.5, 1.5) and (-1, .5, -1, 1.5): covariance 3, norms sqrt(3), sqrt(4.5).
     assert out["rolling~abs(roll) raw"] == pytest.approx(3 / np.sqrt(13.5))
     assert out["accuracy"] == 1.0
+    # The indicator separates every caption it has frames of; of the others there is nothing to separate.
+    for caption in RULES.captions:
+        held = caption in (DOG_STANDING, DOG_HIND_LEGS, DOG_ROLLING)
+        assert out[f"separation: {caption}"] == 1.0 if held else np.isnan(out[f"separation: {caption}"])
+    assert out["hind legs~pitch separated"] == out["hind legs~pitch contrastive"]
 
 
 def test_the_level_height_measure_leaves_the_pitched_and_rolled_frames_out():
@@ -224,3 +229,40 @@ def test_the_tie_broken_indicator_separates_every_caption_and_orders_frames_with
         assert len(np.unique(own)) == len(own)   # and no ties left among them
     assert np.array_equal(broken, caption_indicator(label, 5, tie_noise=0.5, seed=1))
     assert not np.array_equal(broken, caption_indicator(label, 5, tie_noise=0.5, seed=2))
+
+
+def test_separation_is_the_share_of_own_and_other_frame_pairs_ordered_right():
+    """Caption 0's frames score 0.3 and 0.5, the others' 0.3 and 0.1: of the four (own, other)
+    pairs, (0.3, 0.3) is a tie (half), the other three are ordered right: 3.5 / 4."""
+    from tadpol.rewards.pocket.evaluate import separation
+
+    label = np.array([0, 1, 0, 1])
+    assert separation(np.array([0.9, 0.2, 0.5, 0.1]), label, 0) == 1.0
+    assert separation(np.array([0.3, 0.3, 0.5, 0.1]), label, 0) == pytest.approx(3.5 / 4)
+    assert separation(np.array([0.1, 0.9, 0.2, 0.8]), label, 0) == 0.0
+    assert np.isnan(separation(np.array([0.1, 0.2]), np.array([1, 1]), 0))  # no frame of caption 0
+
+
+def test_separated_correlations_lift_the_captions_frames_and_keep_the_order_within_each_group():
+    """The hind-legs reward of four hand-made frames ranks a standing frame (pitch 0.1) above the
+    hind-legs frame (pitch 1.1). Lifted, the hind-legs frame ranks first and the other three keep
+    their order (0.3 > 0.2 > 0.1 for pitches 0.1, 0.0, 0.3): reward ranks (3, 2, 4, 1) against
+    pitch ranks (2, 1, 4, 3), centred (.5, -.5, 1.5, -1.5) and (-.5, -1.5, 1.5, .5): covariance
+    -.25 + .75 + 2.25 - .75 = 2 over norms sqrt(5) and sqrt(5). Unlifted it ranks the hind-legs
+    frame third: (4, 2, 3, 1) against (2, 1, 4, 3), centred (1.5, -.5, .5, -1.5): covariance
+    -.75 + .75 + .75 - .75 = 0."""
+    from tadpol.rewards.pocket.evaluate import measure_correlations, root_states, separated_correlations
+
+    frames = _hand_made((DOG_STANDING, DOG_STANDING, DOG_HIND_LEGS, DOG_LYING), height=[0.40, 0.44, 0.70, 0.20],
+                        angle=[0.1, 0.0, 1.1, 0.3], roll=[0.0] * 4)
+    captions = list(RULES.captions)
+    hind = captions.index(DOG_HIND_LEGS)
+    rewards = np.zeros((4, len(captions)))
+    rewards[:, hind] = [0.3, 0.2, 0.25, 0.1]
+    rows = np.arange(4)
+    pitch = [m for m in RULES.measures if m.name == "hind legs~pitch"]
+    out = separated_correlations(rewards, frames.label[rows], root_states(frames, rows), captions, pitch)
+    assert out["hind legs~pitch"] == pytest.approx(2 / 5)
+    unlifted = measure_correlations(rewards, root_states(frames, rows), captions, pitch)
+    assert unlifted["hind legs~pitch"] == pytest.approx(0.0, abs=1e-12)
+    assert np.array_equal(rewards[:, hind], [0.3, 0.2, 0.25, 0.1])  # the rewards given are left as they were

@@ -9,7 +9,7 @@ from pathlib import Path
 import pandas as pd
 
 from tadpol.rewards.pocket.captions import rules_for
-from tadpol.rewards.pocket.evaluate import CAPTION_REFERENCE
+from tadpol.rewards.pocket.evaluate import CAPTION_REFERENCE, TIE_BROKEN_REFERENCE
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "pocket_eval.py"
 spec = importlib.util.spec_from_file_location("pocket_eval", SCRIPT)
@@ -41,6 +41,40 @@ def test_the_report_has_a_row_per_table_row_and_a_recall_row_per_model():
     assert cells[7:7 + 2 * len(rules.measures):2] == ["0.50"] * len(rules.measures)
     assert cells[8:8 + 2 * len(rules.measures):2] == ["-"] * len(rules.measures)
     assert [c.strip() for c in cells[-2:]] == ["0.000595", "0.0504"]
-    recall = lines[lines.index("| model | noise_level | noise_draws | " + " | ".join(rules.captions) + " |"):]
+    recall = _table_after(lines, "Per-caption recall")
+    assert recall[0] == "| model | noise_level | noise_draws | " + " | ".join(rules.captions) + " |"
     assert recall[2] == "| hopper-pair | 450 | 1 | - | " + " | ".join(["0.80"] * (len(rules.captions) - 1)) + " |"
     assert len(recall) == 3  # the reference row has no recall of its own
+    # A table without the separation columns (an evaluation made before them) has no such tables.
+    assert not [line for line in lines if line.startswith(("Per-caption separation", "Each measure's"))]
+
+
+def test_the_report_gives_each_models_separation_and_the_correlations_it_would_reach_separated():
+    rules = rules_for("dog-stand")
+    row = {"variant": "pair", "camera": "profile", "noise_level": 450, "noise_draws": 1, "frames": 100,
+           "accuracy": 0.8, "chance": 0.2, "caption effect (median |mse_u - mse_c|)": 0.0007, "median mse": 0.03}
+    for m in rules.measures:
+        row[f"{m.name} raw"], row[f"{m.name} contrastive"], row[f"{m.name} separated"] = 0.1, 0.4, 0.48
+    for caption in rules.captions:
+        row[f"recall: {caption}"], row[f"separation: {caption}"] = 0.8, 0.966
+    table = pd.DataFrame([{**row, "model": "dog-stand-pair"},
+                          {**row, "model": TIE_BROKEN_REFERENCE, "noise_level": "-", "noise_draws": "-",
+                           **{f"{m.name} separated": 0.53 for m in rules.measures},
+                           **{f"separation: {c}": 1.0 for c in rules.captions}}])
+    lines = pocket_eval.markdown_report(table, "dog-stand", "python benchmarks/pocket_eval.py", 1.0).splitlines()
+    separation = _table_after(lines, "Per-caption separation")
+    assert separation[0] == "| model | noise_level | noise_draws | " + " | ".join(rules.captions) + " |"
+    assert separation[2:] == ["| dog-stand-pair | 450 | 1 | " + " | ".join(["0.97"] * len(rules.captions)) + " |"]
+    separated = _table_after(lines, "Each measure's contrastive correlation if its caption were separated")
+    assert separated[0] == "| model | noise_level | noise_draws | " + " | ".join(
+        f"{m.name} separated" for m in rules.measures) + " |"
+    n = len(rules.measures)
+    assert separated[2:] == ["| dog-stand-pair | 450 | 1 | " + " | ".join(["0.48"] * n) + " |",
+                             f"| {TIE_BROKEN_REFERENCE} | - | - | " + " | ".join(["0.53"] * n) + " |"]
+
+
+def _table_after(lines: list[str], heading: str) -> list[str]:
+    """The markdown table under the line that starts with `heading`."""
+    start = next(i for i, line in enumerate(lines) if line.startswith(heading)) + 2
+    end = next((i for i in range(start, len(lines)) if not lines[i].startswith("|")), len(lines))
+    return lines[start:end]

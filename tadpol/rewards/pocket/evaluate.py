@@ -20,6 +20,13 @@ random, what a continuous reward that separates the captions perfectly and order
 within them reaches. Where no caption follows a measure closely (the dog's torso height, which
 the hind-legs frames top) the reference sits low, and a model passes it only where its reward
 follows the quantity within or across captions on its own, which the captions never taught it.
+
+Two diagnostics split a correlation's shortfall between telling a caption's frames apart and
+ordering frames by the quantity: `separation`, the share of (own frame, other frame) pairs a
+caption's contrastive reward orders right (the area under its ROC curve as a detector of its
+caption), and `separated_correlations`, each measure's correlation again with the caption's frames
+lifted above all others and the model's order kept within both groups: what the model's ordering
+would reach if its separation were perfect.
 """
 
 from __future__ import annotations
@@ -53,6 +60,31 @@ def measure_correlations(rewards: np.ndarray, states, captions: list[str], measu
         kept = ~np.isnan(values)  # a measure may leave frames out (Measure.level_below)
         out[m.name] = spearman(rewards[kept, captions.index(m.caption)], values[kept])
     return out
+
+
+def separation(reward: np.ndarray, label: np.ndarray, k: int) -> float:
+    """The share of (frame of caption k, frame of another caption) pairs in which `reward` (one value
+    per frame) ranks caption k's frame higher, ties counting half: the Mann-Whitney statistic, the
+    area under the ROC curve of the reward as a detector of caption k. 0.5 is chance, 1 every own
+    frame above every other; NaN without frames on both sides."""
+    own = np.asarray(label) == k
+    n_own, n_other = int(own.sum()), int((~own).sum())
+    if not n_own or not n_other:
+        return float("nan")
+    ranks = pd.Series(reward).rank().to_numpy()
+    return float((ranks[own].sum() - n_own * (n_own + 1) / 2) / (n_own * n_other))
+
+
+def separated_correlations(rewards: np.ndarray, label: np.ndarray, states, captions: list[str],
+                           measures) -> dict[str, float]:
+    """`measure_correlations` with each measure's caption's frames lifted above every other frame
+    under that caption's reward, the order within the caption's frames and within the rest kept:
+    what the reward's own ordering reaches once its caption is separated perfectly."""
+    lifted = np.array(rewards, dtype=np.float64, copy=True)
+    for k in range(lifted.shape[1]):
+        column = lifted[:, k]
+        lifted[:, k] = column + (np.ptp(column) + 1.0) * (np.asarray(label) == k)
+    return measure_correlations(lifted, states, captions, measures)
 
 
 def held_out(env: str, n_frames: int, seed: int, workers: int = 1, camera: str | None = None) -> FrameSet:
@@ -134,9 +166,11 @@ def caption_reference(frames: FrameSet, rows: np.ndarray, captions: list[str], r
     out = {"frames": int(len(rows)), "accuracy": 1.0, "chance": 1.0 / len(captions)}
     for k, caption in enumerate(captions):
         out[f"recall: {caption}"] = 1.0 if (label == k).any() else float("nan")
+        out[f"separation: {caption}"] = separation(indicator[:, k], label, k)
     for measure in rules.measures:
         value = measure_correlations(indicator, states, captions, [measure])[measure.name]
         out[f"{measure.name} raw"] = out[f"{measure.name} contrastive"] = value
+        out[f"{measure.name} separated"] = value  # already separated perfectly
     out["caption effect (median |mse_u - mse_c|)"] = out["median mse"] = float("nan")
     return out
 
@@ -152,9 +186,12 @@ def metrics(frames: FrameSet, scores: dict, rows: np.ndarray, captions: list[str
            "chance": 1.0 / len(captions)}
     for k, caption in enumerate(captions):  # per-caption recall: which captions the model confuses
         out[f"recall: {caption}"] = float((picked[label == k] == k).mean()) if (label == k).any() else float("nan")
+        out[f"separation: {caption}"] = separation(contrastive[:, k], label, k)
     for measure in rules.measures:
         for form, r in (("raw", raw), ("contrastive", contrastive)):
             out[f"{measure.name} {form}"] = measure_correlations(r, states, captions, [measure])[measure.name]
+    for name, value in separated_correlations(contrastive, label, states, captions, rules.measures).items():
+        out[f"{name} separated"] = value
     out["caption effect (median |mse_u - mse_c|)"] = float(np.median(np.abs(contrastive)))
     out["median mse"] = float(np.median(mse_c))
     return out
