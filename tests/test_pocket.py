@@ -111,6 +111,21 @@ def test_a_bad_recipe_is_refused_in_one_line(field, value, message):
     assert "\n" not in str(info.value)
 
 
+def test_the_learning_rate_is_a_cosine_over_the_steps_whatever_the_clock():
+    """lr 0.002 down to 0.1 of it over 400 steps: 0.002 at step 0, 0.0002 + 0.0018 / 2 halfway,
+    0.0002 at the end; the time budget does not enter (a recipe makes the same weights on any
+    machine fast enough to finish it)."""
+    from tadpol.rewards.pocket.train import PocketRecipe, learning_rate
+
+    recipe = PocketRecipe(env="dog-stand", max_steps=400, lr=0.002, lr_final_fraction=0.1)
+    assert learning_rate(recipe, 0) == pytest.approx(0.002)
+    assert learning_rate(recipe, 200) == pytest.approx(0.0002 + 0.0018 / 2)
+    assert learning_rate(recipe, 100) == pytest.approx(0.0002 + 0.0018 * (1 + np.cos(np.pi / 4)) / 2)
+    assert learning_rate(recipe, 400) == pytest.approx(0.0002)
+    slow = PocketRecipe(env="dog-stand", max_steps=400, lr=0.002, lr_final_fraction=0.1, budget_s=1.0)
+    assert [learning_rate(slow, k) for k in (0, 100, 399)] == [learning_rate(recipe, k) for k in (0, 100, 399)]
+
+
 # --- a pocket model trained here, for a few seconds ------------------------------------------------
 
 @pytest.fixture(scope="module")

@@ -175,9 +175,11 @@ def register(subparsers) -> None:
     pocket.add_argument("--variant", default=d.variant, choices=list(VARIANTS),
                         help="frame: one frame; pair: frame t - gap beside frame t (shows velocity)")
     pocket.add_argument("--out", type=Path, default=None, help="model folder (default: models/pocket/ENV-VARIANT)")
-    pocket.add_argument("--budget-s", type=float, default=d.budget_s, help="training seconds (collection not counted)")
+    pocket.add_argument("--budget-s", type=float, default=d.budget_s,
+                        help="most training seconds (collection not counted): stops a slow run early")
     pocket.add_argument("--frames", type=int, default=d.n_frames, help="training frames to collect")
-    pocket.add_argument("--max-steps", type=int, default=d.max_steps)
+    pocket.add_argument("--max-steps", type=int, default=d.max_steps,
+                        help="training steps, over which the learning rate's cosine runs")
     pocket.add_argument("--frame-gap", type=int, default=d.frame_gap)
     pocket.add_argument("--resolution", type=int, default=d.resolution,
                         help="model pixels per side (frames are rendered at it)")

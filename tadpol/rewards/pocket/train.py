@@ -6,8 +6,9 @@ The recipe (every number in one dataclass): frames from the behaviour sources of
 from captions.py, Stable Diffusion's scaled-linear betas, epsilon prediction, t drawn in
 [t_min, t_max) only (a reward model is queried at t = 300..600, never asked to sample),
 class-balanced batches, the caption dropped to the null label with probability `cfg_dropout` so
-the same network gives the unconditional prediction, AdamW with a cosine decay over the steps (or the
-time budget, whichever ends first).
+the same network gives the unconditional prediction, AdamW with a cosine decay over max_steps (the
+time budget only stops a run that would take longer: the schedule never reads the clock, so a
+recipe makes the same weights on a slow machine as on a fast one).
 
 The weights kept are the checkpoint with the best validation score on validation frames (episodes
 from seeds of their own, never the training or the benchmark's held-out seeds), scored the way the
@@ -60,8 +61,8 @@ class PocketRecipe:
     resolution: int = 32
     camera: str = "track"          # the env view frames are rendered from (RL runs must use it too)
     n_frames: int = 28_000         # training frames collected
-    budget_s: float = 1000.0       # training time (collection not counted)
-    max_steps: int = 100_000       # stops earlier when the budget runs out
+    budget_s: float = 1000.0       # training time (collection not counted): a cap that stops a slow run early
+    max_steps: int = 1000          # training steps, over which the learning rate's cosine runs
     batch_size: int = 64
     lr: float = 2e-3
     lr_final_fraction: float = 0.1
@@ -338,8 +339,8 @@ class TrainingRun:
 def train_loop(recipe: PocketRecipe, model: PocketModel, batches: Batches, validation: ValidationSet | None, rules,
                progress) -> TrainingRun:
     """Epsilon-prediction steps until max_steps or the time budget, with the learning rate on a cosine
-    over whichever binds first, the weight average updated every step, and a validation check every
-    `validate_every` steps."""
+    over max_steps (`learning_rate`), the weight average updated every step, and a validation check
+    every `validate_every` steps."""
     import torch
 
     unet, alphas, opt = model.unet, model.alphas, model.opt
@@ -351,10 +352,7 @@ def train_loop(recipe: PocketRecipe, model: PocketModel, batches: Batches, valid
         elapsed = time.time() - t0
         if elapsed >= recipe.budget_s:
             break
-        # Progress through whichever limit binds first: the cosine ends where training ends.
-        frac = max(elapsed / recipe.budget_s, run.steps / recipe.max_steps)
-        decay = (1 - recipe.lr_final_fraction) * 0.5 * (1 + math.cos(math.pi * frac))
-        lr = recipe.lr * (recipe.lr_final_fraction + decay)
+        lr = learning_rate(recipe, run.steps)
         for g in opt.param_groups:
             g["lr"] = lr
         x0, labels = batches()
@@ -381,6 +379,15 @@ def train_loop(recipe: PocketRecipe, model: PocketModel, batches: Batches, valid
     if run.steps == 0:
         raise TadpolError("the time budget ended before the first training step")
     return run
+
+
+def learning_rate(recipe: PocketRecipe, step: int) -> float:
+    """The learning rate of training step `step` (0-based): a cosine from lr down to
+    lr * lr_final_fraction over max_steps. It follows steps, not the clock, so that a recipe makes
+    the same weights on a slow machine as on a fast one; the time budget only stops a run early
+    (the card then says so)."""
+    decay = (1 - recipe.lr_final_fraction) * 0.5 * (1 + math.cos(math.pi * step / recipe.max_steps))
+    return recipe.lr * (recipe.lr_final_fraction + decay)
 
 
 def update_average(model: PocketModel, ema_decay: float, step: int) -> None:
@@ -508,7 +515,10 @@ def model_card(recipe: PocketRecipe, info: PocketInfo, rules, log, data: FrameSe
         f"- noise: Stable Diffusion's scaled-linear betas (0.00085..0.012, 1000 steps), epsilon prediction, "
         f"t drawn in [{recipe.t_min}, {recipe.t_max})",
         f"- training: {info.extra['steps']} steps of batch {recipe.batch_size} in {info.extra['train_s']:.0f} s "
-        f"(AdamW, lr {recipe.lr} cosine to {recipe.lr * recipe.lr_final_fraction:g}), class-balanced, caption "
+        + (f"(stopped by the {recipe.budget_s:g} s budget before step {recipe.max_steps}, the end of the learning "
+           "rate's cosine) " if info.extra["steps"] < recipe.max_steps else "")
+        + f"(AdamW, lr {recipe.lr} cosine to {recipe.lr * recipe.lr_final_fraction:g} over {recipe.max_steps} "
+        "steps), class-balanced, caption "
         f"dropped to empty with p = {recipe.cfg_dropout}; final loss {info.extra['final_loss']:.5f}; "
         + (f"weights: the exponential moving average of the trained ones (decay {recipe.ema_decay})"
            if recipe.ema_decay else "weights: the trained ones (no averaging)"),
