@@ -65,11 +65,12 @@ def main(argv=None) -> int:
     for p in (run, table, plan, fig3, rehearse):
         p.add_argument("--results", type=Path, default=None,
                        help="results folder (default: the repository's results/)")
+    parser.set_defaults(results=None)  # `services` reads no results folder
     try:
         args = parser.parse_args(argv)
         from study.run import DEFAULT_RESULTS
 
-        results = getattr(args, "results", None) or DEFAULT_RESULTS
+        results = args.results or DEFAULT_RESULTS
         if args.command == "run":
             from study.run import run_sweep
 
