@@ -109,7 +109,8 @@ pocket-table: $(STAMP)
 	$(PY) -m study run sweeps/pocket.yaml --profile $(PROFILE)
 	$(PY) -m study table pocket --profile $(PROFILE)
 
-# The text-reward rows of pocket-table at twice its budget (~90 min): every seed's direction.
+# The text-reward rows of pocket-table at twice its budget (131 min on 2 cores, about 30 of them shared
+# with other work): every seed's direction.
 pocket-2x: $(STAMP)
 	$(PY) -m study run sweeps/pocket-2x.yaml --profile $(PROFILE)
 	$(PY) -m study table pocket-2x --profile $(PROFILE)
