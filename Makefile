@@ -6,8 +6,9 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 PROFILE ?= local
 PYTEST_ARGS ?=
-# One pytest worker per core; a module's slow tests stay on one worker (tests/conftest.py).
-XDIST := -n auto --dist loadgroup
+# One pytest worker per core; a module's slow tests stay on one worker, and the slow groups are
+# handed out before the fast tests, in the order tests/conftest.py gives them (not by their size).
+XDIST := -n auto --dist loadgroup --no-loadscope-reorder
 export MUJOCO_GL ?= egl
 
 .PHONY: install lint check test plan rehearsal bench bench-render bench-reward bench-train bench-tdmpc gpu-wheels cleanrl-deps contact-sheet clean-venv table1 table2 figure3 table3 prompts ablations tables pocket pocket-eval pocket-table pocket-2x pocket-walker2d pocket-dog hopper-1m

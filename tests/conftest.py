@@ -19,6 +19,11 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.get_closest_marker("slow"):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+    # The slow groups are handed out first and the fast tests after them, so that the fast ones
+    # fill whichever worker finishes its groups first: with a long group handed out last (xdist
+    # orders groups by their number of tests unless told not to: the Makefile's
+    # --no-loadscope-reorder), one worker ran it alone for a minute and a half at the end.
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable: file order kept
 
 
 @pytest.fixture(autouse=True)

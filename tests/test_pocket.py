@@ -135,7 +135,7 @@ def pocket_dir(tmp_path_factory):
     done = subprocess.run(
         [sys.executable, "-m", "tadpol.cli", "models", "pocket", "--env", "hopper", "--variant", "pair",
          "--frames", "400", "--budget-s", "60", "--max-steps", "12", "--threads", "1", "--camera", "raised",
-         "--resolution", "24", "--validation-frames", "300", "--validate-every", "5",
+         "--resolution", "24", "--validation-frames", "100", "--validate-every", "5",
          "--out", str(out)],
         capture_output=True, text=True, timeout=600, env=dict(os.environ, MUJOCO_GL="egl"))
     assert done.returncode == 0, done.stderr[-2000:]

@@ -47,13 +47,15 @@ def _random_return(episodes=10, seed=100) -> float:
     return float(np.mean(returns))
 
 
-# Pendulum swing-up on the small preset (batch 64): 500 random seed steps, 250 pretraining
-# updates, then one update per agent step. A random policy scores about -1250. Measured over
-# 3 evaluation episodes: -1182 at 1500 agent steps, -1115 at 2000, then swung up: -302 at 2500,
-# -283 at 3000 (-198 at 4000). So it is evaluated every 500 steps from 2500 (each evaluation
-# plans 600 steps) and stops at the first swung-up evaluation; 4000 steps at most.
+# Pendulum swing-up on the small preset at half its width (latent 16, MLPs of 64, 32 planner
+# samples: it swings up as early, each step ~20% cheaper), batch 64: 500 random seed steps, 250
+# pretraining updates, then one update per agent step. A random policy scores about -1250.
+# Measured over 3 evaluation episodes: -1107 at 1500 agent steps, -723 at 2000, then swung up:
+# -210 at 2500, -170 at 3000 (the full-width small preset: -1198, -717, -329, -212). So it is
+# evaluated every 500 steps from 2500 (each evaluation plans 600 steps) and stops at the first
+# swung-up evaluation; 4000 steps at most.
 LEARN_HP = dict(seed_steps=500, pretrain_updates=250, batch_size=64, std_steps=2000,
-                rollout_steps=100)
+                rollout_steps=100, latent_dim=16, mlp_dim=64, enc_dim=64, num_samples=32, num_elites=6)
 LEARN_STEPS = 4000
 EVAL_FROM, EVAL_EVERY = 2500, 500
 
@@ -61,7 +63,7 @@ EVAL_FROM, EVAL_EVERY = 2500, 500
 def test_tdmpc_learns_pendulum_swing_up_from_the_env_reward():
     random_return = _random_return()
     # Far above random: a swung-up, balanced pendulum scores about -150 (random ~ -1250); one
-    # that never swings up stays near random (-1115 at 2000 steps).
+    # that has not swung up yet stays below it (-723 at 2000 steps, when it swings it only partly).
     swung_up = 0.4 * random_return
     algo = _config(preset("small").replace(**LEARN_HP)).build_algo()
     env = gym.make(PENDULUM)
