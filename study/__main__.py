@@ -1,5 +1,5 @@
 """`python -m study run SWEEP.yaml [--profile P] [--service-replicas N]`, `python -m study table
-NAME [--profile P]`, `python -m study plan SWEEP.yaml... [--profile P] [--gpus N --card C]
+NAME [--profile P] [--from-trials]`, `python -m study plan SWEEP.yaml... [--profile P] [--gpus N --card C]
 [--service-replicas N] [--out FILE]` (what a run would do and cost, without running it),
 `python -m study figure3 [--profile P]` (the paper's Figure 3 view), `python -m study services
 [--stop]` (the reward services on the cluster) and `python -m study rehearse [--sweeps ...]`
@@ -26,6 +26,10 @@ def main(argv=None) -> int:
                           "reserve (an autoscaling cluster that adds GPU nodes on demand)")
     table = sub.add_parser("table", help="aggregate a sweep's trials into results/<profile>/")
     table.add_argument("name", help="the sweep's name, e.g. table1")
+    table.add_argument("--from-trials", action="store_true",
+                       help="read the trials from results/<profile>/<name>_trials.csv (what an earlier "
+                            "`table` wrote) instead of the run folders: remakes the .md and .csv where the "
+                            "runs are not; the curves and contact sheet are left as they are")
     plan = sub.add_parser("plan", help="what `run` would do: trials, reward services, resources, "
                                         "whether the weights are here, and its cost on a GPU "
                                         "cluster (runs nothing)")
@@ -71,6 +75,9 @@ def main(argv=None) -> int:
         from study.run import DEFAULT_RESULTS
 
         results = args.results or DEFAULT_RESULTS
+        from study.tables import this_command
+
+        command = this_command(sys.argv[1:] if argv is None else argv)  # what an output records remakes it
         if args.command == "run":
             from study.run import run_sweep
 
@@ -79,7 +86,8 @@ def main(argv=None) -> int:
         elif args.command == "table":
             from study.tables import write_table
 
-            path = write_table(args.name, args.profile, results, seeds=args.seeds)
+            path = write_table(args.name, args.profile, results, seeds=args.seeds, from_trials=args.from_trials,
+                               command=command)
             print(path.read_text())
             print(f"wrote {path} and {path.with_suffix('.csv')}")
         elif args.command == "rehearse":
@@ -90,7 +98,7 @@ def main(argv=None) -> int:
             from study.figure3 import figure3
 
             path = figure3(args.profile, results, steps=args.steps, noise_seeds=args.noise_seeds,
-                           seed=args.seed)
+                           seed=args.seed, command=command)
             print(path.read_text())
             print(f"wrote {path}, {path.with_suffix('.csv')} and {path.with_suffix('.png')}")
         elif args.command == "services":

@@ -39,7 +39,7 @@ def _trial(trials, method):
 
 
 def figure3(profile_name: str, results: Path, steps: int = 200, noise_seeds=(0, 1, 2),
-            seed: int = 0) -> Path:
+            seed: int = 0, command: str | None = None) -> Path:
     from study.tables import git_commit, this_command, utc_now
     from tadpol.errors import TadpolError
     from tadpol.io import write_text
@@ -102,7 +102,7 @@ def figure3(profile_name: str, results: Path, steps: int = 200, noise_seeds=(0, 
     lines += [f"- profile `{profile.name}`; trajectory: {source}; prompt \"{tadpol_trial.prompt}\"",
               f"- CLIP-SimPol: {describe_model(clip_spec)}; TADPol: {describe_model(tadpol_specs[0])}, "
               f"t_noise {tadpol_specs[0].noise_level}, noise seeds {', '.join(map(str, noise_seeds))}",
-              f"- made by `{this_command()}` at commit `{git_commit()}`, {utc_now()}", "",
+              f"- made by `{command or this_command()}` at commit `{git_commit()}`, {utc_now()}", "",
               "| curve | mean reward | std | top frame (episode, step) |", "|---|---|---|---|"]
     for (method, noise_seed), values in curves.items():
         i = top[(method, noise_seed)]

@@ -116,6 +116,32 @@ def collect(sweep: Sweep, profile: Profile, results: Path = DEFAULT_RESULTS) -> 
     return pd.DataFrame(rows)
 
 
+def trials_file(results: Path, profile: Profile, name: str) -> Path:
+    """Where `study table` writes a sweep's trials, one row each: the table's own inputs."""
+    return Path(results) / profile.name / f"{name}_trials.csv"
+
+
+def read_trials(path: Path) -> pd.DataFrame:
+    """A trials file as `collect` returns it: `collect`'s rows round-trip through the csv exactly
+    (floats are written with every digit), and an empty prompt is None again, as for the methods
+    that take none."""
+    from tadpol.errors import TadpolError
+
+    if not path.exists():
+        raise TadpolError(f"no trials file {shown(path)}: `python -m study table` writes it from the run "
+                          "folders, which must be made first (`python -m study run`)")
+    trials = pd.read_csv(path, keep_default_na=False, na_values=[""])
+    trials["prompt"] = trials["prompt"].astype(object).where(trials["prompt"].notna(), None)
+    trials["finished"] = trials["finished"].astype(bool)
+    return trials
+
+
+def shown(path: Path) -> str:
+    from tadpol.io import shown_path
+
+    return shown_path(str(path))
+
+
 def aggregate(trials: pd.DataFrame, by: list[str]) -> pd.DataFrame:
     """mean, std and n per group and metric; `missing` lists unfinished seeds."""
     out = []
@@ -167,22 +193,23 @@ def git_commit() -> str:
         return "unknown"
 
 
-def provenance(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> dict:
+def provenance(sweep: Sweep, profile: Profile, trials: pd.DataFrame, command: str | None = None) -> dict:
     steps = sorted(set(trials["env_steps"].dropna().astype(int))) if "env_steps" in trials else []
     return {
         "sweep": str(sweep.path.name), "profile": profile.name,
         "budget_env_steps": steps or [t.steps for t in sweep.trials(profile)][:1],
-        "seeds": sorted(set(trials["seed"])), "commit": git_commit(),
-        "date": utc_now(), "command": this_command(),
+        "seeds": sorted(int(s) for s in set(trials["seed"])), "commit": git_commit(),
+        "date": utc_now(), "command": command or this_command(),
     }
 
 
-def this_command() -> str:
-    """The command line that is running, as a person would type it again."""
+def this_command(argv: list[str] | None = None) -> str:
+    """The command line `argv` (default: the running process's arguments, after the program), as
+    a person would type it again: `python -m study ...` for the study's CLI."""
     from tadpol.io import shown_path
 
-    args = [shown_path(a) for a in sys.argv[1:]]
-    if sys.argv[0].endswith(("__main__.py", "study")):
+    args = [shown_path(str(a)) for a in (sys.argv[1:] if argv is None else argv)]
+    if argv is not None or sys.argv[0].endswith(("__main__.py", "study")):
         return " ".join(["python -m study", *args])
     return " ".join([sys.argv[0], *args])
 
@@ -213,6 +240,7 @@ def reward_models(sweep: Sweep, profile: Profile) -> RewardModels:
 
     per_cell: dict[str, dict[str, str]] = {}
     stand_in = pocket = False
+    ensure_default_models(sweep, profile)
     for trial in sweep.trials(profile):
         spec = reward_spec_for(trial, profile)
         several = trial.prompt and len(sweep.prompts.get(trial.env, [])) > 1
@@ -230,6 +258,19 @@ def reward_models(sweep: Sweep, profile: Profile) -> RewardModels:
         else:
             by_method[method] = [f"{where}: {what}" for where, what in by_cell.items()]
     return RewardModels(by_method, stand_in, pocket)
+
+
+def ensure_default_models(sweep: Sweep, profile: Profile) -> None:
+    """Write the tiny models the local profile's trials default to where they are missing (seeded:
+    the models the trials ran with), so that a table describes them, and the constants read from
+    their folders, the same on a machine whose cache never held them."""
+    from study.run import reward_spec_for
+    from tadpol.rewards.profiles import ensure_default_model
+
+    for trial in sweep.trials(profile):
+        spec = reward_spec_for(trial, profile)
+        if spec is not None:
+            ensure_default_model(spec)
 
 
 def _header(sweep: Sweep, profile: Profile, prov: dict, models: RewardModels) -> list[str]:
@@ -546,7 +587,11 @@ def direction_verdict(forward_seeds, backward_seeds) -> str:
                 + (f" and the other way on {other}" if other else "")
                 + f"; the {stood} prompt's stood still (every seed within {STILL_M} m of its start)")
     if (f > 0).all() and (b < 0).all():
-        return "opposite signs on every seed"
+        # A sign is no direction for an agent that stayed within STILL_M of its start: say so.
+        stood = [f"{n} of {len(x)} {side} seeds" for side, x in (("forward", f), ("backward", b))
+                 if (n := int((np.abs(x) < STILL_M).sum()))]
+        return "opposite signs on every seed" + (
+            f", but on {' and '.join(stood)} the agent stood still (within {STILL_M} m of its start)" if stood else "")
     if f.mean() > 0 > b.mean():
         return "opposite signs on average only (seeds disagree)"
     return "NOT opposite signs"
@@ -749,10 +794,16 @@ LAYOUTS = {"table1": table1, "table2": table2, "table3": table3, "prompts": prom
 
 
 def write_table(name: str, profile_name: str = "local", results: Path = DEFAULT_RESULTS,
-                seeds=None) -> Path:
-    """Aggregate a sweep's trials into results/<profile>/<sweep name>.md and .csv.
+                seeds=None, from_trials: bool = False, command: str | None = None) -> Path:
+    """Aggregate a sweep's trials into results/<profile>/<sweep name>.md and .csv, beside the
+    trials themselves (<name>_trials.csv), their learning curves and, for a sweep that films its
+    policies, their contact sheet.
 
-    `name` is a sweep name (sweeps/<name>.yaml) or the path of a sweep file."""
+    `name` is a sweep name (sweeps/<name>.yaml) or the path of a sweep file. `from_trials`: the
+    trials are read from the trials file a run's `study table` wrote, not from the run folders
+    (a table can be remade where its runs are not: they stay on the machine that ran them); the
+    curves and the sheet, drawn from the run folders, are left as they are. `command`: the
+    command line the table records as the one that remakes it (default: the running process's)."""
     from study.sweep import SWEEPS_DIR
     from tadpol.io import atomic_path, write_text
 
@@ -760,7 +811,7 @@ def write_table(name: str, profile_name: str = "local", results: Path = DEFAULT_
     sweep = load_sweep(path)
     name = sweep.name
     profile = profile_named(profile_name)
-    trials = collect(sweep, profile, results)
+    trials = read_trials(trials_file(results, profile, name)) if from_trials else collect(sweep, profile, results)
     if seeds:
         trials = trials[trials["seed"].isin(seeds)].reset_index(drop=True)  # a reduced grid
     layout = LAYOUTS.get(sweep.table)
@@ -768,10 +819,10 @@ def write_table(name: str, profile_name: str = "local", results: Path = DEFAULT_
         from tadpol.errors import TadpolError
 
         raise TadpolError(f"no table layout for {sweep.table!r} yet; known: {', '.join(LAYOUTS)}")
+    models = reward_models(sweep, profile)  # first: it writes missing tiny models the layout describes
     body, stats = layout(sweep, profile, trials)
-    prov = provenance(sweep, profile, trials)
+    prov = provenance(sweep, profile, trials, command)
     missing = trials[~trials["finished"]]
-    models = reward_models(sweep, profile)
     lines = _header(sweep, profile, prov, models) + [body]
     if len(missing):
         lines += ["", f"**{len(missing)} of {len(trials)} trials are missing** (not finished): "
@@ -781,8 +832,10 @@ def write_table(name: str, profile_name: str = "local", results: Path = DEFAULT_
     if sweep.video_frames:
         from study.plots import policy_sheet
 
-        sheet = policy_sheet(sweep, profile, Path(results), out_dir / f"{name}_sheet.png")
-        if sheet is not None:
+        sheet = out_dir / f"{name}_sheet.png"
+        if not from_trials:
+            sheet = policy_sheet(sweep, profile, Path(results), sheet)
+        if sheet is not None and sheet.exists():
             lines += ["", f"Final policies: [{sheet.name}]({sheet.name}), frames of each finished trial's film "
                       "(its run folder's video.mp4, the planner's mean action on one episode) at a tenth, three "
                       "tenths, ... of its length; a label is the trial, its seed and the frame's index."]
@@ -793,7 +846,9 @@ def write_table(name: str, profile_name: str = "local", results: Path = DEFAULT_
         stats.insert(0, "rehearsal", rehearsal_note(profile))  # the first column says so
     with atomic_path(out_dir / f"{name}.csv") as tmp:
         stats.to_csv(tmp, index=False)
-    with atomic_path(out_dir / f"{name}_trials.csv") as tmp:
+    if from_trials:
+        return md
+    with atomic_path(trials_file(results, profile, name)) as tmp:
         trials.to_csv(tmp, index=False)
     from study.plots import learning_curves
 

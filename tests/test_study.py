@@ -342,6 +342,13 @@ def test_direction_verdict_needs_every_seed_not_just_the_means():
     from study.tables import direction_verdict
 
     assert direction_verdict([0.28, 0.79, 1.33], [-0.41, -0.38, -2.10]) == "opposite signs on every seed"
+    # Signs opposite on every seed, but some agents ended a few centimetres from their start.
+    assert direction_verdict([5.97, 2.15, 0.31], [-1.23, -2.60, -0.07]) == (
+        "opposite signs on every seed, but on 1 of 3 backward seeds the agent stood still (within 0.25 m "
+        "of its start)")
+    assert direction_verdict([0.12, 2.15], [-0.2, -2.6]) == (
+        "opposite signs on every seed, but on 1 of 2 forward seeds and 1 of 2 backward seeds the agent "
+        "stood still (within 0.25 m of its start)")
     # One prompt's agents all stood still: opposite signs, but only one prompt's agents moved.
     assert direction_verdict([0.28, 0.79, 1.33], [-0.11, -0.08, -0.10]) == (
         "the forward prompt's agents went its way on every seed; the backward prompt's stood still "

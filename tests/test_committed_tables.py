@@ -1,0 +1,80 @@
+"""Every committed local table is what today's code makes of its committed trials.
+
+`python -m study table NAME` writes, beside NAME.md and NAME.csv, the trials they were made from
+(NAME_trials.csv, one row per trial: its keys and metrics, read from its run folder). The run
+folders stay on the machine that ran them; `--from-trials` remakes the table from the trials file
+alone. Remade here, each committed table must come out line for line as committed, apart from the
+line that says when, where and by which command it was made. So a table cannot silently disagree
+with its trials, nor with the code that lays it out: a change to a layout or a note shows up here
+as the committed tables it changes, which are then remade (`--from-trials`) in the same commit.
+
+One exception, measured: the dog tables' random-policy rows are simulated afresh at table time,
+and the dog's contact-rich physics gives other digits on another machine (5 seeded random
+episodes: dog-stand return 21.20 where pocket-dog.md was made, 20.70 here, the same code at the
+commit that made it); those rows are checked for their shape only.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+LOCAL = ROOT / "results" / "local"
+TABLES = sorted(p.name[: -len("_trials.csv")] for p in LOCAL.glob("*_trials.csv"))
+DOG_TABLES = {"pocket-dog"}
+PROVENANCE_COLUMNS = ["sweep", "profile", "budget_env_steps", "seeds", "commit", "date", "command"]
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    """One model cache for the module: the tiny models the local trials ran with are written into
+    it by the tables themselves, once."""
+    return tmp_path_factory.mktemp("cache")
+
+
+def test_every_committed_local_table_has_its_trials():
+    """A sweep's table (a markdown file named after a sweep file) never comes without the trials
+    it was made from."""
+    made = sorted(p.stem for p in LOCAL.glob("*.md") if (ROOT / "sweeps" / f"{p.stem}.yaml").exists())
+    assert made and made == TABLES
+
+
+@pytest.mark.parametrize("name", TABLES)
+def test_a_committed_table_is_what_the_code_makes_of_its_trials(name, tmp_path, study_here, monkeypatch, cache):
+    monkeypatch.setenv("TADPOL_CACHE", str(cache))
+    out = tmp_path / "local"
+    out.mkdir()
+    shutil.copy(LOCAL / f"{name}_trials.csv", out)
+    for sheet in LOCAL.glob(f"{name}_sheet.png"):  # the sheet is drawn from the runs: kept as it is
+        shutil.copy(sheet, out)
+    code, _, err = study_here("table", name, "--profile", "local", "--from-trials", "--results", str(tmp_path))
+    assert code == 0, err
+
+    made, committed = ((d / f"{name}.md").read_text().splitlines() for d in (out, LOCAL))
+    assert len(made) == len(committed)
+    for ours, theirs in zip(made, committed):
+        if theirs.startswith("- made by `"):
+            assert ours.startswith(f"- made by `python -m study table {name} --profile local --from-trials")
+        elif name in DOG_TABLES and theirs.startswith("| random policy"):
+            assert ours.split("|")[1] == theirs.split("|")[1] and ours.count("|") == theirs.count("|")
+        else:
+            assert ours == theirs
+
+    ours, theirs = (pd.read_csv(d / f"{name}.csv") for d in (out, LOCAL))
+    assert list(ours.columns) == list(theirs.columns)
+    pd.testing.assert_frame_equal(ours.drop(columns=PROVENANCE_COLUMNS), theirs.drop(columns=PROVENANCE_COLUMNS))
+    assert (ours["command"] == f"python -m study table {name} --profile local --from-trials --results "
+            f"{tmp_path}").all()
+    # The trials file is the input here: read, never rewritten.
+    assert (out / f"{name}_trials.csv").read_bytes() == (LOCAL / f"{name}_trials.csv").read_bytes()
+
+
+def test_a_table_from_trials_without_a_trials_file_is_one_line(tmp_path, study_here):
+    code, _, err = study_here("table", "table1", "--profile", "local", "--from-trials", "--results", str(tmp_path))
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert "no trials file" in err and "python -m study run" in err
+    assert not (tmp_path / "local" / "table1.md").exists()
