@@ -167,6 +167,7 @@ def test_trained_folder_reloads_by_path_and_matches_its_card(pocket_dir):
     assert "falling down" in card and "torso height" in card  # data and caption rules
     assert f"weights kept: step {best_step} of 12" in card and "## Validation" in card
     assert "exponential moving average of the trained ones (decay 0.99)" in card
+    assert "cosine to 0.0002 over 12 steps), class-balanced" in card and "stopped by" not in card  # it ran them all
 
 
 @pytest.mark.slow

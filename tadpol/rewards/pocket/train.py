@@ -515,10 +515,10 @@ def model_card(recipe: PocketRecipe, info: PocketInfo, rules, log, data: FrameSe
         f"- noise: Stable Diffusion's scaled-linear betas (0.00085..0.012, 1000 steps), epsilon prediction, "
         f"t drawn in [{recipe.t_min}, {recipe.t_max})",
         f"- training: {info.extra['steps']} steps of batch {recipe.batch_size} in {info.extra['train_s']:.0f} s "
-        + (f"(stopped by the {recipe.budget_s:g} s budget before step {recipe.max_steps}, the end of the learning "
-           "rate's cosine) " if info.extra["steps"] < recipe.max_steps else "")
-        + f"(AdamW, lr {recipe.lr} cosine to {recipe.lr * recipe.lr_final_fraction:g} over {recipe.max_steps} "
-        "steps), class-balanced, caption "
+        f"(AdamW, lr {recipe.lr} cosine to {recipe.lr * recipe.lr_final_fraction:g} over {recipe.max_steps} steps"
+        + (f"; stopped by the {recipe.budget_s:g} s budget before the cosine's end"
+           if info.extra["steps"] < recipe.max_steps else "")
+        + "), class-balanced, caption "
         f"dropped to empty with p = {recipe.cfg_dropout}; final loss {info.extra['final_loss']:.5f}; "
         + (f"weights: the exponential moving average of the trained ones (decay {recipe.ema_decay})"
            if recipe.ema_decay else "weights: the trained ones (no averaging)"),
