@@ -1,4 +1,5 @@
-"""Every committed local table is what today's code makes of its committed trials.
+"""Every committed local table is what today's code makes of its committed trials, and the
+committed cost plan (results/paper/plan.md) what `make plan` makes.
 
 `python -m study table NAME` writes, beside NAME.md and NAME.csv, the trials they were made from
 (NAME_trials.csv, one row per trial: its keys and metrics, read from its run folder). The run
@@ -16,6 +17,7 @@ commit that made it); those rows are checked for their shape only.
 
 from __future__ import annotations
 
+import re
 import shutil
 from pathlib import Path
 
@@ -78,3 +80,14 @@ def test_a_table_from_trials_without_a_trials_file_is_one_line(tmp_path, study_h
     assert code == 2 and len(err.strip().splitlines()) == 1, err
     assert "no trials file" in err and "python -m study run" in err
     assert not (tmp_path / "local" / "table1.md").exists()
+
+
+@pytest.mark.slow  # it costs every paper model, built on the meta device
+def test_the_committed_cost_plan_is_what_make_plan_makes(tmp_path, study_here):
+    make = (ROOT / "Makefile").read_text()
+    gpus, card = (re.search(rf"^{name} \?= (\S+)$", make, re.M).group(1) for name in ("GPUS", "CARD"))
+    sweeps = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "sweeps").glob("*.yaml"))  # `sweeps/*.yaml`
+    out = tmp_path / "plan.md"
+    code, _, err = study_here("plan", *sweeps, "--profile", "paper", "--gpus", gpus, "--card", card, "--out", str(out))
+    assert code == 0, err
+    assert out.read_text() == (ROOT / "results" / "paper" / "plan.md").read_text()
