@@ -126,20 +126,15 @@ def read_trials(path: Path) -> pd.DataFrame:
     (floats are written with every digit), and an empty prompt is None again, as for the methods
     that take none."""
     from tadpol.errors import TadpolError
+    from tadpol.io import shown_path
 
     if not path.exists():
-        raise TadpolError(f"no trials file {shown(path)}: `python -m study table` writes it from the run "
+        raise TadpolError(f"no trials file {shown_path(str(path))}: `python -m study table` writes it from the run "
                           "folders, which must be made first (`python -m study run`)")
     trials = pd.read_csv(path, keep_default_na=False, na_values=[""])
     trials["prompt"] = trials["prompt"].astype(object).where(trials["prompt"].notna(), None)
     trials["finished"] = trials["finished"].astype(bool)
     return trials
-
-
-def shown(path: Path) -> str:
-    from tadpol.io import shown_path
-
-    return shown_path(str(path))
 
 
 def aggregate(trials: pd.DataFrame, by: list[str]) -> pd.DataFrame:
