@@ -1,5 +1,5 @@
-"""Every committed local table is what today's code makes of its committed trials, and the
-committed cost plan (results/paper/plan.md) what `make plan` makes.
+"""Every committed table (local and rehearsal) is what today's code makes of its committed
+trials, and the committed cost plan (results/paper/plan.md) what `make plan` makes.
 
 `python -m study table NAME` writes, beside NAME.md and NAME.csv, the trials they were made from
 (NAME_trials.csv, one row per trial: its keys and metrics, read from its run folder). The run
@@ -17,8 +17,11 @@ commit that made it); those rows are checked for their shape only.
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pandas as pd
@@ -26,6 +29,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 LOCAL = ROOT / "results" / "local"
+REHEARSAL = ROOT / "results" / "rehearsal"
 TABLES = sorted(p.name[: -len("_trials.csv")] for p in LOCAL.glob("*_trials.csv"))
 DOG_TABLES = {"pocket-dog"}
 PROVENANCE_COLUMNS = ["sweep", "profile", "budget_env_steps", "seeds", "commit", "date", "command"]
@@ -55,24 +59,54 @@ def test_a_committed_table_is_what_the_code_makes_of_its_trials(name, tmp_path, 
         shutil.copy(sheet, out)
     code, _, err = study_here("table", name, "--profile", "local", "--from-trials", "--results", str(tmp_path))
     assert code == 0, err
+    assert_remade(out, LOCAL, name, f"python -m study table {name} --profile local --from-trials --results {tmp_path}")
 
-    made, committed = ((d / f"{name}.md").read_text().splitlines() for d in (out, LOCAL))
-    assert len(made) == len(committed)
-    for ours, theirs in zip(made, committed):
+
+@pytest.mark.slow  # a process of its own: huggingface_hub reads HF_HUB_CACHE once, at import
+def test_the_committed_rehearsal_tables_are_what_the_code_makes_of_their_trials(tmp_path):
+    """The rehearsal's tables name their stand-in weights by the hub cache they resolve from:
+    written afresh (`tadpol models stand-ins`, seeded), then every table remade from its trials."""
+    names = sorted(p.name[: -len("_trials.csv")] for p in REHEARSAL.glob("*_trials.csv"))
+    assert names
+    out = tmp_path / "rehearsal"
+    out.mkdir()
+    for name in names:
+        shutil.copy(REHEARSAL / f"{name}_trials.csv", out)
+    hub = tmp_path / "hub"
+    script = ("import sys\n"
+              "from study.__main__ import main as study\n"
+              "from tadpol.cli import main as tadpol\n"
+              f"assert tadpol(['models', 'stand-ins', '--hub-cache', {str(hub)!r}]) == 0\n"
+              "for name in sys.argv[1:]:\n"
+              f"    assert study(['table', name, '--profile', 'rehearsal', '--from-trials',\n"
+              f"                  '--results', {str(tmp_path)!r}]) == 0\n")
+    done = subprocess.run([sys.executable, "-c", script, *names], capture_output=True, text=True, timeout=600, cwd=ROOT,
+                          env={**os.environ, "HF_HUB_CACHE": str(hub), "TADPOL_CACHE": str(tmp_path / "cache")})
+    assert done.returncode == 0, done.stderr[-3000:]
+    for name in names:
+        assert_remade(out, REHEARSAL, name,
+                      f"python -m study table {name} --profile rehearsal --from-trials --results {tmp_path}")
+
+
+def assert_remade(out: Path, committed: Path, name: str, command: str) -> None:
+    """The table remade in `out` is the committed one in `committed`, line for line and cell for
+    cell, apart from its provenance (made by `command`, at this commit, today); the trials file it
+    was made from is left untouched."""
+    made, theirs_lines = ((d / f"{name}.md").read_text().splitlines() for d in (out, committed))
+    assert len(made) == len(theirs_lines), name
+    for ours, theirs in zip(made, theirs_lines):
         if theirs.startswith("- made by `"):
-            assert ours.startswith(f"- made by `python -m study table {name} --profile local --from-trials")
+            assert ours.startswith(f"- made by `{command}` at commit ")
         elif name in DOG_TABLES and theirs.startswith("| random policy"):
             assert ours.split("|")[1] == theirs.split("|")[1] and ours.count("|") == theirs.count("|")
         else:
-            assert ours == theirs
+            assert ours == theirs, name
 
-    ours, theirs = (pd.read_csv(d / f"{name}.csv") for d in (out, LOCAL))
-    assert list(ours.columns) == list(theirs.columns)
+    ours, theirs = (pd.read_csv(d / f"{name}.csv") for d in (out, committed))
+    assert list(ours.columns) == list(theirs.columns), name
     pd.testing.assert_frame_equal(ours.drop(columns=PROVENANCE_COLUMNS), theirs.drop(columns=PROVENANCE_COLUMNS))
-    assert (ours["command"] == f"python -m study table {name} --profile local --from-trials --results "
-            f"{tmp_path}").all()
-    # The trials file is the input here: read, never rewritten.
-    assert (out / f"{name}_trials.csv").read_bytes() == (LOCAL / f"{name}_trials.csv").read_bytes()
+    assert (ours["command"] == command).all()
+    assert (out / f"{name}_trials.csv").read_bytes() == (committed / f"{name}_trials.csv").read_bytes()
 
 
 def test_a_table_from_trials_without_a_trials_file_is_one_line(tmp_path, study_here):
