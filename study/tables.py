@@ -1,9 +1,11 @@
 """Aggregate a sweep's trials into the paper's tables: markdown + csv, with provenance.
 
-    python -m study table table1 [--profile local]
+    python -m study table table1 [--profile local] [--from-trials]
 
 Numbers come from the trials' own run folders (metrics.jsonl, summary.json), never from Tune's
-bookkeeping, so a table equals what its trials logged. Per trial:
+bookkeeping, so a table equals what its trials logged; the per-trial rows read from them are kept
+beside the table (<name>_trials.csv), and `--from-trials` remakes the table from those rows where
+the run folders are not. Per trial:
 
 - `best`:  the best ground-truth episode return reached during training. The paper's section 4.4
   reports this measure ("the best performance achieved during training"); its Table 1 numbers look
