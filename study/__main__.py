@@ -29,7 +29,7 @@ def main(argv=None) -> int:
     table.add_argument("--from-trials", action="store_true",
                        help="read the trials from results/<profile>/<name>_trials.csv (what an earlier "
                             "`table` wrote) instead of the run folders: remakes the .md and .csv where the "
-                            "runs are not; the curves and contact sheet are left as they are")
+                            "runs are not, and redraws the curves png from its csv")
     plan = sub.add_parser("plan", help="what `run` would do: trials, reward services, resources, "
                                         "whether the weights are here, and its cost on a GPU "
                                         "cluster (runs nothing)")

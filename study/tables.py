@@ -799,7 +799,8 @@ def write_table(name: str, profile_name: str = "local", results: Path = DEFAULT_
     `name` is a sweep name (sweeps/<name>.yaml) or the path of a sweep file. `from_trials`: the
     trials are read from the trials file a run's `study table` wrote, not from the run folders
     (a table can be remade where its runs are not: they stay on the machine that ran them); the
-    curves and the sheet, drawn from the run folders, are left as they are. `command`: the
+    curves png is drawn again from the curves csv beside it (left as it is), the contact sheet
+    left as it is (it is cut from the runs' films). `command`: the
     command line the table records as the one that remakes it (default: the running process's)."""
     from study.sweep import SWEEPS_DIR
     from tadpol.io import atomic_path, write_text
@@ -843,13 +844,14 @@ def write_table(name: str, profile_name: str = "local", results: Path = DEFAULT_
         stats.insert(0, "rehearsal", rehearsal_note(profile))  # the first column says so
     with atomic_path(out_dir / f"{name}.csv") as tmp:
         stats.to_csv(tmp, index=False)
+    from study.plots import learning_curves, redraw_curves
+
+    curves = ("gt return", "displacement x_T - x_0") if sweep.table in ("pocket", "table2") else ("gt return",)
     if from_trials:
+        redraw_curves(sweep, profile, out_dir / f"{name}_curves.png", curves)  # from <name>_curves.csv
         return md
     with atomic_path(trials_file(results, profile, name)) as tmp:
         trials.to_csv(tmp, index=False)
-    from study.plots import learning_curves
-
-    curves = ("gt return", "displacement x_T - x_0") if sweep.table in ("pocket", "table2") else ("gt return",)
     note = rehearsal_note(profile) or "; ".join(models.notes()) or None
     learning_curves(sweep, profile, Path(results), out_dir / f"{name}_curves.png",
                     note=note, curves=curves)

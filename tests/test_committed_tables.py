@@ -109,6 +109,23 @@ def assert_remade(out: Path, committed: Path, name: str, command: str) -> None:
     assert (out / f"{name}_trials.csv").read_bytes() == (committed / f"{name}_trials.csv").read_bytes()
 
 
+def test_from_trials_redraws_the_curves_from_their_csv_and_leaves_the_csv(tmp_path, study_here, monkeypatch, cache):
+    """The learning curves' png is drawn again from the curves csv (a person restyling a plot needs
+    no run folder): the same figure size, both panels rows of the pocket table; the csv untouched."""
+    from PIL import Image
+
+    monkeypatch.setenv("TADPOL_CACHE", str(cache))
+    out = tmp_path / "local"
+    out.mkdir()
+    for suffix in ("_trials.csv", "_curves.csv"):
+        shutil.copy(LOCAL / f"pocket{suffix}", out)
+    code, _, err = study_here("table", "pocket", "--profile", "local", "--from-trials", "--results", str(tmp_path))
+    assert code == 0, err
+    with Image.open(out / "pocket_curves.png") as made, Image.open(LOCAL / "pocket_curves.png") as committed:
+        assert made.format == "PNG" and made.size == committed.size  # two curves (gt return, displacement)
+    assert (out / "pocket_curves.csv").read_bytes() == (LOCAL / "pocket_curves.csv").read_bytes()
+
+
 def test_a_table_from_trials_without_a_trials_file_is_one_line(tmp_path, study_here):
     code, _, err = study_here("table", "table1", "--profile", "local", "--from-trials", "--results", str(tmp_path))
     assert code == 2 and len(err.strip().splitlines()) == 1, err
