@@ -79,12 +79,7 @@ def learning_curves(sweep: Sweep, profile: Profile, results: Path, out: Path,
     data = curve_rows(sweep, profile, results, curves)
     if data.empty:
         return None
-    fig = draw_curves(data, curves, f"{sweep.title} ({profile.name} profile)", note)
-    import matplotlib.pyplot as plt  # after draw_curves has chosen the Agg backend
-
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, dpi=120)
-    plt.close(fig)
+    save_figure(draw_curves(data, curves, f"{sweep.title} ({profile.name} profile)", note), out)
     if note:
         data.insert(0, "note", note)
     with atomic_path(Path(out).with_suffix(".csv")) as tmp:
@@ -95,21 +90,25 @@ def learning_curves(sweep: Sweep, profile: Profile, results: Path, out: Path,
 def redraw_curves(sweep: Sweep, profile: Profile, out: Path, curves: tuple[str, ...] = ("gt return",)) -> Path | None:
     """`learning_curves`' png drawn again from the data it wrote beside it (`out` with .csv), which
     is left as it is: the curves of trials whose run folders are elsewhere. None without that file."""
-    from tadpol.io import atomic_path
-
     source = Path(out).with_suffix(".csv")
     if not source.exists():
         return None
     data = pd.read_csv(source, keep_default_na=False, na_values=[""])
     note = str(data["note"].iloc[0]) if "note" in data and len(data) else None
-    fig = draw_curves(data.drop(columns=["note"], errors="ignore"), curves,
-                      f"{sweep.title} ({profile.name} profile)", note)
+    save_figure(draw_curves(data.drop(columns=["note"], errors="ignore"), curves,
+                            f"{sweep.title} ({profile.name} profile)", note), out)
+    return out
+
+
+def save_figure(fig, out: Path) -> None:
+    """A drawn figure written to `out` atomically, then closed."""
     import matplotlib.pyplot as plt  # after draw_curves has chosen the Agg backend
+
+    from tadpol.io import atomic_path
 
     with atomic_path(out) as tmp:
         fig.savefig(tmp, dpi=120)
     plt.close(fig)
-    return out
 
 
 def short_name(trial) -> str:

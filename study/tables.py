@@ -233,13 +233,17 @@ class RewardModels:
 
 def reward_models(sweep: Sweep, profile: Profile) -> RewardModels:
     from study.run import reward_spec_for
-    from tadpol.rewards.profiles import describe_model, is_stand_in, model_kind
+    from tadpol.rewards.profiles import describe_model, ensure_default_model, is_stand_in, model_kind
 
     per_cell: dict[str, dict[str, str]] = {}
     stand_in = pocket = False
-    ensure_default_models(sweep, profile)
     for trial in sweep.trials(profile):
         spec = reward_spec_for(trial, profile)
+        if spec is not None:
+            # The tiny model a local trial defaulted to is written where it is missing (seeded: the
+            # one it ran with), so that a table describes it, and the constants read from its
+            # folder, the same on a machine whose cache never held it.
+            ensure_default_model(spec)
         several = trial.prompt and len(sweep.prompts.get(trial.env, [])) > 1
         where = trial.env + (f" / \"{trial.prompt}\"" if several else "")
         per_cell.setdefault(trial.method, {})[where] = (
@@ -255,19 +259,6 @@ def reward_models(sweep: Sweep, profile: Profile) -> RewardModels:
         else:
             by_method[method] = [f"{where}: {what}" for where, what in by_cell.items()]
     return RewardModels(by_method, stand_in, pocket)
-
-
-def ensure_default_models(sweep: Sweep, profile: Profile) -> None:
-    """Write the tiny models the local profile's trials default to where they are missing (seeded:
-    the models the trials ran with), so that a table describes them, and the constants read from
-    their folders, the same on a machine whose cache never held them."""
-    from study.run import reward_spec_for
-    from tadpol.rewards.profiles import ensure_default_model
-
-    for trial in sweep.trials(profile):
-        spec = reward_spec_for(trial, profile)
-        if spec is not None:
-            ensure_default_model(spec)
 
 
 def _header(sweep: Sweep, profile: Profile, prov: dict, models: RewardModels) -> list[str]:
@@ -817,7 +808,7 @@ def write_table(name: str, profile_name: str = "local", results: Path = DEFAULT_
         from tadpol.errors import TadpolError
 
         raise TadpolError(f"no table layout for {sweep.table!r} yet; known: {', '.join(LAYOUTS)}")
-    models = reward_models(sweep, profile)  # first: it writes missing tiny models the layout describes
+    models = reward_models(sweep, profile)  # first: it writes the missing tiny models the layout describes
     body, stats = layout(sweep, profile, trials)
     prov = provenance(sweep, profile, trials, command)
     missing = trials[~trials["finished"]]

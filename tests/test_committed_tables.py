@@ -26,8 +26,8 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from conftest import ROOT
 
-ROOT = Path(__file__).resolve().parent.parent
 LOCAL = ROOT / "results" / "local"
 REHEARSAL = ROOT / "results" / "rehearsal"
 TABLES = sorted(p.name[: -len("_trials.csv")] for p in LOCAL.glob("*_trials.csv"))
