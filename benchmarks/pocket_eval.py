@@ -84,7 +84,10 @@ def how_to_read(env: str, chance: float) -> str:
             "`noise_draws`: the errors averaged over that many source-noise draws per frame "
             "(1 is the reward training uses)."
             + (" `standing~level height` reads torso height on the level frames only (|pitch| and |roll| under the "
-               "rules' upright bound), where height tells standing from lying." if level_height else ""))
+               "rules' upright bound), where height tells standing from lying; `hind legs~pitch, rising` reads torso "
+               "pitch on frames of a probe of their own, the dog rising kinematically from standing onto its hind "
+               "legs and lowering itself again, every frame captioned or not (the poses between the two captions "
+               "have none), which `frames` does not count." if level_height else ""))
 
 
 def cell(value, column: str) -> str:
@@ -132,6 +135,13 @@ def markdown_report(table, env: str, command: str, seconds: float) -> str:
                   "reference rows: what the model's ordering of frames reaches, apart from how well it tells its "
                   "caption's frames from the rest:", ""]
         lines += per_model_rows(table, separated, "")
+    for m in measures:
+        profile = [c for c in table.columns if c.startswith(f"{m.name} at ")]
+        if profile:
+            lines += ["", f"`{m.name}` along its quantity: the mean rank percentile of the `{m.caption}` "
+                      f"contrastive reward (0 lowest, 1 highest of the measure's frames) over the frames in each "
+                      f"bin of {m.quantity} (rad); a reward an agent can climb rises from bin to bin:", ""]
+            lines += per_model_rows(table, profile, f"{m.name} at ")
     return "\n".join(lines) + "\n"
 
 

@@ -144,12 +144,12 @@ def test_a_dog_task_that_shares_the_model_of_dog_stand_is_refused_a_model_of_its
 
 
 def _hand_made(captions, height, angle, roll, frames=None):
-    """A FrameSet of hand-made root states, one frame per caption given (blank 2x2 images unless
-    `frames`), episode 0, steps 0, 1, ..."""
+    """A FrameSet of hand-made root states, one frame per caption given (None: no caption; blank 2x2
+    images unless `frames`), episode 0, steps 0, 1, ..."""
     from tadpol.rewards.pocket.data import FrameSet
 
     n = len(captions)
-    label = np.array([RULES.captions.index(c) for c in captions])
+    label = np.array([-1 if c is None else RULES.captions.index(c) for c in captions])
     return FrameSet(frames=np.zeros((n, 2, 2, 3), np.uint8) if frames is None else frames,
                     episode=np.zeros(n, int), step=np.arange(n), height=np.asarray(height, float),
                     angle=np.asarray(angle, float), vx=np.zeros(n), label=label, source=np.zeros(n, int),
@@ -200,6 +200,54 @@ def test_the_level_height_measure_leaves_the_pitched_and_rolled_frames_out():
     out = caption_reference(frames, rows, list(RULES.captions), RULES)
     assert out["standing~height contrastive"] == pytest.approx(2.5 / np.sqrt(75))
     assert out["standing~level height contrastive"] == pytest.approx(1.5 / np.sqrt(3))
+
+
+def test_the_rise_measure_reads_every_frame_of_its_probe_and_profiles_the_reward_along_the_pitch():
+    """Five hand-made frames: held-out standing (pitch 0) and on its hind legs (1.1), then three of
+    the rising probe: standing (0), halfway up with no caption (0.6), on its hind legs (1.1). A
+    hind-legs reward equal to the pitch: on the probe's frames, the uncaptioned one included, it
+    ranks like the pitch (1), at rank percentiles 1/6, 1/2, 5/6 in the bins '< 0.25', '0.5-0.65',
+    '> 1'. The balanced rows (held-out, captioned) never see the probe. The caption indicator's
+    (0, 0, 1) against (0, 0.6, 1.1): ranks (1.5, 1.5, 3) and (1, 2, 3), covariance 1.5, norms
+    sqrt(1.5) and sqrt(2); its tie at the bottom puts the halfway frame at percentile 1/3."""
+    from tadpol.rewards.pocket.dog import DOG_SOURCES, RISE_PROBE
+    from tadpol.rewards.pocket.evaluate import caption_reference, metrics
+
+    frames = _hand_made((DOG_STANDING, DOG_HIND_LEGS, DOG_STANDING, None, DOG_HIND_LEGS),
+                        height=[0.40, 0.70, 0.40, 0.55, 0.70], angle=[0.0, 1.1, 0.0, 0.6, 1.1], roll=[0.0] * 5)
+    frames.source[2:] = DOG_SOURCES.index(RISE_PROBE)
+    captions = list(RULES.captions)
+    rows = np.array([0, 1])
+    hind = captions.index(DOG_HIND_LEGS)
+    mse_c = np.ones((5, len(captions)))
+    mse_c[:, hind] = 1.0 - frames.angle + [0.5, 0.5, 0, 0, 0]  # contrastive hind-legs reward: the pitch
+    out = metrics(frames, {"mse_c": mse_c, "mse_u": np.ones(5), "kappa": 1.0}, rows, captions, RULES)
+    rise = "hind legs~pitch, rising"
+    assert out[f"{rise} contrastive"] == pytest.approx(1.0)
+    assert out[f"{rise} at < 0.25"] == pytest.approx(1 / 6)
+    assert out[f"{rise} at 0.5-0.65"] == pytest.approx(1 / 2)
+    assert out[f"{rise} at > 1"] == pytest.approx(5 / 6)
+    assert np.isnan(out[f"{rise} at 0.25-0.5"]) and np.isnan(out[f"{rise} at 0.8-1"])
+    assert out["frames"] == 2
+    reference = caption_reference(frames, rows, captions, RULES)
+    assert reference[f"{rise} contrastive"] == pytest.approx(1.5 / np.sqrt(3))
+    assert reference[f"{rise} at 0.5-0.65"] == pytest.approx(1 / 3)
+
+
+def test_the_rising_probe_goes_from_standing_through_the_uncaptioned_middle_to_the_hind_legs():
+    """The probe's frames: both ends' captions and the poses between them, which have none; the
+    training mix never draws it (its weight is 0)."""
+    from tadpol.rewards.pocket.data import collect_dog
+    from tadpol.rewards.pocket.dog import DOG_SOURCE_WEIGHTS, DOG_SOURCES, RISE_PROBE
+
+    assert DOG_SOURCE_WEIGHTS[DOG_SOURCES.index(RISE_PROBE)] == 0.0
+    probe = collect_dog("dog-stand", 240, seed=3, camera="profile", only=RISE_PROBE)
+    assert (probe.source == DOG_SOURCES.index(RISE_PROBE)).all()
+    labels = {RULES.captions[k] if k >= 0 else None for k in probe.label}
+    assert {DOG_STANDING, DOG_HIND_LEGS, None} <= labels
+    middle = (probe.angle > RULES.upright) & (probe.angle < RULES.hind_pitch)
+    assert middle.any() and (probe.label[middle] == -1).all()
+    assert np.abs(probe.roll).max() < RULES.upright
 
 
 def test_errors_averaged_over_noise_draws_are_the_mean_of_each_draws_errors():

@@ -66,6 +66,14 @@ class Measure:
     # left out of the correlation. Torso height means "standing" only while the torso is level:
     # a dog on its hind legs holds its torso higher than a standing one.
     level_below: float | None = None
+    # Read on every frame of this behaviour source, captioned or not, which the evaluation collects
+    # as a probe of its own, instead of on the class-balanced captioned held-out frames: the poses
+    # between two captions (a dog halfway up onto its hind legs has none) are where a reward that
+    # an agent has to climb must still follow its quantity.
+    source: str | None = None
+    # Edges of the quantity's bins over which the evaluation reports where the caption's reward
+    # ranks (its mean rank percentile among the measure's frames): the reward's profile along it.
+    bins: tuple[float, ...] = ()
 
     def values(self, states) -> np.ndarray:
         values = self.sign * QUANTITIES[self.quantity](states)
@@ -168,9 +176,13 @@ class DogCaptionRules:
     @property
     def measures(self) -> tuple[Measure, ...]:
         """The four that select checkpoints, then torso height among the level frames only (the
-        frames where height tells standing from lying; on all frames the hind legs top it)."""
+        frames where height tells standing from lying; on all frames the hind legs top it), then
+        torso pitch on the rise from standing onto the hind legs (tadpol/rewards/pocket/dog.py's
+        `rising` probe), whose middle no caption names and whose reward an agent has to climb."""
         return (*self.selection_measures,
-                Measure("standing~level height", DOG_STANDING, "height", level_below=self.upright))
+                Measure("standing~level height", DOG_STANDING, "height", level_below=self.upright),
+                Measure("hind legs~pitch, rising", DOG_HIND_LEGS, "angle", source="rising",
+                        bins=(-np.inf, 0.25, 0.5, 0.65, self.hind_pitch, 1.0, np.inf)))
 
     @property
     def selection_measures(self) -> tuple[Measure, ...]:

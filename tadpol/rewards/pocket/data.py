@@ -118,12 +118,15 @@ def _frame_set(cols: dict, captions: tuple[str, ...]) -> FrameSet:
                     cat["roll"].astype(np.float32) if "roll" in cat else None)
 
 
-def collect_dog(env_name: str, n_frames: int, seed: int, size: int = 32, camera: str | None = None) -> FrameSet:
-    """The dog's behaviour sources (tadpol/rewards/pocket/dog.py) until n_frames frames are collected."""
+def collect_dog(env_name: str, n_frames: int, seed: int, size: int = 32, camera: str | None = None,
+                only: str | None = None) -> FrameSet:
+    """The dog's behaviour sources (tadpol/rewards/pocket/dog.py) until n_frames frames are collected:
+    drawn with the training mix's weights, or every episode from source `only`."""
     from tadpol.envs import make
     from tadpol.rewards.pocket.captions import dog_state
     from tadpol.rewards.pocket.dog import ACTION_REPEAT, DOG_SOURCE_WEIGHTS, DOG_SOURCES, DogPoser, dog_episode
 
+    weights = DOG_SOURCE_WEIGHTS if only is None else [float(s == only) for s in DOG_SOURCES]
     rules = rules_for(env_name)
     label_of = {c: i for i, c in enumerate(rules.captions)}
     rng = np.random.default_rng(seed)
@@ -133,7 +136,7 @@ def collect_dog(env_name: str, n_frames: int, seed: int, size: int = 32, camera:
     total, episode = 0, 0
     try:
         while total < n_frames:
-            source = int(rng.choice(len(DOG_SOURCES), p=DOG_SOURCE_WEIGHTS))
+            source = int(rng.choice(len(DOG_SOURCES), p=weights))
             env.reset(seed=int(rng.integers(2**31)))
             frames, states = [], []
             for frame, vx in dog_episode(env, poser, DOG_SOURCES[source], int(rng.integers(40, 121)), rng):

@@ -1,4 +1,4 @@
-"""The dog's behaviour sources for pocket-model frames: posed, walked, released, random.
+"""The dog's behaviour sources for pocket-model frames: posed, walked, released, random; rising.
 
 Random actions make the dog fall over within a second and never stand on its hind legs, so most
 frames are set kinematically: the root pose and joint angles are written into the simulator state
@@ -14,6 +14,12 @@ touches the floor. Sources (`DOG_SOURCES`, drawn with `DOG_SOURCE_WEIGHTS`), one
   released  a posture as in `posed`, then the physics runs from it under small random actions:
             the dog settles, slumps or topples as the simulator says
   random    uniform random actions from the task's own reset (mostly falling over)
+  rising    kinematic: from standing up onto the hind legs, or down from them (half each), over a
+            random part of the episode, the joints and pitch moving in proportion. Not in the
+            training mix (weight 0): the evaluation's probe of the poses between "standing" and
+            "on its hind legs", which no caption names (`RISE_PROBE`). Trained on as well (0.15
+            of the episodes), it gave a model no better on that probe nor on the captions'
+            measures (results/README.md)
 
 Every frame is one agent step of `action_repeat` control steps (TD-MPC's 2 for the dog: 0.03 s),
 so a pair model's frame gap means the same time in collection and in an RL run. vx is the env's
@@ -25,8 +31,9 @@ from __future__ import annotations
 
 import numpy as np
 
-DOG_SOURCES = ("posed", "walked", "released", "random")
-DOG_SOURCE_WEIGHTS = (0.4, 0.3, 0.15, 0.15)
+DOG_SOURCES = ("posed", "walked", "released", "random", "rising")
+DOG_SOURCE_WEIGHTS = (0.4, 0.3, 0.15, 0.15, 0.0)  # a zero weight draws as if the source were absent
+RISE_PROBE = "rising"
 POSTURES = ("standing", "hind legs", "lying", "side", "back")
 POSTURE_WEIGHTS = (0.15, 0.3, 0.2, 0.15, 0.2)
 ACTION_REPEAT = 2
@@ -165,6 +172,22 @@ def dog_episode(env, poser: DogPoser, source: str, length: int, rng):
             yaw += rng.normal(0, 0.01)
             xy = xy + speed * dt * np.array([np.cos(yaw), np.sin(yaw)])
             yield kinematic(poser.gait(base, phase, amplitude), rng.normal(0, 0.03), rng.normal(0, 0.03))
+        return
+    if source == "rising":
+        low, _, _ = poser.posture("standing", rng)
+        high, high_pitch, _ = poser.posture("hind legs", rng)
+        span = rng.uniform(0.4, 0.9)  # the share of the episode the rise takes
+        start = rng.uniform(0.0, 1.0 - span)
+        lowering = rng.random() < 0.5
+        poser.set(high if lowering else low, yaw, high_pitch if lowering else 0.0, 0.0, xy)
+        core.start_odometer()
+        x_prev = core.x_position()
+        for i in range(length):
+            up = float(np.clip((i / max(length - 1, 1) - start) / span, 0.0, 1.0))
+            up = 1.0 - up if lowering else up
+            yaw += rng.normal(0, 0.01)
+            yield kinematic((1.0 - up) * low + up * high, up * high_pitch + rng.normal(0, 0.02),
+                            rng.normal(0, 0.03))
         return
     name = str(rng.choice(POSTURES, p=POSTURE_WEIGHTS))
     joints, pitch, roll = poser.posture(name, rng)

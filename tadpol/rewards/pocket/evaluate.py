@@ -10,7 +10,12 @@ training uses), with per-frame source noise shared by all captions of a frame. R
   it names (the rules' `measures`): Hopper and Walker2d: forward caption with vx, "moving
   backward" with -vx, "falling down" with -height, and the forward caption with the torso lean
   (what one frame can show instead of speed); the dog: standing with torso height, hind legs with
-  torso pitch, rolling with |torso roll|, walking with vx.
+  torso pitch, rolling with |torso roll|, walking with vx;
+- for a measure that names a probe source (`Measure.source`: the dog's rise from standing onto
+  its hind legs), the same correlation on every frame of that source, collected apart from the
+  held-out frames (`with_probes`) and captioned or not, with the reward's mean rank percentile in
+  bins of the quantity (`rank_profile`): whether the reward rises along the poses between two
+  captions, the ones an agent passes through on its way to the posture.
 
 `random_control(folder, out)` writes the same architecture with freshly initialised weights, the
 control that should sit at chance. `caption_reference` is a reference at the other end: the rank
@@ -38,10 +43,11 @@ import numpy as np
 import pandas as pd
 
 from tadpol.rewards.pocket.captions import rules_for
-from tadpol.rewards.pocket.data import FrameSet, collect_parallel
+from tadpol.rewards.pocket.data import FrameSet, collect_dog, collect_parallel, sources_for
 from tadpol.rewards.pocket.model import build_unet, read_info, save
 
 NOISE_LEVELS = (300, 450, 600)
+PROBE_FRAMES = 1000  # frames of each probe source (`Measure.source`), every one scored
 
 
 def spearman(a, b) -> float:
@@ -87,10 +93,42 @@ def separated_correlations(rewards: np.ndarray, label: np.ndarray, states, capti
     return measure_correlations(lifted, states, captions, measures)
 
 
+def bin_labels(edges) -> list[str]:
+    """Names of the bins between consecutive `edges` ('< 0.25', '0.25-0.5', ..., '> 1')."""
+    out = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        out.append(f"< {hi:g}" if lo == -np.inf else f"> {lo:g}" if hi == np.inf else f"{lo:g}-{hi:g}")
+    return out
+
+
+def rank_profile(reward: np.ndarray, values: np.ndarray, edges) -> dict[str, float]:
+    """{bin: the mean rank percentile (0 lowest, 1 highest) of `reward` among the frames whose
+    value is not NaN, over the frames whose value lies in that bin} (NaN for an empty bin): where
+    the reward ranks along the quantity, free of its scale."""
+    kept = ~np.isnan(values)
+    pct = (pd.Series(reward[kept]).rank().to_numpy() - 0.5) / max(int(kept.sum()), 1)
+    which = np.digitize(values[kept], edges[1:-1])
+    return {name: float(pct[which == i].mean()) if (which == i).any() else float("nan")
+            for i, name in enumerate(bin_labels(edges))}
+
+
 def held_out(env: str, n_frames: int, seed: int, workers: int = 1, camera: str | None = None) -> FrameSet:
     """Fresh-seed frames (seeds far from any recipe's: 10_000 + seed), rendered from `camera`. The
     same seed gives the same episodes from every camera (the behaviour never reads the frames)."""
     return collect_parallel(env, n_frames, 10_000 + seed, workers=workers, camera=camera)
+
+
+def probe_sources(rules) -> list[str]:
+    """The behaviour sources the rules' measures read as probes of their own (`Measure.source`)."""
+    return sorted({m.source for m in rules.measures if m.source is not None})
+
+
+def with_probes(frames: FrameSet, env: str, rules, n_frames: int, seed: int, camera: str | None) -> FrameSet:
+    """`frames` followed by `n_frames` frames of each probe source the rules' measures read (seeds
+    of their own: 20_000 + seed, ...), as episodes of their own; the rows before them unchanged."""
+    probes = [collect_dog(env, n_frames, 20_000 + seed + i, camera=camera, only=source)
+              for i, source in enumerate(probe_sources(rules))]
+    return FrameSet.concat([frames, *probes]) if probes else frames
 
 
 def balanced_rows(frames: FrameSet, per_caption: int, seed: int) -> np.ndarray:
@@ -156,31 +194,49 @@ def root_states(frames: FrameSet, rows: np.ndarray) -> dict[str, np.ndarray]:
     return {q: frames[q][rows] for q in ("height", "angle", "vx", "roll")}
 
 
+def measure_rows(measure, rows: np.ndarray, frames: FrameSet, env: str) -> np.ndarray:
+    """The frames a measure reads: every frame of its probe source (`Measure.source`), captioned or
+    not, or the scored rows."""
+    if measure.source is None:
+        return rows
+    return np.flatnonzero(frames.source == sources_for(env).index(measure.source))
+
+
+def profile_columns(measure, reward: np.ndarray, states) -> dict[str, float]:
+    """A measure's rank-profile columns ('<name> at <bin>'), none without bins."""
+    if not measure.bins:
+        return {}
+    profile = rank_profile(reward[:, 0], measure.values(states), measure.bins)
+    return {f"{measure.name} at {b}": v for b, v in profile.items()}
+
+
 def caption_reference(frames: FrameSet, rows: np.ndarray, captions: list[str], rules, tie_noise: float = 0.0,
                       seed: int = 0) -> dict:
     """The correlations `metrics` reports, for the reward that is the caption indicator itself
-    (`caption_indicator`; with tie_noise, its ties broken at random)."""
+    (`caption_indicator`; with tie_noise, its ties broken at random; 0 on a frame with no caption)."""
     label = frames.label[rows]
     indicator = caption_indicator(label, len(captions), tie_noise, seed)
-    states = root_states(frames, rows)
     out = {"frames": int(len(rows)), "accuracy": 1.0, "chance": 1.0 / len(captions)}
     for k, caption in enumerate(captions):
         out[f"recall: {caption}"] = 1.0 if (label == k).any() else float("nan")
         out[f"separation: {caption}"] = separation(indicator[:, k], label, k)
     for measure in rules.measures:
-        value = measure_correlations(indicator, states, captions, [measure])[measure.name]
+        at = measure_rows(measure, rows, frames, rules.env)
+        reward = caption_indicator(frames.label[at], len(captions), tie_noise, seed)
+        states = root_states(frames, at)
+        value = measure_correlations(reward, states, captions, [measure])[measure.name]
         out[f"{measure.name} raw"] = out[f"{measure.name} contrastive"] = value
         out[f"{measure.name} separated"] = value  # already separated perfectly
+        out.update(profile_columns(measure, reward[:, [captions.index(measure.caption)]], states))
     out["caption effect (median |mse_u - mse_c|)"] = out["median mse"] = float("nan")
     return out
 
 
 def metrics(frames: FrameSet, scores: dict, rows: np.ndarray, captions: list[str], rules) -> dict:
-    mse_c, mse_u, kappa = scores["mse_c"][rows], scores["mse_u"][rows], scores["kappa"]
-    raw = np.exp(-kappa * mse_c)
-    contrastive = mse_u[:, None] - mse_c
-    label = frames.label[rows]
-    states = root_states(frames, rows)
+    kappa = scores["kappa"]
+    raw_all = np.exp(-kappa * scores["mse_c"])
+    contrastive_all = scores["mse_u"][:, None] - scores["mse_c"]
+    raw, contrastive, label = raw_all[rows], contrastive_all[rows], frames.label[rows]
     picked = raw.argmax(1)
     out = {"frames": int(len(rows)), "accuracy": float((picked == label).mean()),
            "chance": 1.0 / len(captions)}
@@ -188,12 +244,15 @@ def metrics(frames: FrameSet, scores: dict, rows: np.ndarray, captions: list[str
         out[f"recall: {caption}"] = float((picked[label == k] == k).mean()) if (label == k).any() else float("nan")
         out[f"separation: {caption}"] = separation(contrastive[:, k], label, k)
     for measure in rules.measures:
-        for form, r in (("raw", raw), ("contrastive", contrastive)):
+        at = measure_rows(measure, rows, frames, rules.env)
+        states = root_states(frames, at)
+        for form, r in (("raw", raw_all[at]), ("contrastive", contrastive_all[at])):
             out[f"{measure.name} {form}"] = measure_correlations(r, states, captions, [measure])[measure.name]
-    for name, value in separated_correlations(contrastive, label, states, captions, rules.measures).items():
-        out[f"{name} separated"] = value
+        out[f"{measure.name} separated"] = separated_correlations(
+            contrastive_all[at], frames.label[at], states, captions, [measure])[measure.name]
+        out.update(profile_columns(measure, contrastive_all[at][:, [captions.index(measure.caption)]], states))
     out["caption effect (median |mse_u - mse_c|)"] = float(np.median(np.abs(contrastive)))
-    out["median mse"] = float(np.median(mse_c))
+    out["median mse"] = float(np.median(scores["mse_c"][rows]))
     return out
 
 
@@ -224,6 +283,9 @@ def evaluate(folders: dict[str, str | Path], env: str, n_frames: int = 3000, per
             frames = held_out(env, n_frames, seed, camera=info.camera)
             rows = balanced_rows(frames, per_caption, seed)
             progress(f"  {len(frames)} frames; scoring {len(rows)} class-balanced: {frames.counts()}")
+            if probe_sources(rules):
+                progress(f"collecting {PROBE_FRAMES} frames of each probe ({', '.join(probe_sources(rules))}) ...")
+                frames = with_probes(frames, env, rules, PROBE_FRAMES, seed, info.camera)
             by_camera[info.camera] = frames, rows
             for name, tie_noise in ((CAPTION_REFERENCE, 0.0), (TIE_BROKEN_REFERENCE, 0.5)):
                 out.append({"model": name, "variant": "-", "camera": info.camera, "noise_level": "-",
