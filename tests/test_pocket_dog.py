@@ -237,10 +237,11 @@ def test_the_rise_measure_reads_every_frame_of_its_probe_and_profiles_the_reward
 def test_the_rising_probe_goes_from_standing_through_the_uncaptioned_middle_to_the_hind_legs():
     """The probe's frames: both ends' captions and the poses between them, which have none; the
     training mix never draws it (its weight is 0)."""
-    from tadpol.rewards.pocket.data import collect_dog
+    from tadpol.rewards.pocket.data import collect_dog, training_sources
     from tadpol.rewards.pocket.dog import DOG_SOURCE_WEIGHTS, DOG_SOURCES, RISE_PROBE
 
     assert DOG_SOURCE_WEIGHTS[DOG_SOURCES.index(RISE_PROBE)] == 0.0
+    assert training_sources("dog-stand") == ("posed", "walked", "released", "random")  # what a card lists
     probe = collect_dog("dog-stand", 240, seed=3, camera="profile", only=RISE_PROBE)
     assert (probe.source == DOG_SOURCES.index(RISE_PROBE)).all()
     labels = {RULES.captions[k] if k >= 0 else None for k in probe.label}

@@ -14,7 +14,8 @@ alone mostly fall. So episodes come from a mix of behaviour sources (`SOURCES`):
             horizontal force instead tips the body over about the foot; see the pocket notes.)
   kicked    a PD controller holds a random pose after a random forward/backward velocity kick
 
-The dog has sources of its own (posed, walked, released, random: tadpol/rewards/pocket/dog.py).
+The dog has sources of its own (posed, walked, released, random, and the evaluation's rising probe:
+tadpol/rewards/pocket/dog.py).
 
 Episodes run 40-160 steps with the task's unhealthy-termination off (so fallen frames exist), one
 env per process, reused across episodes (a second EGL env made after the first is closed renders
@@ -107,6 +108,15 @@ def sources_for(env_name: str) -> tuple[str, ...]:
     if env_name.startswith("dog-"):
         from tadpol.rewards.pocket.dog import DOG_SOURCES
         return DOG_SOURCES
+    return SOURCES
+
+
+def training_sources(env_name: str) -> tuple[str, ...]:
+    """The behaviour sources the training mix draws from: the env's sources without the dog's
+    evaluation probe (its weight is 0)."""
+    if env_name.startswith("dog-"):
+        from tadpol.rewards.pocket.dog import DOG_SOURCE_WEIGHTS, DOG_SOURCES
+        return tuple(s for s, w in zip(DOG_SOURCES, DOG_SOURCE_WEIGHTS) if w > 0)
     return SOURCES
 
 

@@ -39,7 +39,7 @@ import numpy as np
 
 from tadpol.errors import TadpolError
 from tadpol.rewards.pocket.captions import SHARES_MODEL_OF, rules_for
-from tadpol.rewards.pocket.data import FrameSet, collect_parallel, sources_for
+from tadpol.rewards.pocket.data import FrameSet, collect_parallel, training_sources
 from tadpol.rewards.pocket.evaluate import balanced_rows, measure_correlations
 from tadpol.rewards.pocket.model import (
     BLOCK_CHANNELS,
@@ -230,7 +230,7 @@ def collect_data(recipe: PocketRecipe, rules, progress) -> FrameSet:
     """The training frames, captioned by the env's rules; refused when fewer than two captions occur
     (nothing to tell apart)."""
     started = time.time()
-    progress(f"collecting {recipe.n_frames} {recipe.env} frames ({', '.join(sources_for(recipe.env))}) ...")
+    progress(f"collecting {recipe.n_frames} {recipe.env} frames ({', '.join(training_sources(recipe.env))}) ...")
     data = collect_parallel(recipe.env, recipe.n_frames, recipe.seed, size=recipe.resolution, workers=recipe.workers,
                             camera=recipe.camera)
     counts = data.counts()
@@ -531,7 +531,7 @@ def model_card(recipe: PocketRecipe, info: PocketInfo, rules, log, data: FrameSe
         "",
         f"{len(data)} frames of {recipe.env} ({suite}, {recipe.resolution}x{recipe.resolution}, "
         f"camera `{recipe.camera}`, "
-        f"fast rendering) from the behaviour sources {', '.join(sources_for(recipe.env))} "
+        f"fast rendering) from the behaviour sources {', '.join(training_sources(recipe.env))} "
         f"({'tadpol/rewards/pocket/dog.py' if recipe.env.startswith('dog-') else 'tadpol/rewards/pocket/data.py'}), "
         f"collected in {info.extra['collect_s']:.0f} s.",
         "",
