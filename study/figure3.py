@@ -126,7 +126,7 @@ def _plot(curves, top, frames, episode_ids, step_ids, noise_seeds, out: Path, ti
     import matplotlib.pyplot as plt
     import seaborn as sns
 
-    from tadpol.io import atomic_path
+    from tadpol.io import write_figure
 
     sns.set_theme(style="whitegrid", context="notebook")
     n_thumbs = 1 + len(noise_seeds)
@@ -162,6 +162,4 @@ def _plot(curves, top, frames, episode_ids, step_ids, noise_seeds, out: Path, ti
     heading = "\n".join([textwrap.fill(title, 120)] + [textwrap.fill(n.upper(), 120) for n in notes])
     fig.suptitle(heading, fontsize=8.5)
     fig.tight_layout()
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, dpi=130)
-    plt.close(fig)
+    write_figure(out, fig, dpi=130)

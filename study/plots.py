@@ -10,12 +10,14 @@ import pandas as pd
 
 from study.run import trial_run_dir
 from study.sweep import Profile, Sweep
+from tadpol.io import write_figure
 
 
 def _steps_label(value, _position) -> str:
     return f"{value / 1e6:g}M" if value >= 1e6 else f"{value / 1e3:g}k" if value >= 1e3 else f"{value:g}"
 
 
+CURVES_DPI = 120
 CURVES = {"gt return": "charts/gt_return_mean", "displacement x_T - x_0": "charts/displacement_mean"}
 
 
@@ -79,7 +81,7 @@ def learning_curves(sweep: Sweep, profile: Profile, results: Path, out: Path,
     data = curve_rows(sweep, profile, results, curves)
     if data.empty:
         return None
-    save_figure(draw_curves(data, curves, f"{sweep.title} ({profile.name} profile)", note), out)
+    write_figure(out, draw_curves(data, curves, f"{sweep.title} ({profile.name} profile)", note), CURVES_DPI)
     if note:
         data.insert(0, "note", note)
     with atomic_path(Path(out).with_suffix(".csv")) as tmp:
@@ -95,20 +97,9 @@ def redraw_curves(sweep: Sweep, profile: Profile, out: Path, curves: tuple[str, 
         return None
     data = pd.read_csv(source, keep_default_na=False, na_values=[""])
     note = str(data["note"].iloc[0]) if "note" in data and len(data) else None
-    save_figure(draw_curves(data.drop(columns=["note"], errors="ignore"), curves,
-                            f"{sweep.title} ({profile.name} profile)", note), out)
+    write_figure(out, draw_curves(data.drop(columns=["note"], errors="ignore"), curves,
+                                  f"{sweep.title} ({profile.name} profile)", note), CURVES_DPI)
     return out
-
-
-def save_figure(fig, out: Path) -> None:
-    """A drawn figure written to `out` atomically, then closed."""
-    import matplotlib.pyplot as plt  # after draw_curves has chosen the Agg backend
-
-    from tadpol.io import atomic_path
-
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, dpi=120)
-    plt.close(fig)
 
 
 def short_name(trial) -> str:

@@ -56,3 +56,12 @@ def write_text(path, text: str) -> None:
 
 def write_json(path, obj) -> None:
     write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
+
+
+def write_figure(path, fig, dpi: int) -> None:
+    """A drawn matplotlib figure written to `path` (its format by the suffix), then closed."""
+    import matplotlib.pyplot as plt  # the caller has chosen the backend
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi)
+    plt.close(fig)

@@ -15,7 +15,7 @@ def plot_reward_landscape(table: pd.DataFrame, out: Path, title: str, note: str 
     import matplotlib.pyplot as plt
     import seaborn as sns
 
-    from tadpol.io import atomic_path
+    from tadpol.io import write_figure
 
     sns.set_theme(style="whitegrid", context="notebook")
     fig, ax = plt.subplots(figsize=(9, 4.2))
@@ -31,6 +31,4 @@ def plot_reward_landscape(table: pd.DataFrame, out: Path, title: str, note: str 
     ax.set_title(title if not note else f"{title}\n{note.upper()}", fontsize=11)
     ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, dpi=130)
-    plt.close(fig)
+    write_figure(out, fig, dpi=130)
