@@ -18,8 +18,8 @@ touches the floor. Sources (`DOG_SOURCES`, drawn with `DOG_SOURCE_WEIGHTS`), one
             random part of the episode, the joints and pitch moving in proportion. Not in the
             training mix (weight 0): the evaluation's probe of the poses between "standing" and
             "on its hind legs", which no caption names (`RISE_PROBE`). Trained on as well (0.15
-            of the episodes), it gave a model no better on that probe nor on the captions'
-            measures (results/README.md)
+            of the episodes), it gave a model a little higher on the probe, no higher on the
+            hind-legs measure and lower on standing's (results/README.md)
 
 Every frame is one agent step of `action_repeat` control steps (TD-MPC's 2 for the dog: 0.03 s),
 so a pair model's frame gap means the same time in collection and in an RL run. vx is the env's
