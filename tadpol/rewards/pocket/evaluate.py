@@ -203,10 +203,11 @@ def measure_rows(measure, rows: np.ndarray, frames: FrameSet, env: str) -> np.nd
 
 
 def profile_columns(measure, reward: np.ndarray, states) -> dict[str, float]:
-    """A measure's rank-profile columns ('<name> at <bin>'), none without bins."""
+    """A measure's rank-profile columns ('<name> at <bin>') for its caption's reward (one value per
+    frame of the measure), none without bins."""
     if not measure.bins:
         return {}
-    profile = rank_profile(reward[:, 0], measure.values(states), measure.bins)
+    profile = rank_profile(reward, measure.values(states), measure.bins)
     return {f"{measure.name} at {b}": v for b, v in profile.items()}
 
 
@@ -227,7 +228,7 @@ def caption_reference(frames: FrameSet, rows: np.ndarray, captions: list[str], r
         value = measure_correlations(reward, states, captions, [measure])[measure.name]
         out[f"{measure.name} raw"] = out[f"{measure.name} contrastive"] = value
         out[f"{measure.name} separated"] = value  # already separated perfectly
-        out.update(profile_columns(measure, reward[:, [captions.index(measure.caption)]], states))
+        out.update(profile_columns(measure, reward[:, captions.index(measure.caption)], states))
     out["caption effect (median |mse_u - mse_c|)"] = out["median mse"] = float("nan")
     return out
 
@@ -250,7 +251,7 @@ def metrics(frames: FrameSet, scores: dict, rows: np.ndarray, captions: list[str
             out[f"{measure.name} {form}"] = measure_correlations(r, states, captions, [measure])[measure.name]
         out[f"{measure.name} separated"] = separated_correlations(
             contrastive_all[at], frames.label[at], states, captions, [measure])[measure.name]
-        out.update(profile_columns(measure, contrastive_all[at][:, [captions.index(measure.caption)]], states))
+        out.update(profile_columns(measure, contrastive_all[at, captions.index(measure.caption)], states))
     out["caption effect (median |mse_u - mse_c|)"] = float(np.median(np.abs(contrastive)))
     out["median mse"] = float(np.median(scores["mse_c"][rows]))
     return out
