@@ -135,6 +135,17 @@ def markdown_report(table, env: str, command: str, seconds: float) -> str:
                   "reference rows: what the model's ordering of frames reaches, apart from how well it tells its "
                   "caption's frames from the rest:", ""]
         lines += per_model_rows(table, separated, "")
+    intervals = [m.name for m in measures if f"{m.name} contrastive 5%" in table.columns]
+    if intervals:
+        lines += ["", "Each measure's contrastive correlation with its 90% interval over resamples of the held-out "
+                  "episodes (whole episodes drawn with replacement, 1000 times: a frame's neighbours in its "
+                  "episode are alike), how far another draw of held-out frames could move it:", "",
+                  "| model | noise_level | noise_draws | " + " | ".join(intervals) + " |",
+                  "|" + "---|" * (3 + len(intervals))]
+        for _, d in models.iterrows():
+            lines.append(f"| {d['model']} | {d['noise_level']} | {d['noise_draws']} | " + " | ".join(
+                f"{cell(d[f'{n} contrastive'], '')} ({cell(d[f'{n} contrastive 5%'], '')} to "
+                f"{cell(d[f'{n} contrastive 95%'], '')})" for n in intervals) + " |")
     for m in measures:
         profile = [c for c in table.columns if c.startswith(f"{m.name} at ")]
         if profile:

@@ -234,6 +234,22 @@ def test_the_rise_measure_reads_every_frame_of_its_probe_and_profiles_the_reward
     assert reference[f"{rise} at 0.5-0.65"] == pytest.approx(1 / 3)
 
 
+def test_a_correlations_interval_resamples_whole_episodes():
+    """Two episodes of three frames: in one the reward follows the values (Spearman 1), in the other
+    it runs against them (-1). Drawing two episodes with replacement gives both of the first (1),
+    both of the second (-1) or one of each (0), a quarter, a quarter and a half of the time: the
+    central 90% runs from -1 to 1. Resampling frames one by one would mix the two within a draw."""
+    from tadpol.rewards.pocket.evaluate import episode_interval
+
+    values = np.array([0.0, 1.0, 2.0, 0.0, 1.0, 2.0])
+    reward = np.array([0.0, 1.0, 2.0, 2.0, 1.0, 0.0])
+    episodes = np.array([7, 7, 7, 9, 9, 9])
+    assert episode_interval(reward, values, episodes) == (pytest.approx(-1.0), pytest.approx(1.0))
+    assert episode_interval(values, values, episodes) == (pytest.approx(1.0), pytest.approx(1.0))
+    # A NaN value leaves its frame out; one episode left cannot be resampled.
+    assert np.isnan(episode_interval(reward, np.where(episodes == 9, np.nan, values), episodes)).all()
+
+
 def test_the_rising_probe_goes_from_standing_through_the_uncaptioned_middle_to_the_hind_legs():
     """The probe's frames: both ends' captions and the poses between them, which have none; the
     training mix never draws it (its weight is 0)."""

@@ -55,6 +55,7 @@ def test_the_report_gives_each_models_separation_and_the_correlations_it_would_r
            "accuracy": 0.8, "chance": 0.2, "caption effect (median |mse_u - mse_c|)": 0.0007, "median mse": 0.03}
     for m in rules.measures:
         row[f"{m.name} raw"], row[f"{m.name} contrastive"], row[f"{m.name} separated"] = 0.1, 0.4, 0.48
+        row[f"{m.name} contrastive 5%"], row[f"{m.name} contrastive 95%"] = 0.33, 0.471
     for caption in rules.captions:
         row[f"recall: {caption}"], row[f"separation: {caption}"] = 0.8, 0.966
     table = pd.DataFrame([{**row, "model": "dog-stand-pair"},
@@ -71,6 +72,10 @@ def test_the_report_gives_each_models_separation_and_the_correlations_it_would_r
     n = len(rules.measures)
     assert separated[2:] == ["| dog-stand-pair | 450 | 1 | " + " | ".join(["0.48"] * n) + " |",
                              f"| {TIE_BROKEN_REFERENCE} | - | - | " + " | ".join(["0.53"] * n) + " |"]
+    # The intervals: the models' rows only (a reference has no frames to resample).
+    intervals = _table_after(lines, "Each measure's contrastive correlation with its 90% interval")
+    assert intervals[0] == "| model | noise_level | noise_draws | " + " | ".join(m.name for m in rules.measures) + " |"
+    assert intervals[2:] == ["| dog-stand-pair | 450 | 1 | " + " | ".join(["0.40 (0.33 to 0.47)"] * n) + " |"]
 
 
 def _table_after(lines: list[str], heading: str) -> list[str]:

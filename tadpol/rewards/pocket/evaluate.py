@@ -48,6 +48,7 @@ from tadpol.rewards.pocket.model import build_unet, read_info, save
 
 NOISE_LEVELS = (300, 450, 600)
 PROBE_FRAMES = 1000  # frames of each probe source (`Measure.source`), every one scored
+INTERVAL_DRAWS = 1000  # resamples of the held-out episodes behind each correlation's interval
 
 
 def spearman(a, b) -> float:
@@ -66,6 +67,25 @@ def measure_correlations(rewards: np.ndarray, states, captions: list[str], measu
         kept = ~np.isnan(values)  # a measure may leave frames out (Measure.level_below)
         out[m.name] = spearman(rewards[kept, captions.index(m.caption)], values[kept])
     return out
+
+
+def episode_interval(reward: np.ndarray, values: np.ndarray, episodes: np.ndarray, level: float = 0.9,
+                     draws: int = INTERVAL_DRAWS, seed: int = 0) -> tuple[float, float]:
+    """The central `level` interval of spearman(reward, values) over `draws` resamples of whole
+    episodes, with replacement (frames of one episode are alike, so they count as one draw); frames
+    whose value is NaN left out, as the correlation leaves them."""
+    kept = ~np.isnan(values)
+    reward, values = np.asarray(reward)[kept], values[kept]
+    _, episode = np.unique(np.asarray(episodes)[kept], return_inverse=True)
+    members = [np.flatnonzero(episode == i) for i in range(int(episode.max()) + 1)] if len(episode) else []
+    if len(members) < 2:
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    stats = [spearman(reward[pick], values[pick]) for pick in
+             (np.concatenate([members[i] for i in rng.integers(len(members), size=len(members))])
+              for _ in range(draws))]
+    lo, hi = np.nanpercentile(stats, [50 * (1 - level), 50 * (1 + level)])
+    return float(lo), float(hi)
 
 
 def separation(reward: np.ndarray, label: np.ndarray, k: int) -> float:
@@ -249,6 +269,8 @@ def metrics(frames: FrameSet, scores: dict, rows: np.ndarray, captions: list[str
         states = root_states(frames, at)
         for form, r in (("raw", raw_all[at]), ("contrastive", contrastive_all[at])):
             out[f"{measure.name} {form}"] = measure_correlations(r, states, captions, [measure])[measure.name]
+        out[f"{measure.name} contrastive 5%"], out[f"{measure.name} contrastive 95%"] = episode_interval(
+            contrastive_all[at, captions.index(measure.caption)], measure.values(states), frames.episode[at])
         out[f"{measure.name} separated"] = separated_correlations(
             contrastive_all[at], frames.label[at], states, captions, [measure])[measure.name]
         out.update(profile_columns(measure, contrastive_all[at, captions.index(measure.caption)], states))
