@@ -95,6 +95,8 @@ POCKET_ENVS ?= hopper walker2d dog-stand
 POCKET_EVAL_hopper := --threads 2
 POCKET_EVAL_walker2d := --threads 1 --frames 2000 --per-caption 300
 POCKET_EVAL_dog-stand := --frames 3000 --per-caption 300 --noise-levels 450 --noise-draws 1 4 --threads 1
+# The dog again on four times the held-out frames (one noise draw): intervals half as wide.
+POCKET_EVAL_dog-stand_12k := --frames 12000 --per-caption 600 --noise-levels 450 --noise-draws 1 --threads 2
 
 pocket: $(STAMP)
 	for card in models/pocket/*/pocket.json; do \
@@ -105,6 +107,7 @@ pocket: $(STAMP)
 pocket-eval: $(STAMP)
 	$(foreach env,$(POCKET_ENVS),$(PY) benchmarks/pocket_eval.py --env $(env) $(POCKET_EVAL_$(env)) \
 	  --out results/local/pocket_eval_$(env).md &&) true
+	$(PY) benchmarks/pocket_eval.py --env dog-stand $(POCKET_EVAL_dog-stand_12k) --out results/local/pocket_eval_dog-stand_12k.md
 
 pocket-table: $(STAMP)
 	$(PY) -m study run sweeps/pocket.yaml --profile $(PROFILE)

@@ -142,3 +142,19 @@ def test_the_committed_cost_plan_is_what_make_plan_makes(tmp_path, study_here):
     code, _, err = study_here("plan", *sweeps, "--profile", "paper", "--gpus", gpus, "--card", card, "--out", str(out))
     assert code == 0, err
     assert out.read_text() == (ROOT / "results" / "paper" / "plan.md").read_text()
+
+
+def test_the_committed_dog_evaluations_are_what_make_pocket_eval_runs():
+    """`make pocket-eval` remakes both committed dog evaluations (results/local/pocket_eval_dog-stand*.md)
+    with the command each records: the Makefile's settings and the files' commands are the same.
+    (The Hopper and Walker2d files also keep earlier comparisons, each under its own command.)"""
+    dry = subprocess.run(["make", "-n", "pocket-eval", "PY=python"], cwd=ROOT, capture_output=True, text=True)
+    assert dry.returncode == 0, dry.stderr
+    commands = [c.strip() for line in dry.stdout.splitlines() for c in line.split("&&")
+                if "benchmarks/pocket_eval.py" in c and "--env dog-stand" in c]
+    made = {re.search(r"--out (\S+)", c).group(1): c for c in commands}
+    committed = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "results" / "local").glob("pocket_eval_dog-stand*.md"))
+    assert sorted(made) == committed and len(committed) == 2
+    for out, command in made.items():
+        recorded = re.search(r"^command: `([^`]+)`", (ROOT / out).read_text(), re.M).group(1)
+        assert recorded == command, out
