@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tadpol.errors import TadpolError, choices_error
+from tadpol.rewards.pocket.dog import RISE_PROBE
 
 FALLING, FORWARD, STILL, BACKWARD = "falling down", "hopping forward", "standing still", "moving backward"
 FORWARD_LABEL = 1  # CaptionRules.captions[1]: the env's own forward caption
@@ -181,7 +182,7 @@ class DogCaptionRules:
         `rising` probe), whose middle no caption names and whose reward an agent has to climb."""
         return (*self.selection_measures,
                 Measure("standing~level height", DOG_STANDING, "height", level_below=self.upright),
-                Measure("hind legs~pitch, rising", DOG_HIND_LEGS, "angle", source="rising",
+                Measure("hind legs~pitch, rising", DOG_HIND_LEGS, "angle", source=RISE_PROBE,
                         bins=(-np.inf, 0.25, 0.5, 0.65, self.hind_pitch, 1.0, np.inf)))
 
     @property

@@ -173,7 +173,7 @@ def dog_episode(env, poser: DogPoser, source: str, length: int, rng):
             xy = xy + speed * dt * np.array([np.cos(yaw), np.sin(yaw)])
             yield kinematic(poser.gait(base, phase, amplitude), rng.normal(0, 0.03), rng.normal(0, 0.03))
         return
-    if source == "rising":
+    if source == RISE_PROBE:
         low, _, _ = poser.posture("standing", rng)
         high, high_pitch, _ = poser.posture("hind legs", rng)
         span = rng.uniform(0.4, 0.9)  # the share of the episode the rise takes
