@@ -269,11 +269,12 @@ def metrics(frames: FrameSet, scores: dict, rows: np.ndarray, captions: list[str
         states = root_states(frames, at)
         for form, r in (("raw", raw_all[at]), ("contrastive", contrastive_all[at])):
             out[f"{measure.name} {form}"] = measure_correlations(r, states, captions, [measure])[measure.name]
+        own = contrastive_all[at, captions.index(measure.caption)]  # the measure's caption's reward
         out[f"{measure.name} contrastive 5%"], out[f"{measure.name} contrastive 95%"] = episode_interval(
-            contrastive_all[at, captions.index(measure.caption)], measure.values(states), frames.episode[at])
+            own, measure.values(states), frames.episode[at])
         out[f"{measure.name} separated"] = separated_correlations(
             contrastive_all[at], frames.label[at], states, captions, [measure])[measure.name]
-        out.update(profile_columns(measure, contrastive_all[at, captions.index(measure.caption)], states))
+        out.update(profile_columns(measure, own, states))
     out["caption effect (median |mse_u - mse_c|)"] = float(np.median(np.abs(contrastive)))
     out["median mse"] = float(np.median(scores["mse_c"][rows]))
     return out
