@@ -269,10 +269,7 @@ class StableDiffusionBackbone(Backbone):
             # Per-row inputs of the requests overlapping rows [a, b), concatenated; built per chunk
             # so a request of thousands of frames never sits on the device at full resolution.
             parts = list(slices(requests, a, b))
-            x = torch.cat([self.preprocess(r.frames[s], resolution) for r, s in parts])
-            t = torch.cat([r.model.noise_levels_for(r.episode_ids[s]) for r, s in parts]).to(self.device)
-            eps = torch.cat([r.model.noise_for(r.episode_ids[s], r.steps[s]) for r, s in parts]).to(
-                self.device, self.dtype)
+            x, t, eps = self.keyed_inputs(parts, resolution)
             cond = torch.cat([r.model.prompt_embedding.unsqueeze(0).expand(s.stop - s.start, -1, -1) for r, s in parts])
             contrastive = torch.cat([torch.full((s.stop - s.start,), r.model.spec.contrastive) for r, s in parts])
 
@@ -285,6 +282,15 @@ class StableDiffusionBackbone(Backbone):
                                                            c_rows, uncond)
             errors.record(a, b, target, pred_c, pred_u, c_rows)
         return errors.split(requests)
+
+    def keyed_inputs(self, parts, resolution: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The rows of (request, row slice) `parts`, concatenated: frames in [-1, 1] at `resolution`,
+        and each row's noise level and source noise, drawn from its request's keys (episode, step)."""
+        x = torch.cat([self.preprocess(r.frames[s], resolution) for r, s in parts])
+        t = torch.cat([r.model.noise_levels_for(r.episode_ids[s]) for r, s in parts]).to(self.device)
+        eps = torch.cat([r.model.noise_for(r.episode_ids[s], r.steps[s]) for r, s in parts]).to(
+            self.device, self.dtype)
+        return x, t, eps
 
     def encode(self, x: torch.Tensor) -> torch.Tensor:
         """Images in [-1, 1] -> scaled latent means (the VAE's mean, times its scaling factor)."""

@@ -98,6 +98,15 @@ def _tiny_vae(seed: int):
         block_out_channels=(16, 32, 64)))
 
 
+def _tiny_unet_config(dims: str) -> dict:
+    """The tiny UNet of both folders (8x8 latents, two levels, cross-attention on the outer one):
+    `dims` "2D" for Stable Diffusion's UNet2DConditionModel, "3D" for ModelScope's UNet3DConditionModel."""
+    return dict(sample_size=8, in_channels=4, out_channels=4, layers_per_block=1, norm_num_groups=8,
+                block_out_channels=(32, 64), down_block_types=(f"CrossAttnDownBlock{dims}", f"DownBlock{dims}"),
+                up_block_types=(f"UpBlock{dims}", f"CrossAttnUpBlock{dims}"), cross_attention_dim=32,
+                attention_head_dim=4)
+
+
 def write_tiny_sd(out: str | os.PathLike, seed: int = 0, prediction_type: str = "epsilon") -> Path:
     """A Stable Diffusion folder (vae/ unet/ scheduler/ tokenizer/ text_encoder/) at 32x32 pixels."""
     from diffusers import DDIMScheduler, UNet2DConditionModel
@@ -106,10 +115,7 @@ def write_tiny_sd(out: str | os.PathLike, seed: int = 0, prediction_type: str = 
     tokenizer = clip_tokenizer(TINY_MERGES)
     text_encoder = _tiny_text_encoder(tokenizer, seed)
     vae = _tiny_vae(seed + 1)
-    unet = _seeded(seed + 2, lambda: UNet2DConditionModel(
-        sample_size=8, in_channels=4, out_channels=4, layers_per_block=1, norm_num_groups=8,
-        block_out_channels=(32, 64), down_block_types=("CrossAttnDownBlock2D", "DownBlock2D"),
-        up_block_types=("UpBlock2D", "CrossAttnUpBlock2D"), cross_attention_dim=32, attention_head_dim=4))
+    unet = _seeded(seed + 2, lambda: UNet2DConditionModel(**_tiny_unet_config("2D")))
     scheduler = DDIMScheduler(**SD_SCHEDULER, prediction_type=prediction_type)
 
     scheduler.save_pretrained(out / "scheduler")
@@ -142,10 +148,7 @@ def write_tiny_video(out: str | os.PathLike, seed: int = 0) -> Path:
     tokenizer = clip_tokenizer(TINY_MERGES)
     text_encoder = _tiny_text_encoder(tokenizer, seed)
     vae = _tiny_vae(seed + 1)
-    unet = _seeded(seed + 2, lambda: UNet3DConditionModel(
-        sample_size=8, in_channels=4, out_channels=4, layers_per_block=1, norm_num_groups=8,
-        block_out_channels=(32, 64), down_block_types=("CrossAttnDownBlock3D", "DownBlock3D"),
-        up_block_types=("UpBlock3D", "CrossAttnUpBlock3D"), cross_attention_dim=32, attention_head_dim=4))
+    unet = _seeded(seed + 2, lambda: UNet3DConditionModel(**_tiny_unet_config("3D")))
     DDIMScheduler(**SD_SCHEDULER).save_pretrained(out / "scheduler")
     tokenizer.save_pretrained(out / "tokenizer")
     text_encoder.save_pretrained(out / "text_encoder")

@@ -143,10 +143,7 @@ class VideoDiffusionBackbone(StableDiffusionBackbone):
         # 1. Per frame: encode, add the keyed noise, and keep what the UNet should predict.
         for a, b in self.chunks(n):
             parts = list(slices(requests, a, b))
-            x = torch.cat([self.preprocess(r.frames[s], resolution) for r, s in parts])
-            t = torch.cat([r.model.noise_levels_for(r.episode_ids[s]) for r, s in parts]).to(self.device)
-            eps = torch.cat([r.model.noise_for(r.episode_ids[s], r.steps[s]) for r, s in parts]).to(
-                self.device, self.dtype)
+            x, t, eps = self.keyed_inputs(parts, resolution)
             latents = at_fixed_batch(self.encode, self.max_batch, x)
             noisy[a:b] = self.scheduler.add_noise(latents, eps, t)
             target[a:b] = self.target(latents, eps, t).float()

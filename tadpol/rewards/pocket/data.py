@@ -120,6 +120,19 @@ def training_sources(env_name: str) -> tuple[str, ...]:
     return SOURCES
 
 
+def _add_episode(cols: dict, frames: np.ndarray, states: list, labels: list[int], episode: int, source: int) -> None:
+    """One episode's frames and per-frame columns appended to `cols` (the keys it was made with:
+    the root-state columns among them are read from `states` by name)."""
+    cols["frames"].append(frames)
+    cols["episode"].append(np.full(len(frames), episode))
+    cols["step"].append(np.arange(len(frames)))
+    for name in ("height", "angle", "vx", "roll"):
+        if name in cols:
+            cols[name].append(np.array([getattr(s, name) for s in states]))
+    cols["label"].append(np.array(labels))
+    cols["source"].append(np.full(len(frames), source))
+
+
 def _frame_set(cols: dict, captions: tuple[str, ...]) -> FrameSet:
     cat = {k: np.concatenate(v) for k, v in cols.items()}
     return FrameSet(cat["frames"].astype(np.uint8), cat["episode"].astype(np.int64), cat["step"].astype(np.int64),
@@ -154,13 +167,7 @@ def collect_dog(env_name: str, n_frames: int, seed: int, size: int = 32, camera:
                 states.append(dog_state(env.unwrapped.physics, vx))
             frames = np.stack(frames)
             check_not_blank(frames)
-            cols["frames"].append(frames)
-            cols["episode"].append(np.full(len(frames), episode))
-            cols["step"].append(np.arange(len(frames)))
-            for name in ("height", "angle", "vx", "roll"):
-                cols[name].append(np.array([getattr(s, name) for s in states]))
-            cols["label"].append(np.array([label_of.get(rules.caption(s), -1) for s in states]))
-            cols["source"].append(np.full(len(frames), source))
+            _add_episode(cols, frames, states, [label_of.get(rules.caption(s), -1) for s in states], episode, source)
             total += len(frames)
             episode += 1
     finally:
@@ -220,15 +227,7 @@ def collect(env_name: str, n_frames: int, seed: int, size: int = 32, camera: str
             check_not_blank(frames)
             # The reset frame has no velocity of its own (x_velocity 0): give it the next step's.
             states[0] = type(states[0])(states[0].height, states[0].angle, states[1].vx)
-            caps = [rules.caption(s) for s in states]
-            cols["frames"].append(frames)
-            cols["episode"].append(np.full(len(frames), episode))
-            cols["step"].append(np.arange(len(frames)))
-            cols["height"].append(np.array([s.height for s in states]))
-            cols["angle"].append(np.array([s.angle for s in states]))
-            cols["vx"].append(np.array([s.vx for s in states]))
-            cols["label"].append(np.array([label_of.get(c, -1) for c in caps]))
-            cols["source"].append(np.full(len(frames), source))
+            _add_episode(cols, frames, states, [label_of.get(rules.caption(s), -1) for s in states], episode, source)
             total += len(frames)
             episode += 1
     finally:
