@@ -175,12 +175,12 @@ def main(argv: list[str] | None = None) -> int:
 
     from tadpol.errors import TadpolError
     from tadpol.io import atomic_path, write_text
+    from tadpol.rewards.pocket import how_to_make
 
     torch.set_num_threads(args.threads)
     folders = models_to_score(args)
     if not folders:
-        print(f"error: no pocket model for {args.env}; make one with: tadpol models pocket --env {args.env}",
-              file=sys.stderr)
+        print(f"error: no pocket model for {args.env}; {how_to_make(args.env)}", file=sys.stderr)
         return 2
     started = time.time()
     try:

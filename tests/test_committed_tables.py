@@ -144,17 +144,21 @@ def test_the_committed_cost_plan_is_what_make_plan_makes(tmp_path, study_here):
     assert out.read_text() == (ROOT / "results" / "paper" / "plan.md").read_text()
 
 
-def test_the_committed_dog_evaluations_are_what_make_pocket_eval_runs():
-    """`make pocket-eval` remakes both committed dog evaluations (results/local/pocket_eval_dog-stand*.md)
-    with the command each records: the Makefile's settings and the files' commands are the same.
-    (The Hopper and Walker2d files also keep earlier comparisons, each under its own command.)"""
+def test_the_committed_pocket_evaluations_are_what_make_pocket_eval_runs():
+    """`make pocket-eval` remakes every committed evaluation results/local/pocket_eval_*.md with the
+    command the file records: the Makefile's settings and the files' commands are the same, and no
+    file of that name holds anything the target would overwrite (comparisons against models that
+    were not committed live in pocket_history_*.md, which nothing remakes)."""
     dry = subprocess.run(["make", "-n", "pocket-eval", "PY=python"], cwd=ROOT, capture_output=True, text=True)
     assert dry.returncode == 0, dry.stderr
     commands = [c.strip() for line in dry.stdout.splitlines() for c in line.split("&&")
-                if "benchmarks/pocket_eval.py" in c and "--env dog-stand" in c]
+                if "benchmarks/pocket_eval.py" in c]
     made = {re.search(r"--out (\S+)", c).group(1): c for c in commands}
-    committed = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "results" / "local").glob("pocket_eval_dog-stand*.md"))
-    assert sorted(made) == committed and len(committed) == 2
+    committed = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "results" / "local").glob("pocket_eval_*.md"))
+    assert sorted(made) == committed
+    assert {"hopper", "walker2d", "dog-stand"} <= {re.search(r"--env (\S+)", c).group(1) for c in commands}
     for out, command in made.items():
-        recorded = re.search(r"^command: `([^`]+)`", (ROOT / out).read_text(), re.M).group(1)
-        assert recorded == command, out
+        text = (ROOT / out).read_text()
+        recorded = re.findall(r"^command: `([^`]+)`", text, re.M)
+        assert recorded == [command], out  # one command: the file is that command's output alone
+        assert (ROOT / out).with_suffix(".csv").exists(), out

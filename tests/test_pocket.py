@@ -345,8 +345,13 @@ def test_pocket_model_name_resolves_per_env_and_sweeps_use_it_where_it_knows_the
 
     assert resolve_model("pocket", "hopper") == str(COMMITTED_DIR / "hopper-pair")
     assert resolve_model("some/hub-id", "hopper") == "some/hub-id"
-    with pytest.raises(TadpolError, match="tadpol models pocket --env inverted-double-pendulum"):
+    # The advice a missing model gets is a command that runs: the model of the env it is shared
+    # from, and no command at all where no caption rules exist (the CLI would refuse the env).
+    with pytest.raises(TadpolError, match=r"make one with: tadpol models pocket --env dog-stand --variant frame$"):
+        resolve_model("pocket:frame", "dog-walk")
+    with pytest.raises(TadpolError, match=r"caption rules for dog-stand, hopper, walker2d only") as refused:
         resolve_model("pocket", "inverted-double-pendulum")
+    assert "tadpol models pocket" not in str(refused.value)
     assert knows("hopper", "a one-legged stick figure jumping forward over a grid floor")
     assert not knows("hopper", "try your best")
 

@@ -83,3 +83,11 @@ def _table_after(lines: list[str], heading: str) -> list[str]:
     start = next(i for i, line in enumerate(lines) if line.startswith(heading)) + 2
     end = next((i for i in range(start, len(lines)) if not lines[i].startswith("|")), len(lines))
     return lines[start:end]
+
+
+def test_an_env_without_a_pocket_model_is_one_line_and_exit_2(capsys, tmp_path):
+    out = tmp_path / "eval.md"
+    assert pocket_eval.main(["--env", "inverted-double-pendulum", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: no pocket model for inverted-double-pendulum; pocket models have caption rules")
+    assert "\n" not in err and not out.exists()

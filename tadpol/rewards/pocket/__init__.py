@@ -23,7 +23,8 @@ from tadpol.rewards.pocket.model import VARIANTS, is_pocket
 
 COMMITTED_DIR = Path(__file__).resolve().parents[3] / "models" / "pocket"
 
-# The variant the local profile uses where both exist (see results/local/pocket_eval.md).
+# The variant the local profile uses where both exist: one frame cannot show speed, two can
+# (results/local/pocket_eval_hopper.md, the frame model's rows against the pair model's).
 DEFAULT_VARIANT = "pair"
 
 
@@ -58,8 +59,20 @@ def resolve_model(model: str | None, env: str | None) -> str | None:
     path = model_for(env, variant) if env else None
     if path is None:
         raise TadpolError(f"no committed pocket model for env {env!r} ({committed_path(env or 'ENV', variant)}); "
-                          f"make one with: tadpol models pocket --env {env or 'ENV'} --variant {variant}")
+                          f"{how_to_make(env, variant)}")
     return path
+
+
+def how_to_make(env: str | None, variant: str = DEFAULT_VARIANT) -> str:
+    """What to do about a missing pocket model of `env`: the command that makes it, where the env has
+    caption rules (its own or those of the env whose model it shares), else which envs have them."""
+    from tadpol.rewards.pocket.captions import RULES
+
+    model_env = SHARES_MODEL_OF.get(env, env) if env else None
+    if model_env in RULES:
+        return f"make one with: tadpol models pocket --env {model_env} --variant {variant}"
+    shared = ", ".join(f"{e} (shares {m})" for e, m in sorted(SHARES_MODEL_OF.items()))
+    return f"pocket models have caption rules for {', '.join(sorted(RULES))} only, and {shared}"
 
 
 def knows(env: str, prompt: str, variant: str = DEFAULT_VARIANT) -> bool:
