@@ -488,7 +488,6 @@ SWEEP_KEYS = ("name", "title", "table", "agent", "envs", "env_options", "methods
 def load_sweep(path: str | Path) -> Sweep:
     """Parse and validate a sweep file; every problem is one `file:line: key: message` error."""
     from tadpol.envs import ENV_NAMES
-    from tadpol.rewards.spec import FAMILIES
 
     path = Path(path)
     if not path.exists():
@@ -497,50 +496,76 @@ def load_sweep(path: str | Path) -> Sweep:
     root.check_keys(SWEEP_KEYS, required=("name", "table", "envs", "methods"))
     name = root.get("name", str)
     envs = tuple(root.list_of("envs", str, allowed=ENV_NAMES))
-    methods_located = root.items["methods"]
-    if not isinstance(methods_located.value, list) or not methods_located.value:
+    methods = _read_methods(root, path, envs)
+    prompts = _read_prompts(root, path, envs, methods)
+    budgets = _read_budgets(root, path)
+    env_options = _read_env_options(root, envs)
+    agent = root.get("agent", str, "rpo", allowed=AGENTS)
+    video_frames = _read_video_frames(root, agent)
+    return Sweep(path=path, name=name, title=root.get("title", str, name),
+                 table=root.get("table", str, allowed=TABLES), agent=agent, envs=envs, methods=methods,
+                 prompts=prompts, budgets=budgets, env_options=env_options, video_frames=video_frames)
+
+
+def _read_methods(root: _Reader, path: Path, envs: tuple[str, ...]) -> tuple[Method, ...]:
+    """`methods`: a non-empty list of methods with distinct labels."""
+    located = root.items["methods"]
+    if not isinstance(located.value, list) or not located.value:
         root.fail("methods", "must be a non-empty list of {label, reward, ...}")
     methods, labels = [], set()
-    for i, located in enumerate(methods_located.value):
-        r = _Reader(path, located, f"methods[{i}]")
-        r.check_keys(("label", "reward") + METHOD_REWARD_KEYS + METHOD_SHAPING_KEYS
-                     + METHOD_PLACEMENT_KEYS, required=("label", "reward"))
-        label = r.get("label", str)
-        if label in labels:
-            r.fail("label", f"label {label!r} is used twice")
-        labels.add(label)
-        reward = r.get("reward", str, allowed=(*NON_TEXT_REWARDS, *FAMILIES))
-        options = {k: _plain(r.items[k]) for k in METHOD_REWARD_KEYS if k in r.items}
-        shaping = {k: _plain(r.items[k]) for k in METHOD_SHAPING_KEYS if k in r.items}
-        if "reward_preset" in options:
-            from tadpol.rewards.presets import with_preset
+    for i, item in enumerate(located.value):
+        r = _Reader(path, item, f"methods[{i}]")
+        method = _read_method(r, envs)
+        if method.label in labels:
+            r.fail("label", f"label {method.label!r} is used twice")
+        labels.add(method.label)
+        methods.append(method)
+    return tuple(methods)
 
-            try:  # the name and the family now, in the file's terms; the fields when a trial runs
-                with_preset(options["reward_preset"], reward, {})
-            except TadpolError as error:
-                r.fail("reward_preset", str(error))
-        if reward == GT and (options or shaping):
-            r.fail(next(iter(options or shaping)), "a ground-truth method takes no reward options")
-        if reward in NON_TEXT_REWARDS and reward != GT:
-            if options:
-                r.fail(next(iter(options)), f"a {reward!r} method has no reward model to take options")
-            problem = shaping_problem(reward, shaping.get("velocity_weight"), shaping.get("c1"))
-            if problem:
-                r.fail("reward", problem)
-        method_envs = r.list_of("envs", str, None, allowed=envs)
-        method_profiles = r.list_of("profiles", str, None, allowed=tuple(load_profiles()))
-        from tadpol.rewards.pocket import VARIANTS
 
-        variant = r.get("pocket_variant", str, None, allowed=tuple(VARIANTS))
-        if variant is not None and reward != "tadpol":
-            r.fail("pocket_variant", "only a TADPol method scores with a pocket model")
-        methods.append(Method(label, reward, options, shaping,
-                              envs=tuple(method_envs) if method_envs else None,
-                              profiles=tuple(method_profiles) if method_profiles else None,
-                              pocket_variant=variant, paper_column=r.get("paper_column", str, None)))
+def _read_method(r: _Reader, envs: tuple[str, ...]) -> Method:
+    """One `methods[i]`: its reward, the options its reward model takes, its shaping and placement."""
+    from tadpol.rewards.pocket import VARIANTS
+    from tadpol.rewards.spec import FAMILIES
+
+    r.check_keys(("label", "reward") + METHOD_REWARD_KEYS + METHOD_SHAPING_KEYS + METHOD_PLACEMENT_KEYS,
+                 required=("label", "reward"))
+    label = r.get("label", str)
+    reward = r.get("reward", str, allowed=(*NON_TEXT_REWARDS, *FAMILIES))
+    options = {k: _plain(r.items[k]) for k in METHOD_REWARD_KEYS if k in r.items}
+    shaping = {k: _plain(r.items[k]) for k in METHOD_SHAPING_KEYS if k in r.items}
+    if "reward_preset" in options:
+        from tadpol.rewards.presets import with_preset
+
+        try:  # the name and the family now, in the file's terms; the fields when a trial runs
+            with_preset(options["reward_preset"], reward, {})
+        except TadpolError as error:
+            r.fail("reward_preset", str(error))
+    if reward == GT and (options or shaping):
+        r.fail(next(iter(options or shaping)), "a ground-truth method takes no reward options")
+    if reward in NON_TEXT_REWARDS and reward != GT:
+        if options:
+            r.fail(next(iter(options)), f"a {reward!r} method has no reward model to take options")
+        problem = shaping_problem(reward, shaping.get("velocity_weight"), shaping.get("c1"))
+        if problem:
+            r.fail("reward", problem)
+    method_envs = r.list_of("envs", str, None, allowed=envs)
+    method_profiles = r.list_of("profiles", str, None, allowed=tuple(load_profiles()))
+    variant = r.get("pocket_variant", str, None, allowed=tuple(VARIANTS))
+    if variant is not None and reward != "tadpol":
+        r.fail("pocket_variant", "only a TADPol method scores with a pocket model")
+    return Method(label, reward, options, shaping,
+                  envs=tuple(method_envs) if method_envs else None,
+                  profiles=tuple(method_profiles) if method_profiles else None,
+                  pocket_variant=variant, paper_column=r.get("paper_column", str, None))
+
+
+def _read_prompts(root: _Reader, path: Path, envs: tuple[str, ...], methods: tuple[Method, ...]
+                  ) -> dict[str, list[str]]:
+    """`prompts`: env -> a prompt or a list of them, for every env where a method takes a prompt."""
+    from tadpol.envs import ENV_NAMES
 
     prompts: dict[str, list[str]] = {}
-    needs_prompts = any(m.takes_prompt for m in methods)
     if "prompts" in root.items:
         pr = _Reader(path, root.items["prompts"], "prompts")
         for env in pr.items:
@@ -552,11 +577,15 @@ def load_sweep(path: str | Path) -> Sweep:
             prompts[env] = [value] if isinstance(value, str) else pr.list_of(env, str)
             if any(not p.strip() for p in prompts[env]):
                 pr.fail(env, "holds an empty prompt")
-    if needs_prompts:
+    if any(m.takes_prompt for m in methods):
         missing = [e for e in envs if e not in prompts]
         if missing:
             root.fail("prompts", f"text-reward methods need prompts for {', '.join(missing)}")
+    return prompts
 
+
+def _read_budgets(root: _Reader, path: Path) -> dict[str, dict]:
+    """`profiles`: profile name -> the steps, seeds and evaluation settings the sweep sets for it."""
     budgets = {}
     if "profiles" in root.items:
         known_profiles = load_profiles()
@@ -573,6 +602,11 @@ def load_sweep(path: str | Path) -> Sweep:
             if "seeds" in b.items:
                 budget["seeds"] = b.list_of("seeds", int)
             budgets[profile_name] = budget
+    return budgets
+
+
+def _read_env_options(root: _Reader, envs: tuple[str, ...]) -> dict:
+    """`env_options`: tadpol.envs.make options, each tried on every env of the sweep."""
     env_options = _plain(root.items["env_options"]) if "env_options" in root.items else {}
     if not isinstance(env_options, dict):
         root.fail("env_options", "must be a mapping of tadpol.envs.make options, e.g. {version: v4}")
@@ -584,16 +618,17 @@ def load_sweep(path: str | Path) -> Sweep:
                 make(env, **env_options).close()
             except TadpolError as error:
                 root.fail("env_options", f"{env}: {error}")
-    agent = root.get("agent", str, "rpo", allowed=AGENTS)
+    return env_options
+
+
+def _read_video_frames(root: _Reader, agent: str) -> int:
+    """`video_frames`: frames of the final policy each trial films (0: none), for an agent that films."""
     video_frames = root.get("video_frames", int, 0)
     if video_frames < 0 or (video_frames and not agent_named(agent).records_video):
         filming = ", ".join(name for name in AGENTS if agent_named(name).records_video)
         root.fail("video_frames", f"films each trial's final policy: a number of frames >= 0, for an agent that "
                   f"records video ({filming})")
-    return Sweep(path=path, name=name, title=root.get("title", str, name),
-                 table=root.get("table", str, allowed=TABLES), agent=agent, envs=envs,
-                 methods=tuple(methods), prompts=prompts, budgets=budgets, env_options=env_options,
-                 video_frames=video_frames)
+    return video_frames
 
 
 def profile_named(name: str) -> Profile:
