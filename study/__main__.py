@@ -13,7 +13,8 @@ from pathlib import Path
 from tadpol.errors import TadpolError
 
 
-def main(argv=None) -> int:
+def build_parser():
+    """Every subcommand and its flags (the handlers below run them)."""
     from study.cost import CARDS, CPUS_PER_GPU, DEFAULT_CARD, DEFAULT_GPUS
     from tadpol.cli import Parser
 
@@ -70,56 +71,76 @@ def main(argv=None) -> int:
         p.add_argument("--results", type=Path, default=None,
                        help="results folder (default: the repository's results/)")
     parser.set_defaults(results=None)  # `services` reads no results folder
+    return parser
+
+
+def _run(args, results: Path, command: str) -> None:
+    from study.run import run_sweep
+
+    run_sweep(args.sweep, args.profile, results, wait_for_gpus=args.wait_for_gpus,
+              seeds=args.seeds, service_replicas=args.service_replicas)
+
+
+def _table(args, results: Path, command: str) -> None:
+    from study.tables import write_table
+
+    path = write_table(args.name, args.profile, results, seeds=args.seeds, from_trials=args.from_trials,
+                       command=command)
+    print(path.read_text())
+    print(f"wrote {path} and {path.with_suffix('.csv')}")
+
+
+def _rehearse(args, results: Path, command: str) -> None:
+    from study.rehearse import run_from_args
+
+    run_from_args(args, results)
+
+
+def _figure3(args, results: Path, command: str) -> None:
+    from study.figure3 import figure3
+
+    path = figure3(args.profile, results, steps=args.steps, noise_seeds=args.noise_seeds,
+                   seed=args.seed, command=command)
+    print(path.read_text())
+    print(f"wrote {path}, {path.with_suffix('.csv')} and {path.with_suffix('.png')}")
+
+
+def _services(args, results: Path, command: str) -> None:
+    from study.run import services_command
+
+    services_command(stop=args.stop)
+
+
+def _plan(args, results: Path, command: str) -> None:
+    from study.cost import Cluster
+    from study.plan import plan as plan_text
+    from study.plan import plans, write_plan
+
+    cluster = Cluster.create(args.card, args.gpus, args.cpus)  # a bad card fails before any sweep
+    text = plan_text(args.sweeps[0], args.profile, results, cluster, args.service_replicas) \
+        if len(args.sweeps) == 1 else plans(args.sweeps, args.profile, results, cluster, args.service_replicas)
+    print(text, end="")
+    if args.out is not None:
+        print(f"wrote {write_plan(args.out, text)}")
+
+
+COMMANDS = {"run": _run, "table": _table, "rehearse": _rehearse, "figure3": _figure3, "services": _services,
+            "plan": _plan}
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
     try:
         args = parser.parse_args(argv)
+        handler = COMMANDS.get(args.command)
+        if handler is None:
+            parser.print_help()
+            return 2
         from study.run import DEFAULT_RESULTS
-
-        results = args.results or DEFAULT_RESULTS
         from study.tables import this_command
 
         command = this_command(sys.argv[1:] if argv is None else argv)  # what an output records remakes it
-        if args.command == "run":
-            from study.run import run_sweep
-
-            run_sweep(args.sweep, args.profile, results, wait_for_gpus=args.wait_for_gpus,
-                      seeds=args.seeds, service_replicas=args.service_replicas)
-        elif args.command == "table":
-            from study.tables import write_table
-
-            path = write_table(args.name, args.profile, results, seeds=args.seeds, from_trials=args.from_trials,
-                               command=command)
-            print(path.read_text())
-            print(f"wrote {path} and {path.with_suffix('.csv')}")
-        elif args.command == "rehearse":
-            from study.rehearse import run_from_args
-
-            run_from_args(args, results)
-        elif args.command == "figure3":
-            from study.figure3 import figure3
-
-            path = figure3(args.profile, results, steps=args.steps, noise_seeds=args.noise_seeds,
-                           seed=args.seed, command=command)
-            print(path.read_text())
-            print(f"wrote {path}, {path.with_suffix('.csv')} and {path.with_suffix('.png')}")
-        elif args.command == "services":
-            from study.run import services_command
-
-            services_command(stop=args.stop)
-        elif args.command == "plan":
-            from study.cost import Cluster
-            from study.plan import plan as plan_text
-            from study.plan import plans, write_plan
-
-            cluster = Cluster.create(args.card, args.gpus, args.cpus)  # a bad card fails before any sweep
-            text = plan_text(args.sweeps[0], args.profile, results, cluster, args.service_replicas) \
-                if len(args.sweeps) == 1 else plans(args.sweeps, args.profile, results, cluster,
-                                                   args.service_replicas)
-            print(text, end="")
-            if args.out is not None:
-                print(f"wrote {write_plan(args.out, text)}")
-        else:
-            parser.print_help()
-            return 2
+        handler(args, args.results or DEFAULT_RESULTS, command)
         return 0
     except (TadpolError, FileNotFoundError) as error:
         print(f"study: error: {error}", file=sys.stderr)
