@@ -11,7 +11,7 @@ PYTEST_ARGS ?=
 XDIST := -n auto --dist loadgroup --no-loadscope-reorder
 export MUJOCO_GL ?= egl
 
-.PHONY: install lint check test plan rehearsal bench bench-render bench-reward bench-train bench-tdmpc gpu-wheels cleanrl-deps contact-sheet clean-venv table1 table2 figure3 table3 prompts ablations tables pocket pocket-eval pocket-table pocket-2x pocket-walker2d pocket-dog hopper-1m
+.PHONY: install lint check test plan rehearsal bench bench-render bench-reward bench-train bench-tdmpc gpu-wheels cleanrl-deps contact-sheet clean-venv table1 table2 figure3 table3 prompts ablations tables pocket pocket-eval pocket-table pocket-2x pocket-walker2d pocket-dog pocket-dog-2x hopper-1m
 
 install: $(STAMP)
 
@@ -129,6 +129,11 @@ pocket-walker2d: $(STAMP)
 pocket-dog: $(STAMP)
 	$(PY) -m study run sweeps/pocket-dog.yaml --profile $(PROFILE)
 	$(PY) -m study table pocket-dog --profile $(PROFILE)
+
+# Its standing and hind-legs prompts at twice the budget (about 45 minutes on 2 cores).
+pocket-dog-2x: $(STAMP)
+	$(PY) -m study run sweeps/pocket-dog-2x.yaml --profile $(PROFILE)
+	$(PY) -m study table pocket-dog-2x --profile $(PROFILE)
 
 # Every env rendered into one labelled sheet.
 contact-sheet: $(STAMP)
