@@ -123,12 +123,16 @@ def sweep_plan(sweep_path: str | Path, profile_name: str, results: Path, cluster
     for trial in trials:
         settings_for(trial, profile)  # the same validation `study run` does first
     cost = cost_plan(sweep, profile, trials, results, cluster)  # refuses a cluster too small
+    title = f"plan: sweep {sweep.name} ({sweep.title}), profile {profile.name}"
+    if not trials:
+        elsewhere = sorted({p for m in sweep.methods for p in (m.profiles or ())})
+        return title, [f"no trials under profile {profile.name}: every method of the sweep runs under "
+                       f"{', '.join(elsewhere) or 'other profiles'} only"], cost
     finished = {t.trial_id: is_finished(trial_run_dir(results, profile, t)) for t in trials}
 
     groups: dict[tuple, list[Trial]] = {}
     for trial in trials:
         groups.setdefault((trial.env, trial.method, trial.prompt), []).append(trial)
-    title = f"plan: sweep {sweep.name} ({sweep.title}), profile {profile.name}"
     lines = [f"{len(trials)} trials, {sum(finished.values())} finished before, "
              f"{sum(not f for f in finished.values())} to run; agent {sweep.agent}; "
              f"{sum(t.steps for t in trials):,} env steps in all", "",

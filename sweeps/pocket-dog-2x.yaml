@@ -10,9 +10,10 @@ video_frames: 500
 agent: tdmpc
 envs: [dog-stand]
 env_options: {camera: profile}
+# A check of the local budget only: at the paper's budget this grid is part of pocket-dog's.
 methods:
   - {label: TADPol pocket (contrastive), reward: tadpol, model: pocket, noise_level: 450, schedule: per-episode,
-     contrastive: true, options: {contrastive_form: sigmoid}}
+     contrastive: true, options: {contrastive_form: sigmoid}, profiles: [local]}
 prompts:
   dog-stand: ["a dog standing", "a dog standing on its hind legs"]
 profiles:
@@ -20,4 +21,3 @@ profiles:
   # at a time on two cores, so the four trials take about 45 minutes. Evaluation every 16
   # iterations (8000 env steps) and at the end, 3 episodes.
   local: {steps: 16000, seeds: [0, 1], eval_every: 16}
-  paper: {steps: 1000000, seeds: [1, 2, 3]}

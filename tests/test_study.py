@@ -366,6 +366,20 @@ def test_direction_verdict_needs_every_seed_not_just_the_means():
 
 
 @pytest.mark.slow
+def test_a_sweep_of_local_only_methods_plans_no_trials_under_the_paper_profile(tmp_path, study_here):
+    """sweeps/pocket-dog-2x.yaml's one method runs under the local profile only: the paper's plan
+    says so in one line and adds nothing to the totals; the local plan has its 2 prompts x 2 seeds."""
+    code, text, err = study_here("plan", "sweeps/pocket-dog-2x.yaml", "sweeps/pocket-dog.yaml", "--profile", "paper",
+                                 "--results", str(tmp_path))
+    assert code == 0, err
+    assert "no trials under profile paper: every method of the sweep runs under local only" in text
+    assert "| pocket-dog-2x | 0 | 0 |" in text
+    assert "| **total** | 12 | 12,000,000 |" in text  # pocket-dog's 4 methods x 3 seeds alone
+    code, text, err = study_here("plan", "sweeps/pocket-dog-2x.yaml", "--profile", "local", "--results", str(tmp_path))
+    assert code == 0, err
+    assert "4 trials, 0 finished before, 4 to run; agent tdmpc; 64,000 env steps in all" in text
+
+
 def test_plan_lists_the_paper_sweep_and_reserves_gpus_only_for_frame_rewards(tmp_path, study_here):
     """`study plan` on the paper's Table 3: what a cluster run would ask for, with nothing run."""
     code, text, err = study_here("plan", "sweeps/table3.yaml", "--profile", "paper", "--results", str(tmp_path))
