@@ -220,35 +220,14 @@ def rehearse(sweeps=PAPER_SWEEPS, results: Path | None = None, shape: ClusterSha
              seeds: list[int] | None = None, figure3: bool = True, log=print) -> Path:
     """Run the rehearsal; returns the README it wrote. Raises SweepError when a check fails
     (after writing the README, which says which)."""
-    from study.run import (
-        DEFAULT_RESULTS,
-        runs_dir,
-        select_seeds,
-        service_specs,
-        settings_for,
-        trial_run_dir,
-    )
+    from study.run import DEFAULT_RESULTS
+    from tadpol.cluster import LOOPBACK_ENV
     from tadpol.io import write_text
     from tadpol.rewards.stand_ins import write_stand_in_cache
 
     results = Path(results or DEFAULT_RESULTS).resolve()
     profile = profile_named(PROFILE)
-    # Every sweep's trials, validated before anything starts (bad seeds or settings: one line).
-    planned = {}
-    for name in sweeps:
-        planned[name] = select_seeds(load_sweep(SWEEPS_DIR / f"{name}.yaml").trials(profile), seeds)
-        for trial in planned[name]:
-            settings_for(trial, profile)
-    # The services outlive their sweep (one per model, shared by every later job): the cluster
-    # must hold all of them at once, or a later sweep's services would wait for GPUs forever.
-    services = service_specs([t for trials in planned.values() for t in trials], profile)
-    needed = len(services) * profile.service_gpus
-    if shape.gpus_per_node is None:  # enough for every service at once, spread over the GPU nodes
-        shape = dataclasses.replace(shape, gpus_per_node=max(1, math.ceil(needed / shape.gpu_nodes)))
-    if needed > shape.gpu_nodes * shape.gpus_per_node:
-        raise SweepError(f"the rehearsal's {len(services)} reward services reserve {needed:g} GPUs; "
-                         f"the cluster shape advertises {shape.gpu_nodes * shape.gpus_per_node} "
-                         "(give more --gpus-per-node or --gpu-nodes)")
+    planned, shape = _plan(sweeps, seeds, shape, profile)
     out_dir = results / PROFILE
     scratch = out_dir / "_scratch"
     hub_cache = scratch / "hub"
@@ -258,48 +237,16 @@ def rehearse(sweeps=PAPER_SWEEPS, results: Path | None = None, shape: ClusterSha
     stand_ins = write_stand_in_cache(hub_cache)
     env = {"HF_HUB_CACHE": str(hub_cache), "TADPOL_CACHE": str(scratch / "cache"),
            "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "OMP_NUM_THREADS": "1"}
-    from tadpol.cluster import LOOPBACK_ENV
-
     env.update(LOOPBACK_ENV)  # the job drivers dial 127.0.0.1 as given
     seed_args = ["--seeds", *map(str, seeds)] if seeds else []
-    outcomes = []
     with LoopbackCluster(shape, env) as cluster:
         log(f"cluster: {shape.describe()}; dashboard and job server {cluster.dashboard}")
-        for name in sweeps:
-            sweep = load_sweep(SWEEPS_DIR / f"{name}.yaml")
-            trials = planned[name]
-            outcome = SweepOutcome(name, planned=len(trials))
-            outcome.finished_before = _finished(results, profile, trials)
-            log(f"[{name}] ray job submit: {len(trials)} trials")
-            code, outcome.wall_s = submit(cluster, name, results, env, seed_args,
-                                          scratch / "logs" / f"{name}.log")
-            outcome.job_status = "succeeded" if code == 0 else f"failed (exit {code})"
-            outcome.finished = _finished(results, profile, trials)
-            services = runs_dir(results, profile, sweep.name) / "services.json"
-            outcome.services = json.loads(services.read_text()) if services.exists() else {}
-            outcome.device_notes = sorted({s["device_note"] for s in outcome.services.values()
-                                           if s.get("device_note")})
-            for t in trials:
-                node = trial_run_dir(results, profile, t) / "node.json"
-                if node.exists():
-                    outcome.trial_nodes[t.trial_id] = json.loads(node.read_text())["node_id"]
-            log(f"[{name}] {outcome.job_status}: {outcome.finished}/{outcome.planned} trials "
-                f"finished, {outcome.wall_s:.0f} s")
-            outcomes.append(outcome)
+        outcomes = [_submit_sweep(cluster, name, planned[name], results, profile, env, seed_args,
+                                  scratch / "logs" / f"{name}.log", log) for name in sweeps]
         listening = cluster.listening()
         dialed = cluster.dialed_addresses()
         node_names, gpu_nodes = remember_nodes(scratch / NODES_FILE, cluster)
-    tables_log = scratch / "logs" / "tables.log"
-    for outcome in outcomes:
-        if outcome.finished:
-            code = _study(["table", outcome.name, "--profile", PROFILE, "--results",
-                           _shown(results), *seed_args], env, tables_log)
-            if code == 0:
-                outcome.tables.append(f"{outcome.name}.md")
-    if figure3 and any(o.name == FIGURE3_SWEEP and o.finished for o in outcomes):
-        if _study(["figure3", "--profile", PROFILE, "--results", _shown(results)], env,
-                  tables_log) == 0:
-            next(o for o in outcomes if o.name == FIGURE3_SWEEP).tables.append("figure3.md")
+    _make_tables(outcomes, results, env, seed_args, figure3, scratch / "logs" / "tables.log")
     checks = _checks(outcomes, listening, dialed, gpu_nodes, set(node_names))
     readme = out_dir / "README.md"
     write_text(readme, _readme(profile, shape, outcomes, stand_ins, hub_cache, node_names, gpu_nodes,
@@ -310,6 +257,70 @@ def rehearse(sweeps=PAPER_SWEEPS, results: Path | None = None, shape: ClusterSha
         raise SweepError(f"rehearsal: {len(failed)} check(s) failed: {'; '.join(failed)} "
                          f"(see {readme})")
     return readme
+
+
+def _plan(sweeps, seeds, shape: ClusterShape, profile) -> tuple[dict, ClusterShape]:
+    """Every sweep's trials, validated before anything starts (bad seeds or settings: one line),
+    and the cluster shape with GPUs enough for every reward service at once: the services outlive
+    their sweep (one per model, shared by every later job), so a cluster that could not hold all
+    of them would leave a later sweep's services waiting for GPUs forever."""
+    from study.run import select_seeds, service_specs, settings_for
+
+    planned = {}
+    for name in sweeps:
+        planned[name] = select_seeds(load_sweep(SWEEPS_DIR / f"{name}.yaml").trials(profile), seeds)
+        for trial in planned[name]:
+            settings_for(trial, profile)
+    services = service_specs([t for trials in planned.values() for t in trials], profile)
+    needed = len(services) * profile.service_gpus
+    if shape.gpus_per_node is None:  # enough for every service at once, spread over the GPU nodes
+        shape = dataclasses.replace(shape, gpus_per_node=max(1, math.ceil(needed / shape.gpu_nodes)))
+    if needed > shape.gpu_nodes * shape.gpus_per_node:
+        raise SweepError(f"the rehearsal's {len(services)} reward services reserve {needed:g} GPUs; "
+                         f"the cluster shape advertises {shape.gpu_nodes * shape.gpus_per_node} "
+                         "(give more --gpus-per-node or --gpu-nodes)")
+    return planned, shape
+
+
+def _submit_sweep(cluster, name: str, trials, results: Path, profile, env: dict, seed_args: list[str],
+                  job_log: Path, log) -> SweepOutcome:
+    """One sweep as a `ray job submit` to the cluster, and what it left: its trials finished, its
+    reward services and the node each trial ran on."""
+    from study.run import runs_dir, trial_run_dir
+
+    outcome = SweepOutcome(name, planned=len(trials))
+    outcome.finished_before = _finished(results, profile, trials)
+    log(f"[{name}] ray job submit: {len(trials)} trials")
+    code, outcome.wall_s = submit(cluster, name, results, env, seed_args, job_log)
+    outcome.job_status = "succeeded" if code == 0 else f"failed (exit {code})"
+    outcome.finished = _finished(results, profile, trials)
+    services = runs_dir(results, profile, load_sweep(SWEEPS_DIR / f"{name}.yaml").name) / "services.json"
+    outcome.services = json.loads(services.read_text()) if services.exists() else {}
+    outcome.device_notes = sorted({s["device_note"] for s in outcome.services.values()
+                                   if s.get("device_note")})
+    for t in trials:
+        node = trial_run_dir(results, profile, t) / "node.json"
+        if node.exists():
+            outcome.trial_nodes[t.trial_id] = json.loads(node.read_text())["node_id"]
+    log(f"[{name}] {outcome.job_status}: {outcome.finished}/{outcome.planned} trials "
+        f"finished, {outcome.wall_s:.0f} s")
+    return outcome
+
+
+def _make_tables(outcomes: list[SweepOutcome], results: Path, env: dict, seed_args: list[str], figure3: bool,
+                 tables_log: Path) -> None:
+    """Each sweep's table from the trials it finished (and Figure 3 after its sweep), as
+    `python -m study table` makes them; each file made is listed in its sweep's outcome."""
+    for outcome in outcomes:
+        if outcome.finished:
+            code = _study(["table", outcome.name, "--profile", PROFILE, "--results",
+                           _shown(results), *seed_args], env, tables_log)
+            if code == 0:
+                outcome.tables.append(f"{outcome.name}.md")
+    if figure3 and any(o.name == FIGURE3_SWEEP and o.finished for o in outcomes):
+        if _study(["figure3", "--profile", PROFILE, "--results", _shown(results)], env,
+                  tables_log) == 0:
+            next(o for o in outcomes if o.name == FIGURE3_SWEEP).tables.append("figure3.md")
 
 
 def _finished(results: Path, profile, trials) -> int:
