@@ -214,7 +214,6 @@ def run_sweep(sweep_path: str | Path, profile_name: str = "local", results: Path
     as the full grid's, so a later full run reuses them), its reward services with
     `service_replicas` actors each (None: the profile's); returns {trial_id: run_dir}."""
     import ray
-    from ray import tune
 
     sweep: Sweep = load_sweep(sweep_path)
     profile = sweep.profile_for(profile_named(profile_name)).with_service_replicas(service_replicas)
@@ -242,48 +241,13 @@ def run_sweep(sweep_path: str | Path, profile_name: str = "local", results: Path
         else:
             init_ray(include_dashboard=False, log_to_driver=False, configure_logging=False,
                      runtime_env={"env_vars": _worker_env()})
-    specs = service_specs(list(todo.values()), profile)
-    check_gpus(len(specs), profile, wait_for_gpus)
-    handles = create_services(specs, profile)
-    if specs:
-        print(f"reward services: {len(specs)} (one per reward model, shared by all trials)",
-              flush=True)
-        for entry in service_report(handles, specs).values():
-            if entry.get("device_note"):
-                print(entry["device_note"], flush=True)
-    storage = results / profile.name / "tune"
+    specs, handles = _start_services(list(todo.values()), profile, wait_for_gpus)
     evaluation = {k: getattr(profile, k) for k in EVAL_OVERRIDES}
     configs = {tid: {"trial": t.to_dict(), "profile": profile.name, "evaluation": evaluation,
                      "video_frames": sweep.video_frames, "run_dir": str(run_dirs[tid])} for tid, t in
                ((t.trial_id, t) for t in trials)}
 
-    def trainable_for_id(config):
-        return run_trial(configs[config["trial_id"]])
-
-    trainable = tune.with_resources(trainable_for_id, {"cpu": profile.trial_cpus})
-    # Named by the sweep and its exact trial set: the same command finds the same experiment;
-    # an edited sweep (other budgets, seeds, prompts) starts a new one.
-    grid_id = hashlib.sha1(" ".join(sorted(configs)).encode()).hexdigest()[:8]
-    experiment = f"{sweep.name}-{grid_id}"
-    experiment_path = storage / experiment
-    if tune.Tuner.can_restore(str(experiment_path)):
-        # The same experiment, interrupted: Tune picks up its unfinished and errored trials;
-        # trials whose run folder says finished return at once (run_trial).
-        tuner = tune.Tuner.restore(str(experiment_path), trainable, resume_unfinished=True,
-                                   resume_errored=False, restart_errored=True)
-    else:
-        tuner = tune.Tuner(
-            trainable, param_space={"trial_id": tune.grid_search(sorted(configs))},
-            # A trial's process is kept for the next trial (its imports alone take ~5 s of a
-            # 2-core machine; a finished trial's is all it does): 30% off a six-trial local sweep.
-            # Each trial builds and seeds its own Algorithm (weights, RNGs, envs): a kept process
-            # carries over its imports, not a trial's state.
-            tune_config=tune.TuneConfig(
-                max_concurrent_trials=profile.max_concurrent_trials or None, reuse_actors=True),
-            run_config=tune.RunConfig(name=experiment, storage_path=str(storage), verbose=verbose,
-                                      failure_config=tune.FailureConfig(max_failures=2)),
-        )
-    grid = tuner.fit()
+    grid = _tuner(sweep.name, profile, configs, results / profile.name / "tune", verbose).fit()
     if specs:
         # Where each service ran and what it scored, beside the sweep's run folders.
         from tadpol.io import write_json
@@ -296,6 +260,53 @@ def run_sweep(sweep_path: str | Path, profile_name: str = "local", results: Path
           + (f", {len(errors)} errored (run the same command again to retry them)" if errors else ""),
           flush=True)
     return run_dirs
+
+
+def _start_services(trials: list[Trial], profile: Profile, wait_for_gpus: bool) -> tuple[dict, dict]:
+    """The reward services the trials score with (one per reward model), started or found on the
+    cluster after its GPUs are checked: (specs, handles) by service name."""
+    specs = service_specs(trials, profile)
+    check_gpus(len(specs), profile, wait_for_gpus)
+    handles = create_services(specs, profile)
+    if specs:
+        print(f"reward services: {len(specs)} (one per reward model, shared by all trials)",
+              flush=True)
+        for entry in service_report(handles, specs).values():
+            if entry.get("device_note"):
+                print(entry["device_note"], flush=True)
+    return specs, handles
+
+
+def _tuner(sweep_name: str, profile: Profile, configs: dict, storage: Path, verbose: int):
+    """The Tune experiment of these trial configs (by trial id): restored where the same
+    experiment was interrupted, else a new grid over the trial ids."""
+    from ray import tune
+
+    def trainable_for_id(config):
+        return run_trial(configs[config["trial_id"]])
+
+    trainable = tune.with_resources(trainable_for_id, {"cpu": profile.trial_cpus})
+    # Named by the sweep and its exact trial set: the same command finds the same experiment;
+    # an edited sweep (other budgets, seeds, prompts) starts a new one.
+    grid_id = hashlib.sha1(" ".join(sorted(configs)).encode()).hexdigest()[:8]
+    experiment = f"{sweep_name}-{grid_id}"
+    experiment_path = storage / experiment
+    if tune.Tuner.can_restore(str(experiment_path)):
+        # The same experiment, interrupted: Tune picks up its unfinished and errored trials;
+        # trials whose run folder says finished return at once (run_trial).
+        return tune.Tuner.restore(str(experiment_path), trainable, resume_unfinished=True,
+                                  resume_errored=False, restart_errored=True)
+    return tune.Tuner(
+        trainable, param_space={"trial_id": tune.grid_search(sorted(configs))},
+        # A trial's process is kept for the next trial (its imports alone take ~5 s of a
+        # 2-core machine; a finished trial's is all it does): 30% off a six-trial local sweep.
+        # Each trial builds and seeds its own Algorithm (weights, RNGs, envs): a kept process
+        # carries over its imports, not a trial's state.
+        tune_config=tune.TuneConfig(
+            max_concurrent_trials=profile.max_concurrent_trials or None, reuse_actors=True),
+        run_config=tune.RunConfig(name=experiment, storage_path=str(storage), verbose=verbose,
+                                  failure_config=tune.FailureConfig(max_failures=2)),
+    )
 
 
 def services_command(stop: bool = False) -> None:
