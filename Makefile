@@ -130,7 +130,7 @@ pocket-dog: $(STAMP)
 	$(PY) -m study run sweeps/pocket-dog.yaml --profile $(PROFILE)
 	$(PY) -m study table pocket-dog --profile $(PROFILE)
 
-# Its standing and hind-legs prompts at twice the budget (about 45 minutes on 2 cores).
+# Its standing and hind-legs prompts at twice the budget (19 to 45 minutes on 2 cores).
 pocket-dog-2x: $(STAMP)
 	$(PY) -m study run sweeps/pocket-dog-2x.yaml --profile $(PROFILE)
 	$(PY) -m study table pocket-dog-2x --profile $(PROFILE)

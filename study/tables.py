@@ -698,12 +698,16 @@ def prompt_posture_checks(sweep: Sweep, trials: pd.DataFrame, env: str) -> list[
                 if column not in done:
                     continue
                 wins, seeds = [], []
+                # A share of steps near 0 is counted in thousandths: at two decimals a win by a
+                # step or two would read "0.00 vs 0.00".
+                digits = 3 if column.startswith("share:") else 2
                 for seed, group in done.groupby("seed"):
                     own = group.loc[group.prompt == prompt, column]
                     others = group.loc[group.prompt != prompt, column].dropna()
                     if own.empty or others.empty or own.isna().all():
                         continue
-                    seeds.append(f"seed {seed}: {own.iloc[0]:.2f} vs {', '.join(f'{v:.2f}' for v in others)}")
+                    seeds.append(f"seed {seed}: {own.iloc[0]:.{digits}f} vs "
+                                 f"{', '.join(f'{v:.{digits}f}' for v in others)}")
                     wins.append(bool(own.iloc[0] > others.max()))
                 if wins:
                     parts.append(f"{name}: higher than every other prompt's agent on {sum(wins)} of {len(wins)} "

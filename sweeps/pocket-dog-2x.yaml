@@ -17,7 +17,7 @@ methods:
 prompts:
   dog-stand: ["a dog standing", "a dog standing on its hind legs"]
 profiles:
-  # 16000 env steps (8000 agent steps, the first 1000 random): about 12 env steps/s per trial, two
-  # at a time on two cores, so the four trials take about 45 minutes. Evaluation every 16
-  # iterations (8000 env steps) and at the end, 3 episodes.
+  # 16000 env steps (8000 agent steps, the first 1000 random). The committed run took 19 minutes for
+  # the four trials, two at a time on two cores (about 30 env steps/s per trial: a faster machine
+  # than pocket-dog's 12). Evaluation every 16 iterations (8000 env steps) and at the end, 3 episodes.
   local: {steps: 16000, seeds: [0, 1], eval_every: 16}

@@ -28,10 +28,14 @@ import pandas as pd
 import pytest
 from conftest import ROOT
 
+from study.sweep import load_sweep
+
 LOCAL = ROOT / "results" / "local"
 REHEARSAL = ROOT / "results" / "rehearsal"
 TABLES = sorted(p.name[: -len("_trials.csv")] for p in LOCAL.glob("*_trials.csv"))
-DOG_TABLES = {"pocket-dog"}
+# The dog tables' random-policy row is rolled out again where the table is made: its numbers are the
+# machine's (uniform actions on the dog tumble differently elsewhere), its place and columns are not.
+DOG_TABLES = {name for name in TABLES if load_sweep(ROOT / "sweeps" / f"{name}.yaml").table == "pocket-dog"}
 PROVENANCE_COLUMNS = ["sweep", "profile", "budget_env_steps", "seeds", "commit", "date", "command"]
 
 
