@@ -87,7 +87,8 @@ def test_posture_check_compares_each_prompt_with_the_others_seed_by_seed():
     by_prompt = {p: next(line for line in lines if f'"{p}"' in line.split("**")[1]) for p in (standing, hind, rolling)}
     assert 'share of steps "a dog rolling on the ground": higher than every other prompt\'s agent on 1 of 2' \
         in by_prompt[rolling]
-    assert "seed 1: 0.20 vs 0.40, 0.50" in by_prompt[rolling]
+    assert "seed 1: 0.200 vs 0.400, 0.500" in by_prompt[rolling]  # a share: in thousandths
+    assert "seed 1: 0.60 vs 1.20, 1.50" in by_prompt[rolling]  # abs(roll) in rad: two decimals
     # Seed 1's hind-legs share ties the standing agent's (0.2 = 0.2): a tie is not higher.
     assert "a dog standing on its hind legs\": higher than every other prompt's agent on 1 of 2" in by_prompt[hind]
     assert "torso pitch (rad): higher than every other prompt's agent on 1 of 2" in by_prompt[hind]

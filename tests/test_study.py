@@ -63,8 +63,12 @@ def test_every_checked_in_sweep_and_profile_loads():
         if path.name == "profiles.yaml":
             continue
         sweep = load_sweep(path)
+        assert sweep.trials(profiles["local"]), path
         for profile in profiles.values():
-            assert sweep.trials(profile), path
+            # A profile may have no trials of a sweep only where every method says it runs elsewhere.
+            placed_elsewhere = all(m.profiles and (profile.rehearses or profile.name) not in m.profiles
+                                   for m in sweep.methods)
+            assert bool(sweep.trials(profile)) != placed_elsewhere, (path, profile.name)
     # B.4's speed-only baseline: one trial per seed, no prompt, no reward spec.
     from study.run import reward_spec_for
 
