@@ -88,7 +88,8 @@ tables: table1 table2 figure3 table3 prompts ablations pocket-table
 
 # Pocket models (tadpol/rewards/pocket): `make pocket` remakes every committed model with the
 # command its card records (models/pocket/*/pocket.json; about 10-25 minutes each on 2 cores);
-# `make pocket-eval` scores them on held-out frames; `make pocket-table` trains RPO on them alone
+# `make pocket-eval` scores them on held-out frames (results/local/pocket_eval_*.md, about 45 minutes on
+# 2 cores); `make pocket-table` trains RPO on them alone
 # (the miniature of Table 1 and of the prompt study; about an hour on 2 cores).
 POCKET_ENVS ?= hopper walker2d dog-stand
 # Each env's evaluation settings, those its committed results/local/pocket_eval_<env>.md records.
