@@ -241,7 +241,7 @@ def rehearse(sweeps=PAPER_SWEEPS, results: Path | None = None, shape: ClusterSha
     seed_args = ["--seeds", *map(str, seeds)] if seeds else []
     with LoopbackCluster(shape, env) as cluster:
         log(f"cluster: {shape.describe()}; dashboard and job server {cluster.dashboard}")
-        outcomes = [_submit_sweep(cluster, name, planned[name], results, profile, env, seed_args,
+        outcomes = [_submit_sweep(cluster, name, *planned[name], results, profile, env, seed_args,
                                   scratch / "logs" / f"{name}.log", log) for name in sweeps]
         listening = cluster.listening()
         dialed = cluster.dialed_addresses()
@@ -260,7 +260,7 @@ def rehearse(sweeps=PAPER_SWEEPS, results: Path | None = None, shape: ClusterSha
 
 
 def _plan(sweeps, seeds, shape: ClusterShape, profile) -> tuple[dict, ClusterShape]:
-    """Every sweep's trials, validated before anything starts (bad seeds or settings: one line),
+    """Every sweep and its trials, validated before anything starts (bad seeds or settings: one line),
     and the cluster shape with GPUs enough for every reward service at once: the services outlive
     their sweep (one per model, shared by every later job), so a cluster that could not hold all
     of them would leave a later sweep's services waiting for GPUs forever."""
@@ -268,10 +268,11 @@ def _plan(sweeps, seeds, shape: ClusterShape, profile) -> tuple[dict, ClusterSha
 
     planned = {}
     for name in sweeps:
-        planned[name] = select_seeds(load_sweep(SWEEPS_DIR / f"{name}.yaml").trials(profile), seeds)
-        for trial in planned[name]:
+        sweep = load_sweep(SWEEPS_DIR / f"{name}.yaml")
+        planned[name] = sweep, select_seeds(sweep.trials(profile), seeds)
+        for trial in planned[name][1]:
             settings_for(trial, profile)
-    services = service_specs([t for trials in planned.values() for t in trials], profile)
+    services = service_specs([t for _, trials in planned.values() for t in trials], profile)
     needed = len(services) * profile.service_gpus
     if shape.gpus_per_node is None:  # enough for every service at once, spread over the GPU nodes
         shape = dataclasses.replace(shape, gpus_per_node=max(1, math.ceil(needed / shape.gpu_nodes)))
@@ -282,7 +283,7 @@ def _plan(sweeps, seeds, shape: ClusterShape, profile) -> tuple[dict, ClusterSha
     return planned, shape
 
 
-def _submit_sweep(cluster, name: str, trials, results: Path, profile, env: dict, seed_args: list[str],
+def _submit_sweep(cluster, name: str, sweep, trials, results: Path, profile, env: dict, seed_args: list[str],
                   job_log: Path, log) -> SweepOutcome:
     """One sweep as a `ray job submit` to the cluster, and what it left: its trials finished, its
     reward services and the node each trial ran on."""
@@ -294,7 +295,7 @@ def _submit_sweep(cluster, name: str, trials, results: Path, profile, env: dict,
     code, outcome.wall_s = submit(cluster, name, results, env, seed_args, job_log)
     outcome.job_status = "succeeded" if code == 0 else f"failed (exit {code})"
     outcome.finished = _finished(results, profile, trials)
-    services = runs_dir(results, profile, load_sweep(SWEEPS_DIR / f"{name}.yaml").name) / "services.json"
+    services = runs_dir(results, profile, sweep.name) / "services.json"
     outcome.services = json.loads(services.read_text()) if services.exists() else {}
     outcome.device_notes = sorted({s["device_note"] for s in outcome.services.values()
                                    if s.get("device_note")})

@@ -243,7 +243,7 @@ def caption_reference(frames: FrameSet, rows: np.ndarray, captions: list[str], r
         out[f"separation: {caption}"] = separation(indicator[:, k], label, k)
     for measure in rules.measures:
         at = measure_rows(measure, rows, frames, rules.env)
-        reward = caption_indicator(frames.label[at], len(captions), tie_noise, seed)
+        reward = indicator if at is rows else caption_indicator(frames.label[at], len(captions), tie_noise, seed)
         states = root_states(frames, at)
         value = measure_correlations(reward, states, captions, [measure])[measure.name]
         out[f"{measure.name} raw"] = out[f"{measure.name} contrastive"] = value
