@@ -10,7 +10,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from tadpol.errors import TadpolError
+from tadpol.errors import exit_status
 
 
 def build_parser():
@@ -130,7 +130,8 @@ COMMANDS = {"run": _run, "table": _table, "rehearse": _rehearse, "figure3": _fig
 
 def main(argv=None) -> int:
     parser = build_parser()
-    try:
+
+    def body():
         args = parser.parse_args(argv)
         handler = COMMANDS.get(args.command)
         if handler is None:
@@ -142,12 +143,8 @@ def main(argv=None) -> int:
         command = this_command(sys.argv[1:] if argv is None else argv)  # what an output records remakes it
         handler(args, args.results or DEFAULT_RESULTS, command)
         return 0
-    except (TadpolError, FileNotFoundError) as error:
-        print(f"study: error: {error}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("study: interrupted; run the same command again to resume", file=sys.stderr)
-        return 130
+
+    return exit_status(body, "study", interrupted="interrupted; run the same command again to resume")
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ import argparse
 import importlib
 import sys
 
-from tadpol.errors import TadpolError
+from tadpol.errors import TadpolError, exit_status
 
 COMMAND_MODULES = (
     "tadpol.envs.commands",
@@ -47,21 +47,17 @@ def _quiet_library_warnings() -> None:
 def main(argv=None) -> int:
     _quiet_library_warnings()
     parser = build_parser()
-    args = None
-    try:
-        args = parser.parse_args(argv)
+    parsed = {}
+
+    def body():
+        parsed["args"] = args = parser.parse_args(argv)
         if getattr(args, "run", None) is None:
             parser.print_help()
             return 2
-        result = args.run(args)
-        return int(result or 0)
-    except (TadpolError, FileNotFoundError, FileExistsError) as error:
-        print(f"tadpol {getattr(args, 'command', '') or ''}: error: {error}".replace("  ", " "),
-              file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("tadpol: interrupted", file=sys.stderr)
-        return 130
+        return args.run(args)
+
+    return exit_status(body, lambda: " ".join(
+        ["tadpol", getattr(parsed.get("args"), "command", None) or ""]).strip())
 
 
 if __name__ == "__main__":

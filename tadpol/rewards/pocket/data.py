@@ -120,17 +120,22 @@ def training_sources(env_name: str) -> tuple[str, ...]:
     return SOURCES
 
 
-def _add_episode(cols: dict, frames: np.ndarray, states: list, labels: list[int], episode: int, source: int) -> None:
-    """One episode's frames and per-frame columns appended to `cols` (the keys it was made with:
-    the root-state columns among them are read from `states` by name)."""
+def _add_episode(cols: dict, frames: list, states: list, rules, episode: int, source: int) -> int:
+    """One episode's frames (checked not blank) and per-frame columns appended to `cols` (the keys
+    it was made with: the root-state columns among them are read from `states` by name), each
+    frame labelled by `rules`' caption of its state (-1: none). Returns the number of frames."""
+    frames = np.stack(frames)
+    check_not_blank(frames)
+    label_of = {c: i for i, c in enumerate(rules.captions)}
     cols["frames"].append(frames)
     cols["episode"].append(np.full(len(frames), episode))
     cols["step"].append(np.arange(len(frames)))
     for name in ("height", "angle", "vx", "roll"):
         if name in cols:
             cols[name].append(np.array([getattr(s, name) for s in states]))
-    cols["label"].append(np.array(labels))
+    cols["label"].append(np.array([label_of.get(rules.caption(s), -1) for s in states]))
     cols["source"].append(np.full(len(frames), source))
+    return len(frames)
 
 
 def _frame_set(cols: dict, captions: tuple[str, ...]) -> FrameSet:
@@ -151,7 +156,6 @@ def collect_dog(env_name: str, n_frames: int, seed: int, size: int = 32, camera:
 
     weights = DOG_SOURCE_WEIGHTS if only is None else [float(s == only) for s in DOG_SOURCES]
     rules = rules_for(env_name)
-    label_of = {c: i for i, c in enumerate(rules.captions)}
     rng = np.random.default_rng(seed)
     env = make(env_name, size=size, render=True, camera=camera, action_repeat=ACTION_REPEAT, time_limit=100_000)
     poser = DogPoser(env)
@@ -165,10 +169,7 @@ def collect_dog(env_name: str, n_frames: int, seed: int, size: int = 32, camera:
             for frame, vx in dog_episode(env, poser, DOG_SOURCES[source], int(rng.integers(40, 121)), rng):
                 frames.append(frame)
                 states.append(dog_state(env.unwrapped.physics, vx))
-            frames = np.stack(frames)
-            check_not_blank(frames)
-            _add_episode(cols, frames, states, [label_of.get(rules.caption(s), -1) for s in states], episode, source)
-            total += len(frames)
+            total += _add_episode(cols, frames, states, rules, episode, source)
             episode += 1
     finally:
         env.close()
@@ -183,7 +184,6 @@ def collect(env_name: str, n_frames: int, seed: int, size: int = 32, camera: str
     if env_name.startswith("dog-"):
         return collect_dog(env_name, n_frames, seed, size, camera)
     rules = rules_for(env_name)
-    label_of = {c: i for i, c in enumerate(rules.captions)}
     rng = np.random.default_rng(seed)
     env = make(env_name, size=size, render=True, camera=camera,
                gym_kwargs={"terminate_when_unhealthy": False}, max_episode_steps=100_000)
@@ -223,12 +223,9 @@ def collect(env_name: str, n_frames: int, seed: int, size: int = 32, camera: str
                 _, _, _, _, info = env.step(np.clip(action, -1, 1).astype(np.float32))
                 frames.append(info["frame"])
                 states.append(root_state(env, info))
-            frames = np.stack(frames)
-            check_not_blank(frames)
             # The reset frame has no velocity of its own (x_velocity 0): give it the next step's.
             states[0] = type(states[0])(states[0].height, states[0].angle, states[1].vx)
-            _add_episode(cols, frames, states, [label_of.get(rules.caption(s), -1) for s in states], episode, source)
-            total += len(frames)
+            total += _add_episode(cols, frames, states, rules, episode, source)
             episode += 1
     finally:
         env.close()

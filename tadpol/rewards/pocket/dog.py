@@ -132,79 +132,103 @@ class DogPoser:
 
 def dog_episode(env, poser: DogPoser, source: str, length: int, rng):
     """Yield (frame, vx) for one episode of `source` (the env already reset)."""
-    core = env.unwrapped
-    dt = core.dt
-    d = poser.d
-    x_prev = core.x_position()
-    yaw = float(rng.uniform(0, 2 * np.pi))
-    xy = d.qpos[0:2].copy()
+    episode = _DogEpisode(env, poser, rng)
+    if source == "random":
+        yield from episode.random(length)
+    elif source == "walked":
+        yield from episode.walked(length)
+    elif source == RISE_PROBE:
+        yield from episode.rising(length)
+    else:
+        yield from episode.posed(length, released=source == "released")
 
-    def kinematic(joints, pitch, roll):
-        nonlocal x_prev
-        poser.set(joints, yaw, pitch, roll, xy)
-        core.advance_odometer()
-        x = core.x_position()
-        vx, x_prev = (x - x_prev) / dt, x
-        return env.render_frame(), vx
 
-    def physical(action):
-        nonlocal x_prev
-        _, _, _, _, info = env.step(np.clip(action, -1, 1).astype(np.float32))
-        x_prev = core.x_position()
+class _DogEpisode:
+    """One episode's heading, ground position and odometer, and a method per behaviour source.
+    Each draws from `rng` in a fixed order: the committed dog pocket model's frames depend on it."""
+
+    def __init__(self, env, poser: DogPoser, rng):
+        self.env, self.poser, self.rng = env, poser, rng
+        self.core = env.unwrapped
+        self.dt = self.core.dt
+        self.x_prev = self.core.x_position()
+        self.yaw = float(rng.uniform(0, 2 * np.pi))
+        self.xy = poser.d.qpos[0:2].copy()
+
+    def kinematic(self, joints, pitch, roll):
+        """Set the pose (no physics); the frame and the odometer's speed since the last frame."""
+        self.poser.set(joints, self.yaw, pitch, roll, self.xy)
+        self.core.advance_odometer()
+        x = self.core.x_position()
+        vx, self.x_prev = (x - self.x_prev) / self.dt, x
+        return self.env.render_frame(), vx
+
+    def physical(self, action):
+        """One env step under `action` (physics); its frame and x velocity."""
+        _, _, _, _, info = self.env.step(np.clip(action, -1, 1).astype(np.float32))
+        self.x_prev = self.core.x_position()
         return info["frame"], float(info["x_velocity"])
 
-    if source == "random":
+    def _start_at(self, joints, pitch, roll):
+        self.poser.set(joints, self.yaw, pitch, roll, self.xy)
+        self.core.start_odometer()
+        self.x_prev = self.core.x_position()
+
+    def random(self, length: int):
         for _ in range(length):
-            yield physical(rng.uniform(-1, 1, size=env.action_space.shape[0]))
-        return
-    if source == "walked":
+            yield self.physical(self.rng.uniform(-1, 1, size=self.env.action_space.shape[0]))
+
+    def walked(self, length: int):
+        """A scripted gait from the standing posture, a quarter of the episodes standing still."""
+        rng = self.rng
         still = rng.random() < 0.25
         speed = 0.0 if still else rng.uniform(0.0, 2.5)
         amplitude = 0.0 if still else 0.15 + 0.3 * min(speed, 2.0) / 2.0 + rng.normal(0, 0.03)
         cadence = 2 * np.pi * (1.0 + 0.8 * speed) * rng.uniform(0.85, 1.15)  # rad/s of gait phase
         phase = rng.uniform(0, 2 * np.pi)
-        base, _, _ = poser.posture("standing", rng)
-        poser.set(base, yaw, 0.0, 0.0, xy)
-        core.start_odometer()
-        x_prev = core.x_position()
+        base, _, _ = self.poser.posture("standing", rng)
+        self._start_at(base, 0.0, 0.0)
         for _ in range(length):
-            phase += cadence * dt
-            yaw += rng.normal(0, 0.01)
-            xy = xy + speed * dt * np.array([np.cos(yaw), np.sin(yaw)])
-            yield kinematic(poser.gait(base, phase, amplitude), rng.normal(0, 0.03), rng.normal(0, 0.03))
-        return
-    if source == RISE_PROBE:
-        low, _, _ = poser.posture("standing", rng)
-        high, high_pitch, _ = poser.posture("hind legs", rng)
+            phase += cadence * self.dt
+            self.yaw += rng.normal(0, 0.01)
+            self.xy = self.xy + speed * self.dt * np.array([np.cos(self.yaw), np.sin(self.yaw)])
+            yield self.kinematic(self.poser.gait(base, phase, amplitude), rng.normal(0, 0.03),
+                                 rng.normal(0, 0.03))
+
+    def rising(self, length: int):
+        """Standing to hind legs (or back down) through the poses between, over part of the episode."""
+        rng = self.rng
+        low, _, _ = self.poser.posture("standing", rng)
+        high, high_pitch, _ = self.poser.posture("hind legs", rng)
         span = rng.uniform(0.4, 0.9)  # the share of the episode the rise takes
         start = rng.uniform(0.0, 1.0 - span)
         lowering = rng.random() < 0.5
-        poser.set(high if lowering else low, yaw, high_pitch if lowering else 0.0, 0.0, xy)
-        core.start_odometer()
-        x_prev = core.x_position()
+        self._start_at(high if lowering else low, high_pitch if lowering else 0.0, 0.0)
         for i in range(length):
             up = float(np.clip((i / max(length - 1, 1) - start) / span, 0.0, 1.0))
             up = 1.0 - up if lowering else up
-            yaw += rng.normal(0, 0.01)
-            yield kinematic((1.0 - up) * low + up * high, up * high_pitch + rng.normal(0, 0.02),
-                            rng.normal(0, 0.03))
-        return
-    name = str(rng.choice(POSTURES, p=POSTURE_WEIGHTS))
-    joints, pitch, roll = poser.posture(name, rng)
-    poser.set(joints, yaw, pitch, roll, xy)
-    core.start_odometer()
-    x_prev = core.x_position()
-    if source == "released":
-        action_scale = rng.uniform(0.0, 0.3)
+            self.yaw += rng.normal(0, 0.01)
+            yield self.kinematic((1.0 - up) * low + up * high, up * high_pitch + rng.normal(0, 0.02),
+                                 rng.normal(0, 0.03))
+
+    def posed(self, length: int, released: bool):
+        """A posture drawn from POSTURES: released to physics under small actions, or held
+        kinematically with drifting joints (and, on its side or back, sometimes rolling)."""
+        rng = self.rng
+        name = str(rng.choice(POSTURES, p=POSTURE_WEIGHTS))
+        joints, pitch, roll = self.poser.posture(name, rng)
+        self._start_at(joints, pitch, roll)
+        if released:
+            action_scale = rng.uniform(0.0, 0.3)
+            for _ in range(length):
+                yield self.physical(rng.normal(0, action_scale, size=self.env.action_space.shape[0]))
+            return
+        rolling = name in ("side", "back") and rng.random() < 0.35
+        spin = rng.choice([-1.0, 1.0]) * rng.uniform(2.0, 6.0)  # rad/s about the forward axis
+        drift = rng.normal(0, 0.01, size=joints.shape)
         for _ in range(length):
-            yield physical(rng.normal(0, action_scale, size=env.action_space.shape[0]))
-        return
-    rolling = name in ("side", "back") and rng.random() < 0.35
-    spin = rng.choice([-1.0, 1.0]) * rng.uniform(2.0, 6.0)  # rad/s about the forward axis
-    drift = rng.normal(0, 0.01, size=joints.shape)
-    for _ in range(length):
-        joints = joints + drift + rng.normal(0, 0.005, size=joints.shape)
-        yaw += rng.normal(0, 0.02)
-        if rolling:
-            roll = (roll + spin * dt + np.pi) % (2 * np.pi) - np.pi
-        yield kinematic(joints, pitch, roll)
+            joints = joints + drift + rng.normal(0, 0.005, size=joints.shape)
+            self.yaw += rng.normal(0, 0.02)
+            if rolling:
+                roll = (roll + spin * self.dt + np.pi) % (2 * np.pi) - np.pi
+            yield self.kinematic(joints, pitch, roll)
