@@ -181,3 +181,18 @@ def test_video_refuses_with_reward_for_a_tdmpc_run(tmp_path, refused):
     refused(["video", str(run), "--out", str(tmp_path / "v.mp4"), "--with-reward"],
            "--with-reward", "TD-MPC run")
     assert _snapshot(run) == before and not list(tmp_path.glob("v.*"))
+
+
+@pytest.mark.parametrize("raised, status, line", [
+    (FileExistsError("results/x.md exists"), 2, "study: error: results/x.md exists"),
+    (KeyboardInterrupt(), 130, "study: interrupted; run again"),
+])
+def test_both_command_lines_end_a_user_error_or_ctrl_c_in_one_line(capsys, raised, status, line):
+    from tadpol.errors import exit_status
+
+    def body():
+        raise raised
+
+    assert exit_status(body, "study", interrupted="interrupted; run again") == status
+    assert capsys.readouterr().err == line + "\n"
+    assert exit_status(lambda: None, "study") == 0 and exit_status(lambda: 3, "study") == 3
