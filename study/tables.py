@@ -519,7 +519,7 @@ def ablation(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str,
     stats = aggregate(trials, ["env", "method", "prompt"])
     rows = []
     for env in sweep.envs:
-        for m in sweep.methods:
+        for m in (m for m in sweep.methods if m.runs_on(env, profile)):
             for p in (sweep.prompts[env] if m.takes_prompt else [None]):
                 label = f"{env} / {m.label}" + (f" / \"{p}\"" if p else "")
                 rows.append((label, {"env": env, "method": m.label, "prompt": p}))
@@ -593,7 +593,7 @@ def pocket_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[
     lines = []
     for env in sweep.envs:
         rows = []
-        for m in sweep.methods:
+        for m in (m for m in sweep.methods if m.runs_on(env, profile)):
             for p in (sweep.prompts[env] if m.takes_prompt else [None]):
                 rows.append((f"{m.label}" + (f" / \"{p}\"" if p else ""), {"env": env, "method": m.label, "prompt": p}))
         grid = _grid(rows, metrics, stats)
@@ -724,7 +724,8 @@ def pocket_dog_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tu
     stats = aggregate(trials, ["env", "method", "prompt"])
     env = sweep.envs[0]
     rows = [(m.label + (f" / \"{p}\"" if p else ""), {"env": env, "method": m.label, "prompt": p})
-            for m in sweep.methods for p in (sweep.prompts[env] if m.takes_prompt else [None])]
+            for m in sweep.methods if m.runs_on(env, profile)
+            for p in (sweep.prompts[env] if m.takes_prompt else [None])]
     returns = ["dog_stand", "dog_walk", "dog_run"]
     shares = [f"share:{c}" for c in DOG_RULES.captions]
     rnd = random_dog_policy(env, sweep.env_options)

@@ -2,9 +2,10 @@
 # only on the reward of the dog's pocket model (models/pocket/dog-stand-pair: two frames, captions
 # from the dog's torso) for three of the paper's Dog prompts, beside TD-MPC on dog-stand's own
 # reward and a random policy. The contrastive reward through a sigmoid is the form that moves
-# agents in miniature (sweeps/pocket.yaml); the paper's raw exp(-kappa * mse) is left out of the
-# local budget. The table asks whether each prompt's agents end in the posture their prompt names
-# more than the other prompts' agents do, seed by seed.
+# agents in miniature (sweeps/pocket.yaml); the paper's raw exp(-kappa * mse) runs beside it at the
+# paper's budget, and locally in a sweep of its own (pocket-dog-raw). The table asks whether each
+# prompt's agents end in the posture their prompt names more than the other prompts' agents do,
+# seed by seed.
 name: pocket-dog
 title: "Pocket TADPol on the dog: TD-MPC trained only on a text prompt, scored by a diffusion model trained here"
 table: pocket-dog
@@ -19,6 +20,10 @@ methods:
   - {label: Environment Reward, reward: gt}
   - {label: TADPol pocket (contrastive), reward: tadpol, model: pocket, noise_level: 450, schedule: per-episode,
      contrastive: true, options: {contrastive_form: sigmoid}}
+  # The paper's raw form beside it at the paper's budget; locally it runs on its own
+  # (sweeps/pocket-dog-raw.yaml).
+  - {label: TADPol pocket (raw), reward: tadpol, model: pocket, noise_level: 450, schedule: per-episode,
+     profiles: [paper]}
 prompts:
   dog-stand: ["a dog standing", "a dog standing on its hind legs", "a dog rolling on the ground"]
 profiles:
