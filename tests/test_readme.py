@@ -34,6 +34,19 @@ def test_every_make_target_it_names_exists():
     assert named and named <= targets, named - targets
 
 
+def test_the_sweeps_readme_lists_every_sweep_with_a_make_target_that_runs_it():
+    listing = (ROOT / "sweeps" / "README.md").read_text()
+    rows = dict(re.findall(r"^\| `([a-z0-9-]+)\.yaml` \|.*`make ([a-z0-9-]+)` \|$", listing, re.M))
+    sweeps = {p.stem for p in (ROOT / "sweeps").glob("*.yaml") if p.stem != "profiles"}
+    assert set(rows) == sweeps, set(rows) ^ sweeps
+    for sweep, target in rows.items():  # what the target would run (make -n runs nothing)
+        dry = subprocess.run(["make", "-n", target], cwd=ROOT, capture_output=True, text=True)
+        runs = (f"study run sweeps/{sweep}.yaml" in dry.stdout
+                or re.search(rf"for sweep in [^;]*\b{sweep}\b[^;]*; do\s.*study run sweeps/\$sweep\.yaml",
+                             dry.stdout, re.S))
+        assert dry.returncode == 0 and runs, (sweep, target, dry.stdout, dry.stderr)
+
+
 @pytest.mark.parametrize("program, pattern", [
     ("study.__main__", r"python -m study ([a-z0-9-]+)"),
     ("tadpol.cli", r"(?:^|`)tadpol ([a-z0-9-]+)"),
