@@ -167,27 +167,28 @@ def per_model_rows(table, columns: list[str], prefix: str) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from tadpol.errors import exit_status
+
+    return exit_status(lambda: _evaluate(argv), "benchmarks/pocket_eval.py")
+
+
+def _evaluate(argv) -> int:
     args = parse_args(argv)
+    from tadpol.errors import TadpolError
+
     if min(args.noise_draws) < 1:
-        print(f"error: --noise-draws must be 1 or more, got {min(args.noise_draws)}", file=sys.stderr)
-        return 2
+        raise TadpolError(f"--noise-draws must be 1 or more, got {min(args.noise_draws)}")
     import torch
 
-    from tadpol.errors import TadpolError
     from tadpol.io import atomic_path, write_text
     from tadpol.rewards.pocket import how_to_make
 
     torch.set_num_threads(args.threads)
     folders = models_to_score(args)
     if not folders:
-        print(f"error: no pocket model for {args.env}; {how_to_make(args.env)}", file=sys.stderr)
-        return 2
+        raise TadpolError(f"no pocket model for {args.env}; {how_to_make(args.env)}")
     started = time.time()
-    try:
-        table = score_with_random_twins(folders, args)
-    except TadpolError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    table = score_with_random_twins(folders, args)
     command = "python benchmarks/pocket_eval.py " + " ".join(sys.argv[1:] if argv is None else argv)
     text = markdown_report(table, args.env, command, time.time() - started)
     print(text)

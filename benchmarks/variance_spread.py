@@ -254,7 +254,6 @@ def main() -> int:
 
     import torch
 
-    from tadpol.errors import TadpolError
     from tadpol.io import write_text
     from tadpol.rewards.pocket import resolve_model
     from tadpol.rewards.pocket.model import read_info
@@ -262,21 +261,17 @@ def main() -> int:
     torch.set_num_threads(args.threads)
     started = time.time()
     targets = SpreadTargets()
-    try:
-        model = resolve_model("pocket:frame", ENV)
-        info = read_info(model)
-        prompts = [ALIGNED, UNALIGNED]
-        rows, scored = [], []
-        for policy in POLICIES:
-            episodes = rollouts(policy, args.episodes, args.seed, info.camera, int(info.resolution))
-            for prompt, rewards in score(episodes, prompts, model, args.seed).items():
-                rows.append({"policy": policy, "prompt": prompt, "episodes": len(rewards), **spread(rewards)})
-                scored.append(rewards)
-                print(f"{policy:6s} {prompt!r}: " + ", ".join(f"{k} {_fmt(v)}" for k, v in rows[-1].items()
-                                                            if k not in ("policy", "prompt")), flush=True)
-    except TadpolError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    model = resolve_model("pocket:frame", ENV)
+    info = read_info(model)
+    prompts = [ALIGNED, UNALIGNED]
+    rows, scored = [], []
+    for policy in POLICIES:
+        episodes = rollouts(policy, args.episodes, args.seed, info.camera, int(info.resolution))
+        for prompt, rewards in score(episodes, prompts, model, args.seed).items():
+            rows.append({"policy": policy, "prompt": prompt, "episodes": len(rewards), **spread(rewards)})
+            scored.append(rewards)
+            print(f"{policy:6s} {prompt!r}: " + ", ".join(f"{k} {_fmt(v)}" for k, v in rows[-1].items()
+                                                        if k not in ("policy", "prompt")), flush=True)
     by = {(r["policy"], r["prompt"]): r for r in rows}
     constants = implied_constants(by[(args.derive_from, ALIGNED)], by[(args.derive_from, UNALIGNED)], targets)
     print("implied: " + ", ".join(f"{k} {_fmt(v)}" for k, v in constants.items()))
@@ -294,4 +289,6 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from tadpol.errors import exit_status
+
+    sys.exit(exit_status(main, "benchmarks/variance_spread.py"))

@@ -89,5 +89,6 @@ def test_an_env_without_a_pocket_model_is_one_line_and_exit_2(capsys, tmp_path):
     out = tmp_path / "eval.md"
     assert pocket_eval.main(["--env", "inverted-double-pendulum", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("error: no pocket model for inverted-double-pendulum; pocket models have caption rules")
+    assert err.startswith("benchmarks/pocket_eval.py: error: no pocket model for inverted-double-pendulum; "
+                          "pocket models have caption rules")
     assert "\n" not in err and not out.exists()
