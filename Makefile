@@ -11,7 +11,7 @@ PYTEST_ARGS ?=
 XDIST := -n auto --dist loadgroup --no-loadscope-reorder
 export MUJOCO_GL ?= egl
 
-.PHONY: install lint check test plan rehearsal bench bench-render bench-reward bench-train bench-tdmpc gpu-wheels cleanrl-deps contact-sheet clean-venv table1 table2 figure3 table3 prompts ablations tables pocket pocket-eval pocket-table pocket-2x pocket-walker2d pocket-dog pocket-dog-2x pocket-dog-raw hopper-1m
+.PHONY: install lint check test plan rehearsal bench bench-render bench-reward bench-train bench-tdmpc gpu-wheels cleanrl-deps contact-sheet clean-venv table1 table2 figure3 table3 prompts ablations tables pocket pocket-eval pocket-table pocket-2x pocket-walker2d pocket-dog pocket-dog-2x pocket-dog-4x pocket-dog-raw hopper-1m
 
 install: $(STAMP)
 
@@ -135,6 +135,11 @@ pocket-dog: $(STAMP)
 pocket-dog-2x: $(STAMP)
 	$(PY) -m study run sweeps/pocket-dog-2x.yaml --profile $(PROFILE)
 	$(PY) -m study table pocket-dog-2x --profile $(PROFILE)
+
+# The environment reward against "a dog standing" at four times the budget (22 minutes on 2 cores).
+pocket-dog-4x: $(STAMP)
+	$(PY) -m study run sweeps/pocket-dog-4x.yaml --profile $(PROFILE)
+	$(PY) -m study table pocket-dog-4x --profile $(PROFILE)
 
 # Its grid with the paper's raw reward form in place of the contrastive one.
 pocket-dog-raw: $(STAMP)
