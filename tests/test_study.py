@@ -378,7 +378,8 @@ def test_a_sweep_of_local_only_methods_plans_no_trials_under_the_paper_profile(t
     assert code == 0, err
     assert "no trials under profile paper: every method of the sweep runs under local only" in text
     assert "| pocket-dog-2x | 0 | 0 |" in text
-    assert "| **total** | 12 | 12,000,000 |" in text  # pocket-dog's 4 methods x 3 seeds alone
+    # pocket-dog's alone: the environment reward and 2 reward forms x 3 prompts, x 3 seeds.
+    assert "| **total** | 21 | 21,000,000 |" in text
     code, text, err = study_here("plan", "sweeps/pocket-dog-2x.yaml", "--profile", "local", "--results", str(tmp_path))
     assert code == 0, err
     assert "4 trials, 0 finished before, 4 to run; agent tdmpc; 64,000 env steps in all" in text
