@@ -434,6 +434,15 @@ class Sweep:
         overrides = {k: budget[k] for k in EVAL_OVERRIDES if k in budget}
         return dataclasses.replace(profile, **overrides) if overrides else profile
 
+    def prompts_for(self, method: Method, env: str) -> list[str | None]:
+        """The prompts `method` runs with on `env`: [None] for a method that takes none."""
+        return self.prompts[env] if method.takes_prompt else [None]
+
+    def cells(self, env: str, profile: Profile) -> list[tuple[Method, str | None]]:
+        """The (method, prompt) pairs that run on `env` under `profile`, in the file's order: a
+        table's rows."""
+        return [(m, p) for m in self.methods if m.runs_on(env, profile) for p in self.prompts_for(m, env)]
+
     def trials(self, profile: Profile) -> list[Trial]:
         default_steps = profile.steps_for(self.agent)
         if profile.rehearses:
@@ -449,7 +458,7 @@ class Sweep:
             for method in self.methods:
                 if not method.runs_on(env, profile):
                     continue
-                prompts = self.prompts[env] if method.takes_prompt else [None]
+                prompts = self.prompts_for(method, env)
                 reward = method.reward if not method.takes_prompt else profile.family_substitutes.get(
                     method.reward, method.reward)
                 options = dict(method.reward_options)

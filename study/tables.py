@@ -415,6 +415,13 @@ def table1(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, p
     return "\n".join(lines).rstrip(), stats
 
 
+def _cell_rows(sweep: Sweep, env: str, profile: Profile, prefix: str = "") -> list[tuple[str, dict]]:
+    """A table's rows for the sweep's (method, prompt) cells on `env` under `profile`: each row's
+    label (`prefix`, the method, the prompt in quotes) and the keys _grid selects its stats by."""
+    return [(prefix + m.label + (f" / \"{p}\"" if p else ""), {"env": env, "method": m.label, "prompt": p})
+            for m, p in sweep.cells(env, profile)]
+
+
 def _grid(rows: list[tuple[str, dict]], metrics: list[str], stats: pd.DataFrame,
           paper_columns: tuple[tuple[str, dict], ...] = (), digits: int = 1) -> list[str]:
     """A markdown table: one row per (label, selection), one column per metric, then the
@@ -519,10 +526,7 @@ def ablation(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str,
     stats = aggregate(trials, ["env", "method", "prompt"])
     rows = []
     for env in sweep.envs:
-        for m in (m for m in sweep.methods if m.runs_on(env, profile)):
-            for p in (sweep.prompts[env] if m.takes_prompt else [None]):
-                label = f"{env} / {m.label}" + (f" / \"{p}\"" if p else "")
-                rows.append((label, {"env": env, "method": m.label, "prompt": p}))
+        rows += _cell_rows(sweep, env, profile, prefix=f"{env} / ")
     return "\n".join(_grid(rows, ["best", "final", "train_length", "eval", "length", "distance"], stats)), stats
 
 
@@ -592,10 +596,7 @@ def pocket_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[
     metrics = ["eval", "best", "displacement", "train_displacement", "velocity", "length"]
     lines = []
     for env in sweep.envs:
-        rows = []
-        for m in (m for m in sweep.methods if m.runs_on(env, profile)):
-            for p in (sweep.prompts[env] if m.takes_prompt else [None]):
-                rows.append((f"{m.label}" + (f" / \"{p}\"" if p else ""), {"env": env, "method": m.label, "prompt": p}))
+        rows = _cell_rows(sweep, env, profile)
         grid = _grid(rows, metrics, stats)
         rnd = random_policy(env)
         grid.append(f"| random policy (uniform actions, {rnd['n']} episodes) | {rnd['eval']:.1f} | "
@@ -723,9 +724,7 @@ def pocket_dog_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tu
     each prompt's agents hold the posture it names more than the other prompts' agents do."""
     stats = aggregate(trials, ["env", "method", "prompt"])
     env = sweep.envs[0]
-    rows = [(m.label + (f" / \"{p}\"" if p else ""), {"env": env, "method": m.label, "prompt": p})
-            for m in sweep.methods if m.runs_on(env, profile)
-            for p in (sweep.prompts[env] if m.takes_prompt else [None])]
+    rows = _cell_rows(sweep, env, profile)
     returns = ["dog_stand", "dog_walk", "dog_run"]
     shares = [f"share:{c}" for c in DOG_RULES.captions]
     rnd = random_dog_policy(env, sweep.env_options)
