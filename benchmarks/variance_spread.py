@@ -242,7 +242,13 @@ def report(rows: list[dict], constants: dict, derived_from: str, targets: Spread
     return "\n".join(lines)
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    from tadpol.errors import exit_status
+
+    return exit_status(lambda: _derive(argv), "benchmarks/variance_spread.py")
+
+
+def _derive(argv) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--episodes", type=int, default=20, help="episodes per policy")
     p.add_argument("--seed", type=int, default=0)
@@ -250,7 +256,7 @@ def main() -> int:
                    help="the policy whose rows the constants come from")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--out", type=Path, default=None, help="markdown results file")
-    args = p.parse_args()
+    args = p.parse_args(argv)
 
     import torch
 
@@ -279,7 +285,7 @@ def main() -> int:
         row.update(earnings(rewards, constants))
         print(f"{row['policy']:6s} {row['prompt']!r}: raw return {row['raw return']:.3g}, shaped return "
               f"{row['shaped return']:.3g}, shaped per step {row['shaped reward per step']:+.3g}")
-    command = "python benchmarks/variance_spread.py " + " ".join(sys.argv[1:])
+    command = "python benchmarks/variance_spread.py " + " ".join(sys.argv[1:] if argv is None else argv)
     text = report(rows, constants, args.derive_from, targets, command.strip(), time.time() - started,
                   Path(model).name)
     if args.out:
@@ -289,6 +295,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    from tadpol.errors import exit_status
-
-    sys.exit(exit_status(main, "benchmarks/variance_spread.py"))
+    sys.exit(main())

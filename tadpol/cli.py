@@ -47,17 +47,18 @@ def _quiet_library_warnings() -> None:
 def main(argv=None) -> int:
     _quiet_library_warnings()
     parser = build_parser()
-    parsed = {}
+    args = None
 
     def body():
-        parsed["args"] = args = parser.parse_args(argv)
+        nonlocal args
+        args = parser.parse_args(argv)
         if getattr(args, "run", None) is None:
             parser.print_help()
             return 2
         return args.run(args)
 
-    return exit_status(body, lambda: " ".join(
-        ["tadpol", getattr(parsed.get("args"), "command", None) or ""]).strip())
+    # An error names the subcommand once it has been parsed: `tadpol train: error: ...`.
+    return exit_status(body, lambda: " ".join(["tadpol", getattr(args, "command", None) or ""]).strip())
 
 
 if __name__ == "__main__":
