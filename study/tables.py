@@ -23,6 +23,7 @@ trials are not all finished says which are missing instead of averaging what is 
 from __future__ import annotations
 
 import datetime
+import functools
 import json
 import subprocess
 import sys
@@ -658,11 +659,17 @@ class UniformActions:
 
 def random_dog_policy(env: str, env_options: dict, episodes: int = 5, seed: int = 0) -> dict:
     """The final evaluation's numbers (dog task returns, posture) of uniform random actions, on the
-    env as the sweep's trials evaluate it."""
+    env as the sweep's trials evaluate it. Seeded, so rolled out once per process for each env,
+    its options and the episodes: every dog sweep's table shows the same row (~9 s each)."""
+    return dict(_random_dog_policy(env, json.dumps(env_options, sort_keys=True), episodes, seed))
+
+
+@functools.cache
+def _random_dog_policy(env: str, env_options_json: str, episodes: int, seed: int) -> dict:
     from tadpol.agents.tdmpc.evaluate import rollout, summarize, tap_dog_rewards
     from tadpol.envs import make
 
-    e = make(env, **{**env_options, "render": False})
+    e = make(env, **{**json.loads(env_options_json), "render": False})
     try:
         rows = rollout(UniformActions(e.action_space.shape[0], seed), e, episodes, seed, tap=tap_dog_rewards(e))
     finally:

@@ -26,6 +26,18 @@ def pytest_collection_modifyitems(config, items):
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable: file order kept
 
 
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_teardown(item, nextitem):
+    # The local Ray stays up from a module that uses it into the next one that does (a start and
+    # a stop cost ~5 s of 2 cores), and goes at the end of a module whose successor in this
+    # process does not: an idle Ray's daemons would take their share of the cores from every
+    # test after it.
+    yield
+    if nextitem is None or (nextitem.module is not item.module
+                            and "local_ray" not in nextitem.fixturenames):
+        _stop_local_ray()
+
+
 @pytest.fixture(autouse=True)
 def _torch_threads(request):
     """Under pytest-xdist the fast tests run one torch thread each: with torch's default of one
@@ -42,23 +54,54 @@ def _torch_threads(request):
         yield
 
 
+@pytest.fixture(scope="session")
+def model_cache(tmp_path_factory) -> str:
+    """One TADPOL_CACHE per test process: the tiny models are written there on first use, once
+    for every module that shares it."""
+    return str(tmp_path_factory.mktemp("cache"))
+
+
+@pytest.fixture(scope="session")
+def tiny_model(model_cache):
+    """`tiny_model(NAME)`: the folder of a tiny model (tiny-sd, tiny-clip, tiny-video, tiny-liv),
+    written once per test process where the local profile looks for it."""
+    from tadpol.rewards.profiles import TINY_SEED
+    from tadpol.rewards.tiny import write_tiny_model
+
+    return lambda name: write_tiny_model(name, Path(model_cache) / "tiny-models", seed=TINY_SEED)
+
+
 @pytest.fixture(scope="module")
-def local_ray(tmp_path_factory):
-    """A local Ray (loopback only) for one test module, with the tiny models written under a cache
-    of its own: TADPOL_CACHE is set here and in the workers. Stops the reward services and Ray
-    at the module's end."""
+def local_ray(model_cache):
+    """The test process's local Ray (loopback only), with the shared model cache: TADPOL_CACHE is
+    set here and in the workers. Started where it is not up, and kept into the next module when
+    that one uses it too (pytest_runtest_teardown). A module's reward services stop at its end:
+    they are detached actors, found by name, and would otherwise serve the next module's tests."""
     import ray
 
     from tadpol.cluster import init_ray
     from tadpol.service import shutdown_services
 
-    cache = str(tmp_path_factory.mktemp("cache"))
-    os.environ["TADPOL_CACHE"] = cache
-    init_ray(num_cpus=2, include_dashboard=False, log_to_driver=False,
-             runtime_env={"env_vars": {"TADPOL_CACHE": cache}})
-    yield cache
-    shutdown_services()
-    ray.shutdown()
+    os.environ["TADPOL_CACHE"] = model_cache
+    if not ray.is_initialized():
+        init_ray(num_cpus=2, include_dashboard=False, log_to_driver=False,
+                 runtime_env={"env_vars": {"TADPOL_CACHE": model_cache}})
+    yield model_cache
+    if ray.is_initialized():
+        shutdown_services()
+
+
+def _stop_local_ray() -> None:
+    ray = sys.modules.get("ray")
+    if ray is not None and ray.is_initialized():
+        ray.shutdown()
+
+
+@pytest.fixture
+def no_local_ray():
+    """No Ray in the test process, for a test that starts a Ray of its own: the process's local
+    Ray is stopped, and the next module that asks for `local_ray` starts it again."""
+    _stop_local_ray()
 
 
 def _in_process(main, args, capsys) -> subprocess.CompletedProcess:
@@ -104,6 +147,7 @@ def study_here(capsys, monkeypatch):
     from study.__main__ import main
 
     monkeypatch.chdir(ROOT)
+    _stop_local_ray()  # so that a command that starts Ray in-process is seen to
 
     def run(*args):
         done = _in_process(main, args, capsys)

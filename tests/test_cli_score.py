@@ -23,15 +23,15 @@ def tadpol(*args, env=None):
 
 
 @pytest.fixture(scope="module")
-def cache_env(tmp_path_factory):
+def cache_env(model_cache):
     import os
 
-    return dict(os.environ, TADPOL_CACHE=str(tmp_path_factory.mktemp("cache")))
+    return dict(os.environ, TADPOL_CACHE=model_cache)
 
 
 @pytest.fixture
 def tadpol_here(tadpol_here, monkeypatch, cache_env):
-    """The shared in-process `tadpol` (conftest), with the module's model cache."""
+    """The shared in-process `tadpol` (conftest), with the shared model cache."""
     monkeypatch.setenv("TADPOL_CACHE", cache_env["TADPOL_CACHE"])
     return tadpol_here
 

@@ -53,7 +53,9 @@ def test_every_committed_local_table_has_its_trials():
     assert made and made == TABLES
 
 
-@pytest.mark.parametrize("name", TABLES)
+# The dog tables run on one pytest worker: their random-policy row is rolled out once per process.
+@pytest.mark.parametrize("name", [pytest.param(name, marks=pytest.mark.xdist_group("dog-tables"))
+                                  if name in DOG_TABLES else name for name in TABLES])
 def test_a_committed_table_is_what_the_code_makes_of_its_trials(name, tmp_path, study_here, monkeypatch, cache):
     monkeypatch.setenv("TADPOL_CACHE", str(cache))
     out = tmp_path / "local"

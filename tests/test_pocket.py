@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 import torch
 
-from tadpol.cluster import init_ray
 from tadpol.errors import TadpolError
 from tadpol.rewards import RewardSpec, build
 from tadpol.rewards.pocket import COMMITTED_DIR, VARIANTS, knows, resolve_model
@@ -277,20 +276,13 @@ def test_unknown_prompt_is_one_line_listing_the_captions(pocket_dir):
 
 
 @pytest.mark.slow
-def test_service_scores_exactly_like_the_in_process_model(pocket_dir, tmp_path):
-    import ray
-
-    from tadpol.service import RewardClient, shutdown_services
+def test_service_scores_exactly_like_the_in_process_model(pocket_dir, local_ray):
+    from tadpol.service import RewardClient
 
     spec = RewardSpec(family="tadpol", prompt="standing still", model=str(pocket_dir), contrastive=True)
     frames, episodes, steps = _frames(9, seed=4), np.repeat([0, 1, 2], 3), np.tile([0, 1, 2], 3)
     alone = build(spec).score(frames, episodes, steps)
-    init_ray(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    try:
-        served = RewardClient(spec).score(frames, episodes, steps)
-    finally:
-        shutdown_services()
-        ray.shutdown()
+    served = RewardClient(spec).score(frames, episodes, steps)
     # Same weights, same chunk shape, another process: bit for bit (the noise is keyed, the
     # network calls have one fixed shape).
     np.testing.assert_array_equal(served, alone)

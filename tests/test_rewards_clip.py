@@ -11,13 +11,11 @@ from tadpol.errors import MissingModelError, TadpolError
 from tadpol.rewards import RewardSpec, build, load_backbone
 from tadpol.rewards.clip_reward import cosine_reward, preprocess, vlmrm_reward
 from tadpol.rewards.frames import to_unit_tensor
-from tadpol.rewards.tiny import write_tiny_model
 
 
 @pytest.fixture(scope="module")
-def clip(tmp_path_factory):
-    path = write_tiny_model("tiny-clip", tmp_path_factory.getbasetemp() / "tiny-models")
-    return build(RewardSpec("clip", "a dog walking", model=str(path)))
+def clip(tiny_model):
+    return build(RewardSpec("clip", "a dog walking", model=str(tiny_model("tiny-clip"))))
 
 
 def frames(b, h, w, seed=0):
@@ -65,9 +63,9 @@ def wrong_pipelines(backbone, f):
 
 
 @torch.no_grad()
-def test_our_embedding_is_open_clips_own_and_each_wrong_pipeline_is_told_apart(clip, tmp_path_factory):
+def test_our_embedding_is_open_clips_own_and_each_wrong_pipeline_is_told_apart(clip, tiny_model):
     import open_clip
-    path = write_tiny_model("tiny-clip", tmp_path_factory.getbasetemp() / "tiny-models")
+    path = tiny_model("tiny-clip")
     _, _, pil_preprocess = open_clip.create_model_and_transforms("local-dir:" + str(path))
     backbone = clip.backbone
     f = frames(6, 97, 131, seed=3)  # not square: the short side is resized, the long one cropped

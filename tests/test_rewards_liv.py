@@ -17,14 +17,13 @@ from tadpol.rewards import RewardSpec, build, load_backbone
 from tadpol.rewards.clip_reward import preprocess
 from tadpol.rewards.frames import to_unit_tensor
 from tadpol.rewards.liv_reward import LIV_PREFIX, map_liv_keys
-from tadpol.rewards.tiny import write_tiny_model
 
 PROMPT = "a dog walking"
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    return write_tiny_model("tiny-liv", tmp_path_factory.getbasetemp() / "tiny-models")
+def tiny(tiny_model):
+    return tiny_model("tiny-liv")
 
 
 @pytest.fixture(scope="module")

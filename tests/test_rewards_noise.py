@@ -12,7 +12,6 @@ import torch
 from tadpol.errors import TadpolError
 from tadpol.rewards import RewardSpec, build
 from tadpol.rewards.noise import generator_seed, noise_key, noise_levels, source_noise
-from tadpol.rewards.tiny import write_tiny_model
 
 SHAPE = (4, 8, 8)
 
@@ -117,8 +116,8 @@ print(json.dumps(out))
 
 
 @pytest.mark.slow
-def test_same_keys_same_noise_and_rewards_in_another_process(tmp_path_factory):
-    tiny = write_tiny_model("tiny-sd", tmp_path_factory.getbasetemp() / "tiny-models")
+def test_same_keys_same_noise_and_rewards_in_another_process(tiny_model):
+    tiny = tiny_model("tiny-sd")
     proc = subprocess.run([sys.executable, "-c", SCRIPT, str(tiny)], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     theirs = json.loads(proc.stdout.strip().splitlines()[-1])

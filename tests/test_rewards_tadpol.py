@@ -9,13 +9,12 @@ import torch.nn.functional as F
 
 from tadpol.errors import MissingModelError, TadpolError
 from tadpol.rewards import RewardSpec, build, load_backbone
-from tadpol.rewards.tiny import write_tiny_model, write_tiny_sd
+from tadpol.rewards.tiny import write_tiny_sd
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    # One copy per test session (write_tiny_model skips folders that exist), shared by modules.
-    return write_tiny_model("tiny-sd", tmp_path_factory.getbasetemp() / "tiny-models")
+def tiny(tiny_model):
+    return tiny_model("tiny-sd")
 
 
 @pytest.fixture(scope="module")

@@ -11,15 +11,15 @@ import torch.nn.functional as F
 
 from tadpol.errors import TadpolError
 from tadpol.rewards import RewardSpec, build, load_backbone
-from tadpol.rewards.tiny import TINY_VIDEO_CLIP_LENGTH, write_tiny_model
+from tadpol.rewards.tiny import TINY_VIDEO_CLIP_LENGTH
 from tadpol.rewards.video_reward import episode_windows, window_bounds
 
 PROMPT = "a stick figure walking across a grid floor"
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    return write_tiny_model("tiny-video", tmp_path_factory.getbasetemp() / "tiny-models")
+def tiny(tiny_model):
+    return tiny_model("tiny-video")
 
 
 @pytest.fixture(scope="module")

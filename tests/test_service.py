@@ -8,20 +8,10 @@ import numpy as np
 import pytest
 import ray
 
-from tadpol.cluster import init_ray
 from tadpol.rewards import RewardSpec, build, load_backbone
 from tadpol.service import RewardClient, get_or_create, service_name, shutdown_services
 
 pytestmark = pytest.mark.slow  # starts Ray, trains or runs the CLI end to end: `make test`, not `make check`
-
-
-@pytest.fixture(scope="module")
-def ray_cluster(tmp_path_factory):
-    init_ray(num_cpus=2, include_dashboard=False, log_to_driver=False,
-             runtime_env={"env_vars": {"TADPOL_CACHE": str(tmp_path_factory.mktemp("cache"))}})
-    yield
-    shutdown_services()
-    ray.shutdown()
 
 
 def _frames(n, seed=0, size=(24, 20)):
@@ -38,11 +28,8 @@ def _tiny_spec(tmp_model_dir, **kw):
 
 
 @pytest.fixture(scope="module")
-def tiny_sd(tmp_path_factory):
-    from tadpol.rewards.tiny import write_tiny_model
-
-    root = tmp_path_factory.mktemp("tiny")
-    return write_tiny_model("tiny-sd", root, seed=0)
+def tiny_sd(tiny_model):
+    return tiny_model("tiny-sd")
 
 
 # Rows of the request that keeps the actor busy while other requests arrive: four forward chunks of
@@ -51,7 +38,7 @@ def tiny_sd(tmp_path_factory):
 BUSY_ROWS = 128
 
 
-def test_two_callers_share_one_actor_and_one_forward_pass(ray_cluster, tiny_sd):
+def test_two_callers_share_one_actor_and_one_forward_pass(local_ray, tiny_sd):
     spec_a = _tiny_spec(tiny_sd, prompt="a stick figure walking", noise_level=450)
     spec_b = _tiny_spec(tiny_sd, prompt="a dog rolling on the ground", noise_level=300,
                         schedule="per-frame")
@@ -96,7 +83,7 @@ def test_two_callers_share_one_actor_and_one_forward_pass(ray_cluster, tiny_sd):
     assert len(sd_services) == 1, sd_services
 
 
-def test_client_through_service_equals_in_process(ray_cluster):
+def test_client_through_service_equals_in_process(local_ray):
     spec = RewardSpec(family="stub", prompt="a one-legged stick figure jumping forward")
     frames = _frames(300, seed=3)
     served = RewardClient(spec, request_rows=64).score(frames, *_keys(300))
@@ -104,7 +91,7 @@ def test_client_through_service_equals_in_process(ray_cluster):
     np.testing.assert_array_equal(served, local)
 
 
-def test_the_authors_preset_through_the_service_equals_in_process(ray_cluster, tiny_sd):
+def test_the_authors_preset_through_the_service_equals_in_process(local_ray, tiny_sd):
     # The spec travels as a dict: the drawn-per-episode noise level must survive the trip.
     from tadpol.rewards.presets import with_preset
 
@@ -117,7 +104,7 @@ def test_the_authors_preset_through_the_service_equals_in_process(ray_cluster, t
     assert not np.allclose(served, fixed, rtol=1e-4, atol=1e-5)
 
 
-def test_replicas_share_a_call_by_whole_episodes_and_score_as_one_model(ray_cluster):
+def test_replicas_share_a_call_by_whole_episodes_and_score_as_one_model(local_ray):
     # A pair model reads each frame's predecessor from its own request, so a call cut inside an
     # episode would score differently: cut by whole episodes over two replicas, it gives the
     # in-process numbers bit for bit.
@@ -145,7 +132,7 @@ def test_replicas_share_a_call_by_whole_episodes_and_score_as_one_model(ray_clus
     np.testing.assert_array_equal(small.score(frames, episodes, steps), by_hand)
 
 
-def test_concurrent_requests_are_coalesced(ray_cluster):
+def test_concurrent_requests_are_coalesced(local_ray):
     spec = RewardSpec(family="stub", prompt="a stick balancing vertically")
     (handle,) = get_or_create(spec)
     frames = _frames(8, seed=4)
@@ -161,7 +148,7 @@ def test_concurrent_requests_are_coalesced(ray_cluster):
     assert forward_calls < 40, "every request ran its own forward pass"
 
 
-def test_killing_the_actor_mid_stream_loses_nothing(ray_cluster, tiny_sd):
+def test_killing_the_actor_mid_stream_loses_nothing(local_ray, tiny_sd):
     spec = _tiny_spec(tiny_sd, prompt="a dog walking", schedule="per-episode")
     (handle,) = get_or_create(spec)
     pid_before = ray.get(handle.stats.remote())["pid"]
@@ -182,7 +169,7 @@ def test_killing_the_actor_mid_stream_loses_nothing(ray_cluster, tiny_sd):
         np.testing.assert_array_equal(got, model.score(f, *k))
 
 
-def test_bad_frames_fail_in_the_caller_with_the_library_message(ray_cluster):
+def test_bad_frames_fail_in_the_caller_with_the_library_message(local_ray):
     client = RewardClient(RewardSpec(family="stub", prompt="a dog walking"))
     with pytest.raises(ValueError, match="uint8"):
         client.score(np.zeros((2, 8, 8, 3), np.float32), [0, 0], [0, 1])
@@ -190,7 +177,7 @@ def test_bad_frames_fail_in_the_caller_with_the_library_message(ray_cluster):
         client.score(np.zeros((2, 8, 8), np.uint8), [0, 0], [0, 1])
 
 
-def test_a_missing_model_is_one_clear_error_not_a_restart_loop(ray_cluster, tmp_path):
+def test_a_missing_model_is_one_clear_error_not_a_restart_loop(local_ray, tmp_path):
     from tadpol.errors import MissingModelError
 
     spec = RewardSpec(family="tadpol", prompt="a dog walking", model=str(tmp_path / "absent-sd"))
@@ -233,7 +220,7 @@ def test_a_pocket_models_service_is_named_by_its_weights_not_its_folder(tmp_path
     assert spec.backbone_key == moved.backbone_key != other.backbone_key  # the service serves both
 
 
-def test_study_services_lists_the_replicas_alive_and_stops_them(ray_cluster, tiny_sd, capsys):
+def test_study_services_lists_the_replicas_alive_and_stops_them(local_ray, tiny_sd, capsys):
     # Detached services outlive the sweep that made them and keep their GPUs: `python -m study
     # services` shows them and `--stop` ends them (in-process here, on this module's Ray).
     from ray.util import list_named_actors

@@ -43,7 +43,7 @@ def study(*args, env=None, **kw):
 
 @pytest.fixture
 def study_here(study_here, monkeypatch, env):
-    """The shared in-process `python -m study` (conftest), with this module's model cache; the
+    """The shared in-process `python -m study` (conftest), with the shared model cache; the
     sweeps that train run in real processes (`study`)."""
     for name in ("TADPOL_CACHE", "RAY_AUTH_MODE"):
         monkeypatch.setenv(name, env[name])
@@ -51,9 +51,8 @@ def study_here(study_here, monkeypatch, env):
 
 
 @pytest.fixture(scope="module")
-def env(tmp_path_factory):
-    return dict(os.environ, TADPOL_CACHE=str(tmp_path_factory.mktemp("cache")),
-                RAY_AUTH_MODE="disabled")
+def env(model_cache):
+    return dict(os.environ, TADPOL_CACHE=model_cache, RAY_AUTH_MODE="disabled")
 
 
 def test_every_checked_in_sweep_and_profile_loads():
@@ -239,7 +238,7 @@ def test_a_sweep_whose_services_need_absent_gpus_is_refused_before_any_trial(tmp
 
 
 @pytest.mark.slow
-def test_wait_for_gpus_lets_a_sweep_start_on_a_cluster_with_fewer_gpus_than_it_reserves():
+def test_wait_for_gpus_lets_a_sweep_start_on_a_cluster_with_fewer_gpus_than_it_reserves(no_local_ray):
     # An autoscaling cluster adds GPU nodes when the services ask for them: the check stands aside.
     import ray
 

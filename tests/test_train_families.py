@@ -13,8 +13,8 @@ PROMPT = "a stick figure walking across a grid floor"
 
 
 @pytest.fixture(scope="module")
-def cache_env(tmp_path_factory):
-    return dict(os.environ, TADPOL_CACHE=str(tmp_path_factory.mktemp("cache")))
+def cache_env(model_cache):
+    return dict(os.environ, TADPOL_CACHE=model_cache)
 
 
 @pytest.mark.parametrize("family", ["tadpol", "clip", "vid-tadpol", "liv", "text2reward"])
