@@ -14,7 +14,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def pytest_collection_modifyitems(config, items):
     # Under `--dist loadgroup` a module's slow tests (Ray, training, processes) stay on one worker,
-    # in order, so that its module-scoped fixtures (a local Ray, a trained model) are made once;
+    # in order, so that its module-scoped fixtures (a trained model) are made once and a local
+    # Ray goes on from one of its tests to the next;
     # the fast tests spread over every worker.
     for item in items:
         if item.get_closest_marker("slow"):

@@ -47,7 +47,7 @@ TDMPC_WALL_CLOCK = RPO_WALL_CLOCK | {
 WALL_CLOCK_FIELDS = TDMPC_WALL_CLOCK
 
 
-pytestmark = [pytest.mark.usefixtures("local_ray"), pytest.mark.slow]  # one local Ray for the module (conftest)
+pytestmark = [pytest.mark.usefixtures("local_ray"), pytest.mark.slow]  # the local Ray (conftest)
 
 
 # --- comparing runs ------------------------------------------------------------------------------

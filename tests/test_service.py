@@ -222,7 +222,7 @@ def test_a_pocket_models_service_is_named_by_its_weights_not_its_folder(tmp_path
 
 def test_study_services_lists_the_replicas_alive_and_stops_them(local_ray, tiny_sd, capsys):
     # Detached services outlive the sweep that made them and keep their GPUs: `python -m study
-    # services` shows them and `--stop` ends them (in-process here, on this module's Ray).
+    # services` shows them and `--stop` ends them (in-process here, on the local Ray).
     from ray.util import list_named_actors
 
     from study.__main__ import main

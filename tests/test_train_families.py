@@ -19,7 +19,7 @@ def cache_env(model_cache):
 
 @pytest.mark.parametrize("family", ["tadpol", "clip", "vid-tadpol", "liv", "text2reward"])
 def test_short_train_with_each_family(tmp_path, local_ray, family):
-    # `tadpol train` in-process (tadpol.cli.main, what the shell command runs) on the module's
+    # `tadpol train` in-process (tadpol.cli.main, what the shell command runs) on the local
     # Ray: five Python and Ray starts would be most of these runs' time.
     from tadpol.cli import main
 

@@ -27,7 +27,7 @@ from tadpol.rewards.shaping import EpisodeHistory
 IDP = "inverted-double-pendulum"
 
 
-pytestmark = [pytest.mark.usefixtures("local_ray"), pytest.mark.slow]  # one local Ray for the module (conftest)
+pytestmark = [pytest.mark.usefixtures("local_ray"), pytest.mark.slow]  # the local Ray (conftest)
 
 
 class UntrainedEvaluation(RLlibCallback):
