@@ -34,8 +34,8 @@ def pytest_runtest_teardown(item, nextitem):
     # process does not: an idle Ray's daemons would take their share of the cores from every
     # test after it.
     yield
-    if nextitem is None or (nextitem.module is not item.module
-                            and "local_ray" not in nextitem.fixturenames):
+    if nextitem is None or (getattr(nextitem, "module", None) is not getattr(item, "module", None)
+                            and "local_ray" not in getattr(nextitem, "fixturenames", ())):
         _stop_local_ray()
 
 
