@@ -66,10 +66,10 @@ def model_cache(tmp_path_factory) -> str:
 def tiny_model(model_cache):
     """`tiny_model(NAME)`: the folder of a tiny model (tiny-sd, tiny-clip, tiny-video, tiny-liv),
     written once per test process where the local profile looks for it."""
-    from tadpol.rewards.profiles import TINY_SEED
+    from tadpol.rewards.profiles import TINY_SEED, tiny_dir
     from tadpol.rewards.tiny import write_tiny_model
 
-    return lambda name: write_tiny_model(name, Path(model_cache) / "tiny-models", seed=TINY_SEED)
+    return lambda name: write_tiny_model(name, tiny_dir(model_cache), seed=TINY_SEED)
 
 
 @pytest.fixture(scope="module")

@@ -39,13 +39,6 @@ DOG_TABLES = {name for name in TABLES if load_sweep(ROOT / "sweeps" / f"{name}.y
 PROVENANCE_COLUMNS = ["sweep", "profile", "budget_env_steps", "seeds", "commit", "date", "command"]
 
 
-@pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    """One model cache for the module: the tiny models the local trials ran with are written into
-    it by the tables themselves, once."""
-    return tmp_path_factory.mktemp("cache")
-
-
 def test_every_committed_local_table_has_its_trials():
     """A sweep's table (a markdown file named after a sweep file) never comes without the trials
     it was made from."""
@@ -56,8 +49,10 @@ def test_every_committed_local_table_has_its_trials():
 # The dog tables run on one pytest worker: their random-policy row is rolled out once per process.
 @pytest.mark.parametrize("name", [pytest.param(name, marks=pytest.mark.xdist_group("dog-tables"))
                                   if name in DOG_TABLES else name for name in TABLES])
-def test_a_committed_table_is_what_the_code_makes_of_its_trials(name, tmp_path, study_here, monkeypatch, cache):
-    monkeypatch.setenv("TADPOL_CACHE", str(cache))
+def test_a_committed_table_is_what_the_code_makes_of_its_trials(name, tmp_path, study_here, monkeypatch,
+                                                                model_cache):
+    # The tiny models the local trials ran with are written into the shared cache by the tables.
+    monkeypatch.setenv("TADPOL_CACHE", model_cache)
     out = tmp_path / "local"
     out.mkdir()
     shutil.copy(LOCAL / f"{name}_trials.csv", out)
@@ -115,12 +110,13 @@ def assert_remade(out: Path, committed: Path, name: str, command: str) -> None:
     assert (out / f"{name}_trials.csv").read_bytes() == (committed / f"{name}_trials.csv").read_bytes()
 
 
-def test_from_trials_redraws_the_curves_from_their_csv_and_leaves_the_csv(tmp_path, study_here, monkeypatch, cache):
+def test_from_trials_redraws_the_curves_from_their_csv_and_leaves_the_csv(tmp_path, study_here, monkeypatch,
+                                                                          model_cache):
     """The learning curves' png is drawn again from the curves csv (a person restyling a plot needs
     no run folder): the same figure size, both panels rows of the pocket table; the csv untouched."""
     from PIL import Image
 
-    monkeypatch.setenv("TADPOL_CACHE", str(cache))
+    monkeypatch.setenv("TADPOL_CACHE", model_cache)
     out = tmp_path / "local"
     out.mkdir()
     for suffix in ("_trials.csv", "_curves.csv"):

@@ -3,18 +3,12 @@
 from __future__ import annotations
 
 import json
-import os
 
 import pytest
 
 pytestmark = pytest.mark.slow  # starts Ray, trains or runs the CLI end to end: `make test`, not `make check`
 
 PROMPT = "a stick figure walking across a grid floor"
-
-
-@pytest.fixture(scope="module")
-def cache_env(model_cache):
-    return dict(os.environ, TADPOL_CACHE=model_cache)
 
 
 @pytest.mark.parametrize("family", ["tadpol", "clip", "vid-tadpol", "liv", "text2reward"])
@@ -39,11 +33,11 @@ def test_short_train_with_each_family(tmp_path, local_ray, family):
 
 
 @pytest.mark.parametrize("agent", ["rpo", "tdmpc"])
-def test_a_missing_reward_model_is_refused_before_anything_is_written(tmp_path, cache_env, refused, monkeypatch,
+def test_a_missing_reward_model_is_refused_before_anything_is_written(tmp_path, model_cache, refused, monkeypatch,
                                                                       agent):
     # In-process (tadpol.cli.main): the refusal comes before Ray or any model starts, so a Python
     # start would be all of this test's time.
-    monkeypatch.setenv("TADPOL_CACHE", cache_env["TADPOL_CACHE"])
+    monkeypatch.setenv("TADPOL_CACHE", model_cache)
     out = tmp_path / "run"
     env = "hopper" if agent == "rpo" else "dog-run"
     refused(["train", "--env", env, "--agent", agent, "--reward", "tadpol", "--prompt", PROMPT,

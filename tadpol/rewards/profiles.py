@@ -51,9 +51,10 @@ def cache_dir() -> Path:
     return Path(os.environ.get("TADPOL_CACHE") or "~/.cache/tadpol").expanduser()
 
 
-def tiny_dir() -> Path:
-    """Where the 'local' profile keeps its tiny models (seed TINY_SEED)."""
-    return cache_dir() / "tiny-models"
+def tiny_dir(cache: str | os.PathLike | None = None) -> Path:
+    """Where the 'local' profile keeps its tiny models (seed TINY_SEED), under `cache` (default
+    the TADPOL_CACHE folder)."""
+    return (Path(cache) if cache is not None else cache_dir()) / "tiny-models"
 
 
 def default_model(family: str, profile: str) -> str | None:
