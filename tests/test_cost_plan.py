@@ -1,5 +1,5 @@
-"""The cost plan of `python -m study plan` (study/cost.py): FLOPs, parameters, memory, GPU-hours,
-and the one-line refusals of a cluster that cannot hold a sweep's reward services."""
+"""The cost plan of `python -m study plan` (study/cost.py, study/model_cost.py): FLOPs, parameters,
+memory, GPU-hours, and the one-line refusals of a cluster that cannot hold a sweep's reward services."""
 
 from pathlib import Path
 
@@ -9,7 +9,7 @@ from conftest import ROOT
 from torch.nn.attention import SDPBackend, sdpa_kernel
 from torch.utils.flop_counter import FlopCounterMode
 
-from study import cost
+from study import cost, model_cost
 from study.__main__ import main
 from study.sweep import load_sweep, profile_named
 from tadpol.rewards.architectures import SD21_BASE_UNET, build_paper_modules
@@ -55,12 +55,12 @@ def test_the_unet_flops_of_the_plan_are_those_of_running_the_real_unet(real_unet
     text = torch.randn(1, 77, 1024)
     with torch.no_grad(), sdpa_kernel(SDPBackend.MATH), FlopCounterMode(display=False) as counter:
         real_unet(x, t, encoder_hidden_states=text)
-    meta_at_side = cost.count_flops(cost.unet_stage(meta_sd["unet"], side, 1).call)
+    meta_at_side = model_cost.count_flops(model_cost.unet_stage(meta_sd["unet"], side, 1).call)
     assert meta_at_side == counter.get_total_flops()
     # The plan's UNet FLOPs per frame at 512x512 frames (64x64 latents) are the meta count there.
-    plan_unet = cost.model_cost("tadpol")
+    plan_unet = model_cost.model_cost("tadpol")
     assert plan_unet.resolution == 512
-    assert plan_unet.stage_flops["unet"] == cost.count_flops(cost.unet_stage(meta_sd["unet"], 64, 1).call)
+    assert plan_unet.stage_flops["unet"] == model_cost.count_flops(model_cost.unet_stage(meta_sd["unet"], 64, 1).call)
     assert 7e11 < plan_unet.stage_flops["unet"] < 9e11  # ~0.8 TFLOP per pass, as widely quoted for SD at 512
 
 
@@ -71,14 +71,14 @@ def test_a_cpu_count_without_the_math_path_drops_the_attention(real_unet):
     x, t, text = torch.randn(1, 4, 8, 8), torch.full((1,), 450, dtype=torch.long), torch.randn(1, 77, 1024)
     with torch.no_grad(), FlopCounterMode(display=False) as default_path:
         real_unet(x, t, encoder_hidden_states=text)
-    assert default_path.get_total_flops() < cost.count_flops(cost.unet_stage(real_unet, 8, 1).call)
+    assert default_path.get_total_flops() < model_cost.count_flops(model_cost.unet_stage(real_unet, 8, 1).call)
 
 
 def test_an_attention_op_the_counter_cannot_count_is_refused():
     # The fused CPU kernel, called directly: count_flops cannot force it onto the math path.
     q = torch.randn(1, 2, 16, 8)
     with pytest.raises(RuntimeError, match="flash_attention_for_cpu"):
-        cost.count_flops(lambda: torch.ops.aten._scaled_dot_product_flash_attention_for_cpu(q, q, q))
+        model_cost.count_flops(lambda: torch.ops.aten._scaled_dot_product_flash_attention_for_cpu(q, q, q))
 
 
 def test_attention_flops_are_counted_as_a_hand_count_says(meta_sd):
@@ -90,10 +90,10 @@ def test_attention_flops_are_counted_as_a_hand_count_says(meta_sd):
     # Self-attention: q, k, v and output projections (2 FLOPs a multiply-add), then the scores
     # (n x n, over the width) and their weighted sum of the values.
     self_attention = 4 * 2 * n * width * width + 2 * (2 * n * n * width)
-    assert cost.count_flops(lambda: block.attn1(hidden)) == self_attention
+    assert model_cost.count_flops(lambda: block.attn1(hidden)) == self_attention
     # Cross-attention: keys and values from the prompt's 77 tokens.
     cross = 2 * 2 * n * width * width + 2 * 2 * text_tokens * text_width * width + 2 * (2 * n * text_tokens * width)
-    assert cost.count_flops(lambda: block.attn2(hidden, encoder_hidden_states=text)) == cross
+    assert model_cost.count_flops(lambda: block.attn2(hidden, encoder_hidden_states=text)) == cross
 
 
 def test_vid_tadpol_windows_round_each_episode_up_to_whole_clips():
@@ -126,7 +126,7 @@ def test_parameter_counts_are_the_published_ones(meta_sd):
     # OpenAI's CLIP RN50 (LIV's architecture): 102M.
     assert abs(_params(build_paper_modules("liv")["clip"]) - 102.0e6) < 0.1e6
     # The plan's weights are these counts in fp16.
-    sd = cost.model_cost("tadpol")
+    sd = model_cost.model_cost("tadpol")
     assert sd.weights_bytes == 2 * (865_910_724 + 83_653_863 + 340_387_840)
 
 
@@ -135,8 +135,8 @@ def test_both_spellings_of_the_clip_model_map_to_vit_big_g():
 
     for model in ("hf-hub:laion/CLIP-ViT-bigG-14-laion2B-39B-b160k", "ViT-bigG-14/laion2b_s39b_b160k"):
         spec = RewardSpec(family="clip", prompt="a dog walking", model=model, profile="paper")
-        assert cost.costed(spec)
-        assert cost.model_cost_for(spec).label == "OpenCLIP ViT-bigG-14"
+        assert model_cost.costed(spec)
+        assert model_cost.model_cost_for(spec).label == "OpenCLIP ViT-bigG-14"
 
 
 # --- memory ---------------------------------------------------------------------------------------------
@@ -148,8 +148,8 @@ def test_the_meta_activation_estimate_matches_the_cpu_allocations(real_unet, met
     from torch.profiler import ProfilerActivity, profile
 
     side, batch = 16, 2
-    estimate = cost.peak_activation_bytes(cost.unet_stage(meta_sd["unet"], side, batch).call)
-    stage = cost.unet_stage(real_unet, side, batch)
+    estimate = model_cost.peak_activation_bytes(model_cost.unet_stage(meta_sd["unet"], side, batch).call)
+    stage = model_cost.unet_stage(real_unet, side, batch)
     with torch.no_grad(), profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
         out = stage.call()
     del out

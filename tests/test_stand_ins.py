@@ -16,25 +16,34 @@ import pytest
 from tadpol.rewards.profiles import PAPER_MODELS
 from tadpol.rewards.stand_ins import repo_folder, write_stand_in_cache
 
-# Runs in a fresh process: huggingface_hub reads HF_HUB_CACHE once, at import.
+# Runs in a fresh process: huggingface_hub reads HF_HUB_CACHE once, at import. Loads the families
+# given before "--", then deletes the repository folders given after it and loads every family
+# again: one process (its imports are most of its cost) for both the found and the missing models.
 LOAD = """
-import json, sys
+import json, shutil, sys
 from tadpol.errors import MissingModelError
 from tadpol.rewards import RewardSpec, load_backbone
 from tadpol.rewards.profiles import describe_model, model_kind
 from study.plan import weights_here
 
-out = {}
-for family in sys.argv[1:]:
-    spec = RewardSpec(family, "a dog walking", profile="paper")
-    try:
-        backbone = load_backbone(spec)
-        out[family] = {"model": spec.resolved_model, "kind": model_kind(spec),
-                       "backbone": type(backbone).__name__, "describes": describe_model(spec),
-                       "plan": weights_here(spec)}
-    except MissingModelError as error:
-        out[family] = {"error": str(error), "plan": weights_here(spec)}
-print(json.dumps(out))
+def load(families):
+    out = {}
+    for family in families:
+        spec = RewardSpec(family, "a dog walking", profile="paper")
+        try:
+            backbone = load_backbone(spec)
+            out[family] = {"model": spec.resolved_model, "kind": model_kind(spec),
+                           "backbone": type(backbone).__name__, "describes": describe_model(spec),
+                           "plan": weights_here(spec)}
+        except MissingModelError as error:
+            out[family] = {"error": str(error), "plan": weights_here(spec)}
+    return out
+
+families, deleted = sys.argv[1:sys.argv.index("--")], sys.argv[sys.argv.index("--") + 1:]
+before = load(families)
+for folder in deleted:
+    shutil.rmtree(folder)
+print(json.dumps({"before": before, "after": load(families) if deleted else {}}))
 """
 FAMILIES = ["tadpol", "clip", "vid-tadpol", "liv"]
 
@@ -48,12 +57,16 @@ def hub_cache(tmp_path_factory):
     return cache
 
 
-def _load(cache: Path, families=FAMILIES) -> dict:
+def _load(cache: Path, families=FAMILIES, deleted=()) -> tuple[dict, dict]:
+    """What the paper profile finds of each family in `cache`, then again once the stand-ins of
+    the `deleted` families are gone."""
     env = dict(os.environ, HF_HUB_CACHE=str(cache), HF_HUB_OFFLINE="1")
-    done = subprocess.run([sys.executable, "-c", LOAD, *families], capture_output=True, text=True,
-                          env=env, timeout=600)
+    folders = [str(repo_folder(cache, PAPER_MODELS[family])) for family in deleted]
+    done = subprocess.run([sys.executable, "-c", LOAD, *families, "--", *folders],
+                          capture_output=True, text=True, env=env, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    found = json.loads(done.stdout.strip().splitlines()[-1])
+    return found["before"], found["after"]
 
 
 def test_the_cache_is_laid_out_as_a_hub_download(hub_cache):
@@ -72,8 +85,11 @@ def test_the_cache_is_laid_out_as_a_hub_download(hub_cache):
             assert blob.name == hashlib.sha256(blob.read_bytes()).hexdigest()
 
 
-def test_the_paper_profile_resolves_every_model_from_the_cache(hub_cache):
-    found = _load(hub_cache)
+def test_the_paper_profile_resolves_every_model_from_the_cache_and_a_deleted_one_is_missing(
+        hub_cache, tmp_path):
+    cache = tmp_path / "hub"
+    shutil.copytree(hub_cache, cache, symlinks=True)
+    found, after_deleting = _load(cache, deleted=["liv", "tadpol"])
     assert set(found) == set(FAMILIES)
     for family, entry in found.items():
         assert entry.get("model") == PAPER_MODELS[family], entry
@@ -83,19 +99,14 @@ def test_the_paper_profile_resolves_every_model_from_the_cache(hub_cache):
     assert found["tadpol"]["backbone"] == "StableDiffusionBackbone"
     assert found["clip"]["backbone"] == "ClipBackbone"
 
-
-def test_a_deleted_stand_in_is_the_usual_missing_model_line(hub_cache, tmp_path):
-    cache = tmp_path / "hub"
-    shutil.copytree(hub_cache, cache, symlinks=True)
-    shutil.rmtree(repo_folder(cache, PAPER_MODELS["liv"]))
-    shutil.rmtree(repo_folder(cache, PAPER_MODELS["tadpol"]))
-    found = _load(cache, ["liv", "tadpol", "clip"])
+    # A deleted stand-in is the usual one-line missing-model error; the others are untouched.
     for family in ("liv", "tadpol"):
-        error = found[family]["error"]
+        error = after_deleting[family]["error"]
         assert "\n" not in error
         assert f"{PAPER_MODELS[family]!r} is not on this machine" in error, error
-        assert found[family]["plan"].startswith("no:"), found[family]
-    assert found["clip"]["kind"] == "stand-in"  # the others are untouched
+        assert after_deleting[family]["plan"].startswith("no:"), after_deleting[family]
+    for family in ("clip", "vid-tadpol"):
+        assert after_deleting[family]["kind"] == "stand-in", after_deleting[family]
 
 
 def test_stand_in_writing_is_deterministic_and_marked(hub_cache, tmp_path):

@@ -40,7 +40,6 @@ from tadpol.rewards.profiles import (
 )
 from tadpol.rewards.shaping import EpisodeHistory, ShapingSpec
 from tadpol.rewards.spec import FAMILIES, SCHEDULES, STATE_FAMILIES, RewardSpec
-from tadpol.rewards.tadpol_reward import DEFAULT_KAPPA
 from tadpol.rewards.tiny import write_tiny_models
 
 __all__ = [
@@ -50,6 +49,17 @@ __all__ = [
     "PAPER_MODELS", "STAND_IN_NOTE", "default_model", "cache_dir", "model_kind", "is_stand_in", "stand_in_note",
     "write_tiny_models",
 ]
+
+
+def __getattr__(name: str):
+    # DEFAULT_KAPPA lives with the reward it is derived for, whose module imports torch: it is
+    # read from there when first asked for, so that importing this package stays light.
+    if name == "DEFAULT_KAPPA":
+        from tadpol.rewards.tadpol_reward import DEFAULT_KAPPA
+
+        return DEFAULT_KAPPA
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 # Default rows per forward chunk, per family group (the service may pass its own).
 # (video: frames per chunk, so a 16-frame window batch holds max_batch // 16 windows.)

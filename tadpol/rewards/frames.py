@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import sys
+from typing import TYPE_CHECKING
+
 import numpy as np
-import torch
-import torch.nn.functional as F
 
 from tadpol.errors import TadpolError
+
+if TYPE_CHECKING:  # annotations only; torch is imported where it is used (tadpol.cli says why)
+    import torch
 
 
 def check_frames(frames) -> np.ndarray:
     """`frames` as a uint8 [B, H, W, 3] array, or a TadpolError saying what is wrong with it."""
-    if isinstance(frames, torch.Tensor):
+    torch = sys.modules.get("torch")  # frames can be a tensor only where torch is imported
+    if torch is not None and isinstance(frames, torch.Tensor):
         frames = frames.detach().cpu().numpy()
     if not isinstance(frames, np.ndarray):
         raise TadpolError(f"frames must be a uint8 numpy array [B, H, W, 3], got {type(frames).__name__}")
@@ -42,6 +47,8 @@ def to_unit_tensor(frames: np.ndarray, device: str | torch.device) -> torch.Tens
         # memory (else a warning of undefined behaviour in every service's log). The uint8 copy
         # is small next to any model.
         frames = frames.copy()
+    import torch
+
     t = torch.from_numpy(frames).to(device)
     return t.permute(0, 3, 1, 2).float().div_(255.0)
 
@@ -52,4 +59,6 @@ def resize(images: torch.Tensor, height: int, width: int, mode: str = "bilinear"
     the target size."""
     if images.shape[-2:] == (height, width):
         return images
+    import torch.nn.functional as F
+
     return F.interpolate(images, size=(height, width), mode=mode, antialias=antialias, align_corners=False)

@@ -8,18 +8,18 @@ access.
 from __future__ import annotations
 
 import os
-
-import torch
+from typing import TYPE_CHECKING
 
 from tadpol.errors import MissingModelError, TadpolError
+
+if TYPE_CHECKING:  # annotations only; torch is imported where it is used (tadpol.cli says why)
+    import torch
 
 HOW_TO_PROVIDE = ("give a local folder with --model DIR, write the tiny test models with "
                   "`tadpol models tiny --out DIR`, or run on a machine with hub access")
 
 # What each family group's model is called in messages (the loaders' and the pre-flight check's).
 MODEL_KINDS = {"sd": "Stable Diffusion", "video": "text-to-video", "clip": "CLIP", "liv": "LIV"}
-
-_DTYPES = {"float32": torch.float32, "float16": torch.float16, "bfloat16": torch.bfloat16}
 
 
 def quiet_loading() -> None:
@@ -33,7 +33,10 @@ def quiet_loading() -> None:
 
 
 def torch_dtype(name: str) -> torch.dtype:
-    return _DTYPES[name]
+    """The torch dtype a resolved RewardSpec dtype names (float32, float16 or bfloat16)."""
+    import torch
+
+    return getattr(torch, name)
 
 
 def looks_like_path(model: str) -> bool:
@@ -86,5 +89,7 @@ def cached_file(model: str, filename: str) -> str | None:
 
 
 def device_ok(device: str) -> None:
+    import torch
+
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise TadpolError(f"device {device!r} was asked for but this machine has no CUDA GPU; use --device cpu or auto")

@@ -22,12 +22,15 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
 from tadpol.errors import TadpolError, choices_error
 from tadpol.rewards.spec import SCHEDULES
+
+if TYPE_CHECKING:  # annotations only; torch is imported where it is used (tadpol.cli says why)
+    import torch
 
 # Bump when the derivation changes, so old and new noise can never be silently mixed.
 _NOISE_VERSION = "tadpol-noise-v1"
@@ -52,12 +55,16 @@ def generator_seed(key: tuple, shape: Sequence[int]) -> int:
 
 def draw(key: tuple, shape: Sequence[int]) -> torch.Tensor:
     """Standard normal float32 CPU tensor of `shape` for one key."""
+    import torch
+
     gen = torch.Generator(device="cpu").manual_seed(generator_seed(key, shape))
     return torch.randn(tuple(shape), generator=gen, dtype=torch.float32)
 
 
 def source_noise(seed: int, schedule: str, episode_ids, steps, shape: Sequence[int]) -> torch.Tensor:
     """eps_0 for each row: float32 CPU tensor [B, *shape]; rows with equal keys get equal noise."""
+    import torch
+
     episode_ids, steps = as_keys(episode_ids, steps)
     cache: dict[tuple, torch.Tensor] = {}
     rows = []

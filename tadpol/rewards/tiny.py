@@ -17,8 +17,11 @@ import shutil
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import torch
+if TYPE_CHECKING:  # annotations only; torch is imported where it is used (tadpol.cli says why)
+    import torch
+
 
 # Written into every tiny model folder; profiles.model_kind looks for it.
 MARKER = "tadpol_tiny.json"
@@ -72,6 +75,8 @@ def clip_tokenizer(n_merges: int | None = None):
 
 
 def _seeded(seed: int, build: Callable[[], object]):
+    import torch
+
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         return build()
@@ -201,6 +206,7 @@ def write_tiny_liv(out: str | os.PathLike, seed: int = 0) -> Path:
     'module.model.<OpenAI CLIP key>'), LIV's `config.yaml`, and `open_clip_config.json` naming the
     (tiny) architecture -- the real checkpoint has none and is LIV's RN50."""
     import open_clip
+    import torch
     from open_clip.constants import OPENAI_DATASET_MEAN, OPENAI_DATASET_STD
 
     from tadpol.rewards.liv_reward import LIV_PREFIX, liv_preprocess_cfg
