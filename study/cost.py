@@ -6,7 +6,8 @@ Per reward service (one per reward model, tadpol.service) and per sweep:
 
     frames scored   per trial: env steps / action repeat (one rendered frame per agent step)
     FLOPs           frames x FLOPs per frame of the family's paper architecture, counted on the
-                    meta device (shapes only: a 2.5B-parameter model costs nothing to count)
+                    meta device (study/model_cost.py: shapes only, so a 2.5B-parameter model
+                    costs nothing to count)
     memory          weights (parameters x dtype bytes) + the peak of live activations at the
                     service's batch + a fixed runtime allowance, against the card's memory
     GPU-hours       FLOPs / (card's fp16 dense peak x utilisation)

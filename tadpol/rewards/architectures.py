@@ -7,7 +7,7 @@ output made with it carries the stand-in note.
 
 The one place for the paper's architectures: `build_paper_modules(family)` builds the modules a
 family's reward service loads (on the meta device by default: shapes without memory), which the
-cost plan (study/cost.py) counts FLOPs, parameters and activations on.
+cost plan (study/model_cost.py) counts FLOPs, parameters and activations on.
 """
 
 from __future__ import annotations
