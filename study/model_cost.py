@@ -3,8 +3,8 @@ FLOPs per stage, parameters and the peak of live activations at the service's ba
 running the model on the meta device (shapes only: a 2.5B-parameter model costs nothing to count).
 The cost plan (study/cost.py) multiplies these by the frames a sweep scores.
 
-A module of its own because it runs torch: the plan's arithmetic and the `python -m study`
-commands that only read it do not import torch.
+A module of its own because it runs torch, which `python -m study` imports only when a plan
+costs a model (tadpol/cli.py says why).
 """
 
 from __future__ import annotations

@@ -3,6 +3,10 @@
 Each module listed in COMMAND_MODULES defines `register(subparsers)`, adding its subcommands with
 `set_defaults(run=function)`. Bad input raises TadpolError (a ValueError); here it becomes one line
 on stderr and exit status 2, never a traceback.
+
+Building the parser imports no torch (tests/test_cli_imports.py): importing it costs a command
+about 1.5 s of a 2-core machine, which `--help`, every usage error and the commands that build no
+model would pay for nothing. Modules on that path import torch in the functions that use it.
 """
 
 from __future__ import annotations
