@@ -5,10 +5,10 @@
 #
 # Needs: an NVIDIA GPU with CUDA, Python 3.12 with a CUDA build of PyTorch, transformers, numpy
 # and pandas. No network is needed there: `python benchmarks/gpu_wheels.py` (on a machine with
-# package access) downloads the other wheels (diffusers, gymnasium, MuJoCo) into .wheels/, which
-# travel with the checkout and are installed into a private folder here. Ray is not among them,
-# so these are the in-process rows (`--direct-only`), where one frame per call is an unpadded
-# max_batch-1 backbone, the authors' pattern. The tables go to $OUT (default results/gpu/).
+# package access) downloads the other wheels (diffusers, gymnasium, MuJoCo) into .wheels/; with
+# that folder in the repository's root, this installs them into a private folder. Ray is not
+# among them, so these are the in-process rows (`--direct-only`), where one frame per call is an
+# unpadded max_batch-1 backbone, the authors' pattern. The tables go to $OUT (default results/gpu/).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 site=/tmp/tadpol-site

@@ -6,11 +6,11 @@ installed, but not diffusers, gymnasium or MuJoCo, and no package index to fetch
 versions are this environment's own. transformers and huggingface_hub are left to that machine:
 newer ones would bring newer dependencies of their own (httpx2, kernels).
 
-    python benchmarks/gpu_wheels.py            # then, on the GPU machine, with .wheels/ beside it:
-                                               #     bash benchmarks/gpu_reward_bench.sh
+    python benchmarks/gpu_wheels.py            # then, on the GPU machine, with .wheels/ in the
+                                               # repository's root: bash benchmarks/gpu_reward_bench.sh
 
-Ray's wheel (79 MB for cp312) is not among them (the wheels are kept small enough to travel with
-the checkout): there only the in-process rows run (`reward_service.py --direct-only`).
+Ray is not among them: the GPU rows are the benchmark's in-process ones (`reward_service.py
+--direct-only`), which need no Ray.
 """
 
 from __future__ import annotations
@@ -25,8 +25,6 @@ from pathlib import Path
 PACKAGES = ("diffusers", "gymnasium", "farama-notifications", "mujoco", "mujoco-core",
             "mujoco-studio", "glfw", "PyOpenGL")
 PLATFORMS = ("manylinux2014_x86_64", "manylinux_2_17_x86_64", "manylinux_2_28_x86_64")
-# The wheels travel with the checkout (about 11 MiB tracked): keep them small.
-LIMIT_MIB = 48
 
 
 def main() -> int:
@@ -55,10 +53,6 @@ def main() -> int:
     for w in wheels:
         print(f"{w.stat().st_size / 2 ** 20:6.1f} MiB  {w.name}")
     print(f"{mib:.1f} MiB in {len(wheels)} wheels in {out}/")
-    if mib > LIMIT_MIB:
-        print(f"error: {mib:.0f} MiB is more than should travel with the checkout ({LIMIT_MIB} MiB "
-              f"beside the working tree); remove old versions from {out}/", file=sys.stderr)
-        return 2
     return 0
 
 
