@@ -36,7 +36,10 @@ def torch_dtype(name: str) -> torch.dtype:
     """The torch dtype a resolved RewardSpec dtype names (float32, float16 or bfloat16)."""
     import torch
 
-    return getattr(torch, name)
+    dtype = getattr(torch, name, None)
+    if not isinstance(dtype, torch.dtype):
+        raise TadpolError(f"{name!r} is not a torch dtype (float32, float16 or bfloat16)")
+    return dtype
 
 
 def looks_like_path(model: str) -> bool:
