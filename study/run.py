@@ -21,6 +21,7 @@ import dataclasses
 import hashlib
 import json
 import os
+from contextlib import contextmanager
 from pathlib import Path
 
 from study.sweep import EVAL_OVERRIDES, Profile, Sweep, Trial, load_sweep, profile_named
@@ -247,7 +248,8 @@ def run_sweep(sweep_path: str | Path, profile_name: str = "local", results: Path
                      "video_frames": sweep.video_frames, "run_dir": str(run_dirs[tid])} for tid, t in
                ((t.trial_id, t) for t in trials)}
 
-    grid = _tuner(sweep.name, profile, configs, results / profile.name / "tune", verbose).fit()
+    with _without_tune_tensorboard():
+        grid = _tuner(sweep.name, profile, configs, results / profile.name / "tune", verbose).fit()
     if specs:
         # Where each service ran and what it scored, beside the sweep's run folders.
         from tadpol.io import write_json
@@ -277,10 +279,30 @@ def _start_services(trials: list[Trial], profile: Profile, wait_for_gpus: bool) 
     return specs, handles
 
 
+@contextmanager
+def _without_tune_tensorboard():
+    """Tune's default loggers but its TensorBoard one, for the fit inside: each run folder holds
+    its trial's own TensorBoard events (tadpol.agents.metrics), and Tune's copy would import torch
+    (through tensorboardX) into a driver that needs none, ~2 s of every sweep's start. Tune has
+    no switch for that logger alone: this one turns off all three, and _tuner adds the CSV and
+    JSON loggers back (Tune's trial records)."""
+    name = "TUNE_DISABLE_AUTO_CALLBACK_LOGGERS"
+    before = os.environ.get(name)
+    os.environ[name] = "1"
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(name)
+        else:
+            os.environ[name] = before
+
+
 def _tuner(sweep_name: str, profile: Profile, configs: dict, storage: Path, verbose: int):
     """The Tune experiment of these trial configs (by trial id): restored where the same
     experiment was interrupted, else a new grid over the trial ids."""
     from ray import tune
+    from ray.tune.logger import CSVLoggerCallback, JsonLoggerCallback
 
     def trainable_for_id(config):
         return run_trial(configs[config["trial_id"]])
@@ -305,7 +327,8 @@ def _tuner(sweep_name: str, profile: Profile, configs: dict, storage: Path, verb
         tune_config=tune.TuneConfig(
             max_concurrent_trials=profile.max_concurrent_trials or None, reuse_actors=True),
         run_config=tune.RunConfig(name=experiment, storage_path=str(storage), verbose=verbose,
-                                  failure_config=tune.FailureConfig(max_failures=2)),
+                                  failure_config=tune.FailureConfig(max_failures=2),
+                                  callbacks=[CSVLoggerCallback(), JsonLoggerCallback()]),
     )
 
 

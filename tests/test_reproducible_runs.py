@@ -1,8 +1,8 @@
 """Reproducibility and resume, as the README and tadpol/agents/train.py claim them:
 
-- two text-reward runs of one seed are the same run (README, "Two text-reward runs of one seed
-  are the same run"): the same metrics rows and bit-identical checkpoints, through `train` and
-  through a Tune sweep;
+- two text-reward runs of one seed are the same run (README, "two text-reward runs of one seed
+  are the same run"): the same metrics rows, bit-identical checkpoints and the same summary,
+  one run through a Tune sweep and one through `train`;
 - a resumed run restores the newest checkpoint (weights, Adam state, normalisers, step counters)
   and redoes the rows logged after it (train.py's docstring), for the PPO/RPO runs and TD-MPC;
 - a sweep resumes an interrupted trial from its own checkpoint (study/run.py).
@@ -177,25 +177,9 @@ def rpo_settings(steps: int, checkpoint_every: int = 1) -> RunSettings:
         eval_every=0, eval_episodes=1, checkpoint_every=checkpoint_every)
 
 
-def test_two_text_reward_runs_of_one_seed_are_the_same_run(tmp_path):
-    settings = rpo_settings(512)  # two iterations, a checkpoint after each, a final evaluation
-    summaries = [train(settings, tmp_path / name, progress=False) for name in ("first", "second")]
-    first, second = (read_rows(tmp_path / name) for name in ("first", "second"))
-    assert RPO_WALL_CLOCK <= set(first[0])  # the fields left out are there to be left out
-    assert [r["env_steps"] for r in first] == [256, 512, 512]  # two iterations, the final eval
-    assert first[0]["charts/text_return_mean"] is not None and "eval/gt_return_mean" in first[-1]
-    assert comparable(first) == comparable(second)
-    kept = checkpoints(tmp_path / "first")
-    assert sorted(kept) == ["step_0000000256", "step_0000000512"]
-    assert_same(kept, checkpoints(tmp_path / "second"), "checkpoints")
-    for summary in summaries:
-        summary.pop("checkpoint")  # the run folder's own path
-    assert summaries[0] == summaries[1]
-
-
 REPRO_SWEEP = """\
 name: reprosweep
-title: "one TADPol trial, to be run twice"
+title: "one TADPol trial, run by a sweep and by train"
 table: table1
 envs: [inverted-double-pendulum]
 methods:
@@ -207,41 +191,54 @@ profiles:
 """
 
 
-def test_a_sweep_run_twice_trains_the_same_trials(tmp_path):
-    # The first run with the local profile's two service replicas, the second with one: the
-    # replicas change no number (`--service-replicas`), so the two train the same trials.
-    # Services are detached and found by name: the earlier tests' are stopped first (so that the
-    # counters below start at 0), and the first run's second replica before the second run (else
-    # its client would find it and use it); its first is used again.
-    from study.run import reward_spec_for, run_sweep
+def test_a_text_reward_trial_is_the_same_run_through_a_sweep_and_through_train(tmp_path):
+    # One seed's TADPol trial twice: by a Tune sweep in a trial process, its reward from the
+    # local profile's two service replicas, then by `train` in this process with one replica.
+    # Neither the sweep nor the replicas (`--service-replicas`) change a number: the same rows,
+    # bit-identical checkpoints, the same summary. Services are detached and found by name: the
+    # first replica may be one an earlier test left (its counters go on from `earlier`), and the
+    # second is stopped before `train` (else its client would find it and use it).
+    from study.run import reward_spec_for, run_sweep, settings_for
     from study.sweep import load_sweep, profile_named
-    from tadpol.service import service_name, shutdown_services
+    from tadpol.service import RewardClient, service_name, shutdown_services
 
     sweep_file = tmp_path / "repro.yaml"
     sweep_file.write_text(REPRO_SWEEP)
     sweep = load_sweep(sweep_file)
     profile = sweep.profile_for(profile_named("local"))
     (trial,) = sweep.trials(profile)
-    shutdown_services()
-    run_dirs = [run_sweep(sweep_file, "local", results=tmp_path / "a", verbose=0)]
-    assert shutdown_services([service_name(reward_spec_for(trial, profile), 1)]) == 1
-    run_dirs.append(run_sweep(sweep_file, "local", results=tmp_path / "b", verbose=0, service_replicas=1))
-    assert sorted(run_dirs[0]) == sorted(run_dirs[1]) and len(run_dirs[0]) == 1
-    for trial_id, first in run_dirs[0].items():
-        second = run_dirs[1][trial_id]
-        assert (first / "summary.json").exists() and (second / "summary.json").exists()
-        rows = read_rows(first)
-        assert rows and rows[0]["charts/text_return_mean"] is not None
-        assert comparable(rows) == comparable(read_rows(second))
-        assert_same(checkpoints(first), checkpoints(second), f"trial {trial_id}'s checkpoints")
-    # The local profile's two service replicas shared the trial's scoring (by whole episodes,
-    # so the numbers are one actor's: tests/test_service.py).
-    (service,) = json.loads((run_dirs[0][trial_id].parent / "services.json").read_text()).values()
-    assert len(service["replicas"]) == 2 and all(r["frames"] > 0 for r in service["replicas"])
-    assert service["frames"] == sum(r["frames"] for r in service["replicas"])
-    (alone,) = json.loads((run_dirs[1][trial_id].parent / "services.json").read_text()).values()
-    # The same frames again, all on the first replica (its counters go on from the first run).
-    assert "replicas" not in alone and alone["frames"] == service["replicas"][0]["frames"] + service["frames"]
+    spec = reward_spec_for(trial, profile)
+    (earlier,) = [s["frames"] for s in RewardClient(spec).service_stats()]
+    ((trial_id, swept),) = run_sweep(sweep_file, "local", results=tmp_path / "sweep", verbose=0).items()
+    assert shutdown_services([service_name(spec, 1)]) == 1
+    trained = tmp_path / "train"
+    # One torch thread, as in the trial's process (Ray gives a 1-CPU task one OpenMP thread).
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        train(settings_for(trial, profile), trained, progress=False)
+    finally:
+        torch.set_num_threads(threads)
+
+    rows = read_rows(swept)
+    assert RPO_WALL_CLOCK <= set(rows[0])  # the fields left out are there to be left out
+    assert rows[0]["charts/text_return_mean"] is not None and "eval/gt_return_mean" in rows[-1]
+    assert comparable(rows) == comparable(read_rows(trained))
+    kept = checkpoints(swept)
+    assert kept and sorted(kept) == sorted(checkpoints(trained))
+    assert_same(kept, checkpoints(trained), f"trial {trial_id}'s checkpoints")
+    summaries = [json.loads((run / "summary.json").read_text()) for run in (swept, trained)]
+    for summary in summaries:
+        summary.pop("checkpoint")  # the run folder's own path
+    assert summaries[0] == summaries[1]
+    # The two replicas shared the sweep's scoring (by whole episodes, so the numbers are one
+    # actor's: tests/test_service.py); `train` sent the same frames again, all to the first.
+    (service,) = json.loads((swept.parent / "services.json").read_text()).values()
+    assert len(service["replicas"]) == 2 and service["frames"] == sum(r["frames"] for r in service["replicas"])
+    shares = [service["replicas"][0]["frames"] - earlier, service["replicas"][1]["frames"]]
+    assert all(share > 0 for share in shares), shares
+    (alone,) = [s["frames"] for s in RewardClient(spec).service_stats()]
+    assert alone == service["replicas"][0]["frames"] + sum(shares)
 
 
 # --- 2. a resumed run goes on from its checkpoint --------------------------------------------------

@@ -104,15 +104,22 @@ def test_the_authors_preset_through_the_service_equals_in_process(local_ray, tin
     assert not np.allclose(served, fixed, rtol=1e-4, atol=1e-5)
 
 
+def _pair_spec() -> RewardSpec:
+    """A committed pocket pair model (it reads each frame's predecessor), served by two replicas
+    in the tests below."""
+    from tadpol.rewards.pocket import resolve_model
+
+    return RewardSpec(family="tadpol", prompt="walking forward", model=resolve_model("pocket", "walker2d"),
+                      noise_level=450, contrastive=True, options={"contrastive_form": "sigmoid"})
+
+
 def test_replicas_share_a_call_by_whole_episodes_and_score_as_one_model(local_ray):
     # A pair model reads each frame's predecessor from its own request, so a call cut inside an
     # episode would score differently: cut by whole episodes over two replicas, it gives the
     # in-process numbers bit for bit.
-    from tadpol.rewards.pocket import resolve_model
     from tadpol.service import ServiceOptions
 
-    spec = RewardSpec(family="tadpol", prompt="walking forward", model=resolve_model("pocket", "walker2d"),
-                      noise_level=450, contrastive=True, options={"contrastive_form": "sigmoid"})
+    spec = _pair_spec()
     made = get_or_create(spec, ServiceOptions(replicas=2))  # what a sweep's driver does
     client = RewardClient(spec)  # what a trial does: it asks for one and finds both by name
     assert len(client.handles) == 2
@@ -220,23 +227,31 @@ def test_a_pocket_models_service_is_named_by_its_weights_not_its_folder(tmp_path
     assert spec.backbone_key == moved.backbone_key != other.backbone_key  # the service serves both
 
 
-def test_study_services_lists_the_replicas_alive_and_stops_them(local_ray, tiny_sd, capsys):
+def test_study_services_lists_the_replicas_alive_and_stops_them(local_ray, capsys):
     # Detached services outlive the sweep that made them and keep their GPUs: `python -m study
-    # services` shows them and `--stop` ends them (in-process here, on the local Ray).
+    # services` shows them and `--stop` ends them (in-process here, on the local Ray). The pair
+    # model's two replicas are those the replicas test left running, when it ran before this one
+    # (a replica's start is several seconds of CPU); they count on from there.
     from ray.util import list_named_actors
 
     from study.__main__ import main
     from tadpol.service import ServiceOptions
 
-    shutdown_services()
-    spec = _tiny_spec(tiny_sd, prompt="a stick figure walking")
+    spec = _pair_spec()
     get_or_create(spec, ServiceOptions(replicas=2))
-    RewardClient(spec).score(_frames(6), *_keys(6))  # two requests of whole episodes, one per replica
+    names = [service_name(spec, 0), service_name(spec, 1)]
+    others = [a["name"] for a in list_named_actors(all_namespaces=True)
+              if a["name"].startswith("tadpol-reward") and a["name"] not in names]
+    shutdown_services(others)
+    client = RewardClient(spec)
+    before = [s["frames"] for s in client.service_stats()]
+    client.score(_frames(6, size=(32, 32)), *_keys(6))  # three whole episodes: 4 and 2 frames
     assert main(["services"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert [line.split(":")[0] for line in lines] == [service_name(spec, 0), service_name(spec, 1)]
-    frames = [int(line.split(", ")[2].split()[0]) for line in lines]
-    assert sum(frames) == 6 and all(frames)  # every frame scored once, each replica a share
+    assert [line.split(":")[0] for line in lines] == names
+    frames = [int(line.split(", ")[2].split()[0].replace(",", "")) for line in lines]
+    scored = [after - earlier for after, earlier in zip(frames, before)]
+    assert sorted(scored) == [2, 4]  # every frame scored once, each replica a share
     assert main(["services", "--stop"]) == 0
     out = capsys.readouterr().out
     assert out.splitlines()[-1] == "stopped 2 reward service replica(s)"
