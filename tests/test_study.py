@@ -293,6 +293,12 @@ def test_a_killed_sweep_resumes_and_its_table_equals_the_trials(tmp_path, env, s
             in done.stdout), done.stdout
     after = {p.parent.name: p.stat().st_mtime_ns for p in runs.glob("*/summary.json")}
     assert len(after) == TINY_TRIALS
+    # TensorBoard events are the run folders' own; Tune keeps its CSV and JSON records of the
+    # trials, not a TensorBoard copy (whose logger would import torch into the driver).
+    tune_dir = results / "local" / "tune"
+    assert len(list(runs.glob("*/tb/events.out.tfevents.*"))) >= TINY_TRIALS
+    assert list(tune_dir.rglob("result.json")) and list(tune_dir.rglob("progress.csv"))
+    assert not list(tune_dir.rglob("events.out.tfevents.*"))
     for trial_id, mtime in before.items():
         assert after[trial_id] == mtime, f"finished trial {trial_id} was run again"
 
