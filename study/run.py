@@ -248,8 +248,7 @@ def run_sweep(sweep_path: str | Path, profile_name: str = "local", results: Path
                      "video_frames": sweep.video_frames, "run_dir": str(run_dirs[tid])} for tid, t in
                ((t.trial_id, t) for t in trials)}
 
-    with _without_tune_tensorboard():
-        grid = _tuner(sweep.name, profile, configs, results / profile.name / "tune", verbose).fit()
+    grid = _fit(sweep.name, profile, configs, results / profile.name / "tune", verbose)
     if specs:
         # Where each service ran and what it scored, beside the sweep's run folders.
         from tadpol.io import write_json
@@ -280,15 +279,10 @@ def _start_services(trials: list[Trial], profile: Profile, wait_for_gpus: bool) 
 
 
 @contextmanager
-def _without_tune_tensorboard():
-    """Tune's default loggers but its TensorBoard one, for the fit inside: each run folder holds
-    its trial's own TensorBoard events (tadpol.agents.metrics), and Tune's copy would import torch
-    (through tensorboardX) into a driver that needs none, ~2 s of every sweep's start. Tune has
-    no switch for that logger alone: this one turns off all three, and _tuner adds the CSV and
-    JSON loggers back (Tune's trial records)."""
-    name = "TUNE_DISABLE_AUTO_CALLBACK_LOGGERS"
+def _environ(name: str, value: str):
+    """`os.environ[name] = value` inside the block, the earlier value (or none) after it."""
     before = os.environ.get(name)
-    os.environ[name] = "1"
+    os.environ[name] = value
     try:
         yield
     finally:
@@ -298,9 +292,15 @@ def _without_tune_tensorboard():
             os.environ[name] = before
 
 
-def _tuner(sweep_name: str, profile: Profile, configs: dict, storage: Path, verbose: int):
-    """The Tune experiment of these trial configs (by trial id): restored where the same
-    experiment was interrupted, else a new grid over the trial ids."""
+def _fit(sweep_name: str, profile: Profile, configs: dict, storage: Path, verbose: int):
+    """Fit the Tune experiment of these trial configs (by trial id), restored where the same
+    experiment was interrupted, else a new grid over the trial ids; returns its ResultGrid.
+
+    Tune's loggers are its CSV and JSON ones, not its TensorBoard one: each run folder holds its
+    trial's own TensorBoard events (tadpol.agents.metrics), and Tune's copy would import torch
+    (through tensorboardX) into a driver that needs none, ~2 s of every sweep's start. Tune has no
+    switch for that logger alone, so its automatic loggers are off for the fit and the other two
+    are given back (a restored experiment keeps them: they are in its pickled run config)."""
     from ray import tune
     from ray.tune.logger import CSVLoggerCallback, JsonLoggerCallback
 
@@ -316,20 +316,23 @@ def _tuner(sweep_name: str, profile: Profile, configs: dict, storage: Path, verb
     if tune.Tuner.can_restore(str(experiment_path)):
         # The same experiment, interrupted: Tune picks up its unfinished and errored trials;
         # trials whose run folder says finished return at once (run_trial).
-        return tune.Tuner.restore(str(experiment_path), trainable, resume_unfinished=True,
-                                  resume_errored=False, restart_errored=True)
-    return tune.Tuner(
-        trainable, param_space={"trial_id": tune.grid_search(sorted(configs))},
-        # A trial's process is kept for the next trial (its imports alone take ~5 s of a
-        # 2-core machine; a finished trial's is all it does): 30% off a six-trial local sweep.
-        # Each trial builds and seeds its own Algorithm (weights, RNGs, envs): a kept process
-        # carries over its imports, not a trial's state.
-        tune_config=tune.TuneConfig(
-            max_concurrent_trials=profile.max_concurrent_trials or None, reuse_actors=True),
-        run_config=tune.RunConfig(name=experiment, storage_path=str(storage), verbose=verbose,
-                                  failure_config=tune.FailureConfig(max_failures=2),
-                                  callbacks=[CSVLoggerCallback(), JsonLoggerCallback()]),
-    )
+        tuner = tune.Tuner.restore(str(experiment_path), trainable, resume_unfinished=True,
+                                   resume_errored=False, restart_errored=True)
+    else:
+        tuner = tune.Tuner(
+            trainable, param_space={"trial_id": tune.grid_search(sorted(configs))},
+            # A trial's process is kept for the next trial (its imports alone take ~5 s of a
+            # 2-core machine; a finished trial's is all it does): 30% off a six-trial local sweep.
+            # Each trial builds and seeds its own Algorithm (weights, RNGs, envs): a kept process
+            # carries over its imports, not a trial's state.
+            tune_config=tune.TuneConfig(
+                max_concurrent_trials=profile.max_concurrent_trials or None, reuse_actors=True),
+            run_config=tune.RunConfig(name=experiment, storage_path=str(storage), verbose=verbose,
+                                      failure_config=tune.FailureConfig(max_failures=2),
+                                      callbacks=[CSVLoggerCallback(), JsonLoggerCallback()]),
+        )
+    with _environ("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1"):
+        return tuner.fit()
 
 
 def services_command(stop: bool = False) -> None:
