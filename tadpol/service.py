@@ -27,6 +27,7 @@ import hashlib
 import itertools
 import json
 import os
+import sys
 import threading
 import time
 from collections import deque
@@ -203,10 +204,16 @@ def _placement() -> dict:
     it does not have, as the rehearsal's does; or a broken driver): it then scores on the CPU,
     and says so rather than running slowly in silence."""
     import ray
-    import torch
 
     gpu_ids = [str(g) for g in ray.get_gpu_ids()]
-    cuda = torch.cuda.is_available()
+    # Ray hides the GPUs from an actor that reserves none, so without one (and without torch
+    # loaded by the model) the answer is no: a model that scores without torch (the stub) does not
+    # import it to ask, which would be most of the service's start (about 3 s of CPU).
+    cuda = False
+    if gpu_ids or "torch" in sys.modules:
+        import torch
+
+        cuda = torch.cuda.is_available()
     note = None
     if gpu_ids and not cuda:
         note = (f"reward service on node {ray.get_runtime_context().get_node_id()[:12]}: Ray "

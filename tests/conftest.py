@@ -10,6 +10,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
+# The tests that cost the paper's models (study plan, study.model_cost) run in one pytest process:
+# model_cost is computed once per process (about 10 s of CPU for the four models).
+PAPER_MODEL_COSTS = pytest.mark.xdist_group("paper-model-costs")
 
 
 def pytest_collection_modifyitems(config, items):
@@ -17,8 +20,10 @@ def pytest_collection_modifyitems(config, items):
     # in order, so that its module-scoped fixtures (a trained model) are made once and a local
     # Ray goes on from one of its tests to the next;
     # the fast tests spread over every worker.
+    # A test that names its group keeps it (tests of several modules that share a costly
+    # per-process result: the paper models' costs).
     for item in items:
-        if item.get_closest_marker("slow"):
+        if item.get_closest_marker("slow") and not item.get_closest_marker("xdist_group"):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
     # The slow groups are handed out first and the fast tests after them, so that the fast ones
     # fill whichever worker finishes its groups first: with a long group handed out last (xdist

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from conftest import ROOT
+from conftest import PAPER_MODEL_COSTS, ROOT
 
 from study.sweep import load_sweep
 
@@ -136,6 +136,7 @@ def test_a_table_from_trials_without_a_trials_file_is_one_line(tmp_path, study_h
 
 
 @pytest.mark.slow  # it costs every paper model, built on the meta device
+@PAPER_MODEL_COSTS
 def test_the_committed_cost_plan_is_what_make_plan_makes(tmp_path, study_here):
     make = (ROOT / "Makefile").read_text()
     gpus, card = (re.search(rf"^{name} \?= (\S+)$", make, re.M).group(1) for name in ("GPUS", "CARD"))

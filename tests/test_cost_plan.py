@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import ROOT
+from conftest import PAPER_MODEL_COSTS, ROOT
 from torch.nn.attention import SDPBackend, sdpa_kernel
 from torch.utils.flop_counter import FlopCounterMode
 
@@ -13,6 +13,8 @@ from study import cost, model_cost
 from study.__main__ import main
 from study.sweep import load_sweep, profile_named
 from tadpol.rewards.architectures import SD21_BASE_UNET, build_paper_modules
+
+pytestmark = PAPER_MODEL_COSTS
 
 SWEEPS = ROOT / "sweeps"
 
@@ -23,11 +25,17 @@ def _params(module) -> int:
 
 @pytest.fixture(scope="module")
 def real_unet():
-    """SD 2.1 base's UNet with random weights on the CPU (about 3.5 GB in fp32), built once."""
+    """SD 2.1 base's UNet on the CPU (about 3.5 GB in fp32), built once. Its weights are zeros:
+    FLOPs and allocations do not depend on the values, and a random initialisation of its 865M
+    parameters would be most of the build (5 s of CPU against under 2)."""
     from diffusers import UNet2DConditionModel
 
-    torch.manual_seed(0)
-    return UNet2DConditionModel(**SD21_BASE_UNET).eval().requires_grad_(False)
+    with torch.device("meta"):
+        unet = UNet2DConditionModel(**SD21_BASE_UNET)
+    unet = unet.to_empty(device="cpu").eval().requires_grad_(False)
+    for tensor in [*unet.parameters(), *unet.buffers()]:
+        tensor.zero_()
+    return unet
 
 
 @pytest.fixture(scope="module")

@@ -166,14 +166,15 @@ def watching_builds(owner, builder: str):
 def tadpol_spec(seed: int = 1) -> RewardSpec:
     # The tiny TADPol model (written under $TADPOL_CACHE on first use): its reward depends on the
     # per-episode source noise, which is what makes two runs' rewards diverge if anything random
-    # slips into scoring.
-    return RewardSpec(family="tadpol", prompt=PROMPT, seed=seed, profile="local", resolution=32)
+    # slips into scoring. At 16 pixels, half the scoring cost of its native 32: what is compared
+    # is two runs, not the reward.
+    return RewardSpec(family="tadpol", prompt=PROMPT, seed=seed, profile="local", resolution=16)
 
 
 def rpo_settings(steps: int, checkpoint_every: int = 1) -> RunSettings:
     return RunSettings.create(
         env=IDP, reward="tadpol", prompt=PROMPT, steps=steps, seed=6, reward_spec=tadpol_spec(),
-        render={"size": 32}, overrides={"rollout_steps": 256, "update_epochs": 2},
+        render={"size": 16}, overrides={"rollout_steps": 256, "update_epochs": 2},
         eval_every=0, eval_episodes=1, checkpoint_every=checkpoint_every)
 
 
@@ -183,7 +184,7 @@ title: "one TADPol trial, run by a sweep and by train"
 table: table1
 envs: [inverted-double-pendulum]
 methods:
-  - {label: TADPol, reward: tadpol, resolution: 32}
+  - {label: TADPol, reward: tadpol, resolution: 16}
 prompts:
   inverted-double-pendulum: "a stick balancing vertically"
 profiles:
@@ -352,7 +353,7 @@ def tdmpc_settings_for(steps: int):
         env=IDP, reward="tadpol", prompt=PROMPT, steps=steps, seed=3, preset="small",
         overrides={"seed_steps": TDMPC_ITERATION, "pretrain_updates": 4, "rollout_steps": TDMPC_ITERATION,
                    "batch_size": 16, "num_samples": 16, "num_elites": 4, "iterations": 2},
-        reward_spec=tadpol_spec(), render={"size": 32}, eval_every=0, eval_episodes=1,
+        reward_spec=tadpol_spec(), render={"size": 16}, eval_every=0, eval_episodes=1,
         checkpoint_every=1)
 
 

@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import ROOT
+from conftest import PAPER_MODEL_COSTS, ROOT, _in_process
 
 from study.sweep import SweepError, load_profiles, load_sweep
 from study.tables import collect, trial_metrics
@@ -223,43 +223,57 @@ def test_malformed_sweep_on_the_cli_leaves_no_results(tmp_path, study_here):
     assert not results.exists()
 
 
-@pytest.mark.slow
-def test_a_sweep_whose_services_need_absent_gpus_is_refused_before_any_trial(tmp_path, env):
-    # The paper profile reserves a GPU per reward service; here there is none. Without the check
-    # the ground-truth trials would run and every text-reward trial wait forever on a pending actor.
-    sweep_file = tmp_path / "gpu.yaml"
-    sweep_file.write_text(TINY)
-    results = tmp_path / "results"
-    done = study("run", str(sweep_file), "--profile", "paper", "--results", str(results), env=env)
-    assert done.returncode == 2, done.stderr[-2000:]
-    assert "reserve 1 GPU (1 GPU each), the Ray cluster has 0" in done.stderr and "--wait-for-gpus" in done.stderr
-    assert "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) == 1
-    assert not (results / "paper").exists()
+# Two text rewards, two reward models: under the paper profile, two services of one GPU each.
+TWO_SERVICES = TINY.replace("  - {label: TADPol, reward: stub}\n",
+                            "  - {label: TADPol, reward: tadpol}\n  - {label: CLIP-SimPol, reward: clip}\n")
 
 
-@pytest.mark.slow
-def test_wait_for_gpus_lets_a_sweep_start_on_a_cluster_with_fewer_gpus_than_it_reserves(no_local_ray):
-    # An autoscaling cluster adds GPU nodes when the services ask for them: the check stands aside.
+@pytest.fixture
+def one_gpu_ray(no_local_ray):
+    """A Ray instance in this process that advertises one logical GPU (no device behind it), for
+    the GPU checks; the next module that asks for `local_ray` starts that one again."""
     import ray
 
-    from study.run import check_gpus
     from tadpol.cluster import init_ray
 
-    paper = load_profiles()["paper"]
-    assert paper.service_gpus == 1
-    init_ray(num_cpus=1, num_gpus=1, include_dashboard=False)  # a logical GPU: no device needed
+    init_ray(num_cpus=1, num_gpus=1, include_dashboard=False, log_to_driver=False)
     try:
         assert ray.cluster_resources().get("GPU") == 1
-        with pytest.raises(SweepError, match=r"2 reward service.* reserve 2 GPU \(1 GPU each\), the Ray cluster has 1"):
-            check_gpus(2, paper)
-        assert check_gpus(2, paper, wait_for_gpus=True) is None
-        assert check_gpus(1, paper) is None  # enough GPUs: no flag needed
-        # Each replica of a service reserves its own GPU.
-        with pytest.raises(SweepError, match=r"1 reward service\(s\) reserve 2 GPU "
-                                              r"\(2 replicas of 1 GPU each\), the Ray cluster has 1"):
-            check_gpus(1, dataclasses.replace(paper, service_replicas=2))
+        yield
     finally:
         ray.shutdown()
+
+
+@pytest.mark.slow
+def test_gpu_checks_refuse_a_sweep_whose_services_need_absent_gpus_unless_told_to_wait(tmp_path, capsys,
+                                                                                     one_gpu_ray):
+    # The paper profile reserves a GPU per reward service; the cluster has one for two services.
+    # Without the check the ground-truth trials would run and every text-reward trial wait
+    # forever on a pending actor. Refused by `python -m study run` (in-process, on this Ray) in one
+    # line, before any trial or service starts.
+    from study.__main__ import main
+    from study.run import check_gpus
+    from tadpol.service import services_running
+
+    sweep_file = tmp_path / "gpu.yaml"
+    sweep_file.write_text(TWO_SERVICES)
+    results = tmp_path / "results"
+    done = _in_process(main, ["run", sweep_file, "--profile", "paper", "--results", results], capsys)
+    assert done.returncode == 2, done.stderr[-2000:]
+    assert "2 reward service(s) reserve 2 GPU (1 GPU each), the Ray cluster has 1" in done.stderr
+    assert "--wait-for-gpus" in done.stderr
+    assert "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) == 1
+    assert not (results / "paper").exists() and not services_running()
+
+    # An autoscaling cluster adds GPU nodes when the services ask for them: the check stands aside.
+    paper = load_profiles()["paper"]
+    assert paper.service_gpus == 1
+    assert check_gpus(2, paper, wait_for_gpus=True) is None
+    assert check_gpus(1, paper) is None  # enough GPUs: no flag needed
+    # Each replica of a service reserves its own GPU.
+    with pytest.raises(SweepError, match=r"1 reward service\(s\) reserve 2 GPU "
+                                          r"\(2 replicas of 1 GPU each\), the Ray cluster has 1"):
+        check_gpus(1, dataclasses.replace(paper, service_replicas=2))
 
 
 @pytest.mark.slow
@@ -375,6 +389,7 @@ def test_direction_verdict_needs_every_seed_not_just_the_means():
 
 
 @pytest.mark.slow
+@PAPER_MODEL_COSTS
 def test_a_sweep_of_local_only_methods_plans_no_trials_under_the_paper_profile(tmp_path, study_here):
     """sweeps/pocket-dog-2x.yaml's one method runs under the local profile only: the paper's plan
     says so in one line and adds nothing to the totals; the local plan has its 2 prompts x 2 seeds."""
@@ -390,6 +405,7 @@ def test_a_sweep_of_local_only_methods_plans_no_trials_under_the_paper_profile(t
     assert "4 trials, 0 finished before, 4 to run; agent tdmpc; 64,000 env steps in all" in text
 
 
+@PAPER_MODEL_COSTS
 def test_plan_lists_the_paper_sweep_and_reserves_gpus_only_for_frame_rewards(tmp_path, study_here):
     """`study plan` on the paper's Table 3: what a cluster run would ask for, with nothing run."""
     code, text, err = study_here("plan", "sweeps/table3.yaml", "--profile", "paper", "--results", str(tmp_path))
