@@ -171,11 +171,11 @@ def test_a_noise_level_range_round_trips_and_specs_without_one_keep_their_dict()
 
 
 def test_tables_say_which_noise_form_and_kappa_each_diffusion_reward_ran():
+    from tadpol.rewards.options import DEFAULT_KAPPA
     from tadpol.rewards.pocket import model_for
     from tadpol.rewards.pocket.model import read_info
     from tadpol.rewards.presets import with_preset
     from tadpol.rewards.profiles import describe_reward_form
-    from tadpol.rewards.tadpol_reward import DEFAULT_KAPPA
 
     # The paper profile's Stable Diffusion: no kappa from the paper, the reasoned default.
     paper = RewardSpec(family="tadpol", prompt="a hopper", profile="paper", noise_level=450)

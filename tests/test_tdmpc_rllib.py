@@ -201,7 +201,8 @@ def test_reward_constant_reaches_the_learner_as_one_per_step_plus_shaping():
     # nothing is rendered, and every reward the learner samples from the replay is one of them.
     from ray.rllib.callbacks.callbacks import RLlibCallback
 
-    from tadpol.agents.relabel import SampleStats, relabel_callback_for
+    from tadpol.agents.metrics import SampleStats
+    from tadpol.agents.relabel import relabel_callback_for
     from tadpol.agents.tdmpc.agent import build_tdmpc, tdmpc_row
     from tadpol.agents.tdmpc.train import tdmpc_settings
     from tadpol.rewards import ShapingSpec

@@ -12,11 +12,30 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from tadpol.agents.relabel import SampleStats
+
+@dataclass
+class SampleStats:
+    """What the relabeller saw since the last `drain()`: steps, rewards, finished episodes."""
+
+    steps: int = 0
+    gt_reward_sum: float = 0.0
+    text_reward_sum: float = 0.0
+    frames_scored: int = 0
+    score_seconds: float = 0.0
+    score_calls: int = 0
+    episodes: list = field(default_factory=list)  # one dict per finished episode
+
+    def drain(self) -> SampleStats:
+        out = SampleStats(self.steps, self.gt_reward_sum, self.text_reward_sum, self.frames_scored,
+                          self.score_seconds, self.score_calls, self.episodes)
+        self.__init__()
+        return out
+
 
 LOSS_KEYS = {"policy_loss": "losses/policy_loss", "vf_loss": "losses/value_loss",
              "entropy": "losses/entropy", "approx_kl": "losses/approx_kl",

@@ -24,11 +24,11 @@ import dataclasses
 import hashlib
 import time
 import uuid
-from dataclasses import dataclass, field
 
 import numpy as np
 from ray.rllib.callbacks.callbacks import RLlibCallback
 
+from tadpol.agents.metrics import SampleStats
 from tadpol.rewards.shaping import EpisodeHistory, ShapingSpec
 from tadpol.rewards.spec import RewardSpec
 
@@ -81,25 +81,6 @@ class EpisodeIds:
             return uuid.uuid4().hex
         self.count += 1
         return f"{self._prefix}.{self.count}"
-
-
-@dataclass
-class SampleStats:
-    """What the relabeller saw since the last `drain()`: steps, rewards, finished episodes."""
-
-    steps: int = 0
-    gt_reward_sum: float = 0.0
-    text_reward_sum: float = 0.0
-    frames_scored: int = 0
-    score_seconds: float = 0.0
-    score_calls: int = 0
-    episodes: list = field(default_factory=list)  # one dict per finished episode
-
-    def drain(self) -> SampleStats:
-        out = SampleStats(self.steps, self.gt_reward_sum, self.text_reward_sum, self.frames_scored,
-                          self.score_seconds, self.score_calls, self.episodes)
-        self.__init__()
-        return out
 
 
 class RewardRelabeler(RLlibCallback):

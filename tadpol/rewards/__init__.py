@@ -22,6 +22,7 @@ import os
 from tadpol.errors import TadpolError
 from tadpol.rewards.base import Backbone, RewardModel
 from tadpol.rewards.options import (
+    DEFAULT_KAPPA,
     ClipOptions,
     LivOptions,
     StubOptions,
@@ -49,16 +50,6 @@ __all__ = [
     "PAPER_MODELS", "STAND_IN_NOTE", "default_model", "cache_dir", "model_kind", "is_stand_in", "stand_in_note",
     "write_tiny_models",
 ]
-
-
-def __getattr__(name: str):
-    # DEFAULT_KAPPA lives with the reward it is derived for, whose module imports torch: it is
-    # read from there when first asked for, so that importing this package stays light.
-    if name == "DEFAULT_KAPPA":
-        from tadpol.rewards.tadpol_reward import DEFAULT_KAPPA
-
-        return DEFAULT_KAPPA
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # Default rows per forward chunk, per family group (the service may pass its own).

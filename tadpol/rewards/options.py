@@ -12,6 +12,25 @@ from dataclasses import dataclass
 
 from tadpol.errors import TadpolError, choices_error
 
+# The tadpol family's defaults: here, without torch, so that a table can say which form a reward
+# paid without loading the reward (tadpol.rewards.tadpol_reward uses them).
+#
+# kappa: the paper gives none. The reward's sensitivity to the error, |dr/dmse| = kappa *
+# exp(-kappa * mse), is largest at kappa = 1 / mse for a given mse, so kappa should be the inverse
+# of the typical error of the default model on rendered frames (the reward then sits near
+# e^-1 = 0.37 and moves most per unit of error). For Stable Diffusion epsilon prediction at
+# mid-range timesteps such as 450, the per-element MSE of a well-trained model is on the order of
+# 0.1 (SD's training loss, an average over timesteps, is ~0.1-0.15; for comparison, predicting
+# zero gives 1.0). Hence kappa = 10. This is reasoned, not measured (it needs the real weights):
+# `tadpol_reward.kappa_for_typical_mse(median mse on real frames)` re-derives it, and kappa is a
+# spec field to sweep.
+# A model folder may name its own default (the tiny models' marker says 1.0: a random UNet's error
+# is ~1, and exp(-10) would flatten every reward to ~0).
+DEFAULT_KAPPA = 10.0
+# The contrastive forms' scale when a spec gives none and the model has no calibrated one of its
+# own: the authors' later code multiplies the error difference by 200.
+DEFAULT_CONTRASTIVE_SCALE = 200.0
+
 CONTRASTIVE_FORMS = ("symlog", "raw", "authors", "sigmoid")
 
 

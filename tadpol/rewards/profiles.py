@@ -147,7 +147,7 @@ def describe_model(spec: RewardSpec | None) -> str:
 def describe_reward_form(spec: RewardSpec | None) -> str | None:
     """For a diffusion reward, its noise and the form it pays, with where its constant comes from:
     the paper's exp(-kappa * mse) with the kappa that ran (the spec's, the model's card or marker,
-    or the default reasoned in tadpol.rewards.tadpol_reward), or a contrastive form; None for
+    or the default reasoned in tadpol.rewards.options), or a contrastive form; None for
     every other family."""
     from tadpol.rewards.spec import DIFFUSION_FAMILIES
 
@@ -167,7 +167,7 @@ def _contrastive_scale(spec: RewardSpec) -> str:
 
         return (f"{read_info(spec.resolved_model).default_contrastive_scale:g} (the pocket model's card: "
                 "1 / its median caption effect)")
-    from tadpol.rewards.tadpol_reward import DEFAULT_CONTRASTIVE_SCALE
+    from tadpol.rewards.options import DEFAULT_CONTRASTIVE_SCALE
 
     return f"{DEFAULT_CONTRASTIVE_SCALE:g} (the authors' later code's)"
 
@@ -186,7 +186,7 @@ def _form(spec: RewardSpec) -> str:
         kappa = read_info(spec.resolved_model).default_kappa
         return (f"exp(-kappa * mse), kappa {kappa:g} (the pocket model's card: 1 / its median "
                 "denoising error on its training frames at t = 450)")
-    from tadpol.rewards.tadpol_reward import DEFAULT_KAPPA
+    from tadpol.rewards.options import DEFAULT_KAPPA
 
     marker = read_marker(spec.resolved_model) if spec.resolved_model else None
     if marker is not None and "default_kappa" in marker:
@@ -194,5 +194,5 @@ def _form(spec: RewardSpec) -> str:
                 "untrained UNet's error is ~1)")
     return (f"exp(-kappa * mse), kappa {DEFAULT_KAPPA:g}: the paper gives none; reasoned, not "
             "measured, as 1 / the typical error of Stable Diffusion at t = 450 "
-            "(tadpol/rewards/tadpol_reward.py); `tadpol score --reward tadpol` on real frames prints "
+            "(tadpol/rewards/options.py); `tadpol score --reward tadpol` on real frames prints "
             "the median error and the kappa it implies")

@@ -29,24 +29,9 @@ from tadpol.rewards import hub
 from tadpol.rewards.base import Backbone, Request, RewardModel, at_fixed_batch, conditional_and_unconditional, slices
 from tadpol.rewards.frames import resize, to_unit_tensor
 from tadpol.rewards.noise import noise_levels, source_noise
-from tadpol.rewards.options import TadpolOptions, parse_options
+from tadpol.rewards.options import DEFAULT_CONTRASTIVE_SCALE, DEFAULT_KAPPA, TadpolOptions, parse_options
 from tadpol.rewards.spec import RewardSpec
 from tadpol.rewards.tiny import read_marker
-
-# kappa: the paper gives none. The reward's sensitivity to the error, |dr/dmse| = kappa *
-# exp(-kappa * mse), is largest at kappa = 1 / mse for a given mse, so kappa should be the inverse
-# of the typical error of the default model on rendered frames (the reward then sits near
-# e^-1 = 0.37 and moves most per unit of error). For Stable Diffusion epsilon prediction at
-# mid-range timesteps such as 450, the per-element MSE of a well-trained model is on the order of
-# 0.1 (SD's training loss, an average over timesteps, is ~0.1-0.15; for comparison, predicting
-# zero gives 1.0). Hence kappa = 10. This is reasoned, not measured (no weights on this machine):
-# `kappa_for_typical_mse(median mse on real frames)` re-derives it, and kappa is a spec field to sweep.
-# A model folder may name its own default (the tiny models' marker says 1.0: a random UNet's error
-# is ~1, and exp(-10) would flatten every reward to ~0).
-DEFAULT_KAPPA = 10.0
-# The contrastive forms' scale when a spec gives none and the model has no calibrated one of its
-# own: the authors' later code multiplies the error difference by 200 (see reward-models notes).
-DEFAULT_CONTRASTIVE_SCALE = 200.0
 
 
 def kappa_for_typical_mse(typical_mse: float) -> float:

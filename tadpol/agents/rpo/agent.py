@@ -52,8 +52,9 @@ def evaluate(algo, settings, episodes: int | None = None) -> dict:
 def iteration_row(algo, result: dict, seconds: float, settings) -> dict:
     """tadpol.agents.metrics.iteration_row of the iteration: the relabeller's sample statistics
     (drained, so each row counts its own iteration) and the learner's losses."""
+    from tadpol.agents.metrics import SampleStats
     from tadpol.agents.metrics import iteration_row as row_of
-    from tadpol.agents.relabel import SampleStats, relabeler_of
+    from tadpol.agents.relabel import relabeler_of
 
     relabeler = relabeler_of(algo.env_runner)
     stats = relabeler.stats.drain() if relabeler is not None else SampleStats()

@@ -198,7 +198,7 @@ class TDMPCAgent(Agent):
         return int(algo.env_steps)
 
     def iteration_row(self, algo, result: dict, seconds: float, settings) -> dict:
-        from tadpol.agents.relabel import SampleStats
+        from tadpol.agents.metrics import SampleStats
 
         stats = algo.drain_sample_stats() or SampleStats()
         return tdmpc_row(algo, result, stats, seconds, relabelled=settings.relabels)

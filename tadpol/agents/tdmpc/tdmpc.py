@@ -171,7 +171,8 @@ class TDMPC(Algorithm):
     def drain_sample_stats(self):
         """The relabellers' SampleStats since the last call, merged over the env runners that
         sample (None when there is no relabeller)."""
-        from tadpol.agents.relabel import SampleStats, relabeler_of
+        from tadpol.agents.metrics import SampleStats
+        from tadpol.agents.relabel import relabeler_of
 
         def drain(runner):
             relabeler = relabeler_of(runner)

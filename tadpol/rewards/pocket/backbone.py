@@ -22,9 +22,10 @@ import torch
 from tadpol.errors import TadpolError
 from tadpol.rewards import hub
 from tadpol.rewards.base import Backbone, Request, conditional_and_unconditional, slices
+from tadpol.rewards.options import DEFAULT_CONTRASTIVE_SCALE
 from tadpol.rewards.pocket.model import model_pixels
 from tadpol.rewards.spec import RewardSpec
-from tadpol.rewards.tadpol_reward import DEFAULT_CONTRASTIVE_SCALE, DenoisingErrors, ErrorRows, TadpolReward
+from tadpol.rewards.tadpol_reward import DenoisingErrors, ErrorRows, TadpolReward
 
 
 def previous_rows(episode_ids: np.ndarray, steps: np.ndarray, gap: int) -> np.ndarray:
