@@ -33,7 +33,8 @@ run = pathlib.Path(tempfile.mkdtemp())
 (run / "summary.json").write_text(json.dumps({"env_steps": 10}))
 (run / "metrics.jsonl").write_text(json.dumps({"env_steps": 10, "charts/gt_return_max": 3.0,
                                                "charts/gt_return_mean": 2.0}) + "\\n")
-assert trial_metrics(run)["best"] == 3.0 and trial_metrics(run)["final"] == 2.0
+metrics = trial_metrics(run)
+assert metrics["best"] == 3.0 and metrics["final"] == 2.0
 for contrastive in (False, True):
     spec = RewardSpec(family="tadpol", prompt="a dog", profile="paper", contrastive=contrastive)
     assert "t = 450" in describe_reward_form(spec)

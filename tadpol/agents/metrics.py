@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -31,8 +31,7 @@ class SampleStats:
     episodes: list = field(default_factory=list)  # one dict per finished episode
 
     def drain(self) -> SampleStats:
-        out = SampleStats(self.steps, self.gt_reward_sum, self.text_reward_sum, self.frames_scored,
-                          self.score_seconds, self.score_calls, self.episodes)
+        out = replace(self)  # every field, so a new one cannot be left behind
         self.__init__()
         return out
 
