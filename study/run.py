@@ -59,14 +59,15 @@ def reward_spec_for(trial: Trial, profile: Profile):
 
 def settings_for(trial: Trial, profile: Profile):
     """The trial's RunSettings, from its agent (tadpol.agents.registry): the profile's preset for
-    that agent where it names one (Profile.preset_for), else the agent's default."""
+    that agent where it names one (Profile.preset_for), else the agent's default, with the
+    sweep's hyperparameters over it."""
     from tadpol.agents.registry import agent_named
     from tadpol.rewards.shaping import ShapingSpec
 
     agent = agent_named(trial.agent)
     settings = agent.settings(
         env=trial.env, reward=trial.reward, prompt=trial.prompt, steps=trial.steps,
-        seed=trial.seed, preset=profile.preset_for(agent.name),
+        seed=trial.seed, preset=profile.preset_for(agent.name), overrides=trial.hyperparameters,
         reward_spec=reward_spec_for(trial, profile), shaping=ShapingSpec(**trial.shaping),
         render={"size": profile.frame_size}, env_options=trial.env_options,
         eval_every=profile.eval_every, eval_episodes=profile.eval_episodes)

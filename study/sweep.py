@@ -16,6 +16,7 @@ A sweep file (sweeps/<name>.yaml) names one table or ablation of the paper:
       local: {steps: 20000, seeds: [0]}
       paper: {steps: 1000000, seeds: [1, 2, 3]}
                                       # eval_every / eval_episodes may be set here too
+    hyperparameters: {rollout_steps: 512}   # the agent's preset fields this sweep changes
     video_frames: 500                 # TD-MPC: each trial films its final policy (video.mp4)
 
 The grid is envs x methods x prompts(env) x seeds. Three rewards are no text reward and ignore
@@ -357,6 +358,7 @@ class Trial:
     reward_options: dict
     shaping: dict
     env_options: dict = field(default_factory=dict)  # tadpol.envs.make options (e.g. version)
+    hyperparameters: dict = field(default_factory=dict)  # the agent's preset fields it changes
 
     @property
     def trial_id(self) -> str:
@@ -366,8 +368,9 @@ class Trial:
         finished one (nor a checkpoint to resume). A Text2Reward trial is keyed by its reward
         code's sha256 likewise: a checked-in function that is rewritten is a new trial."""
         data = dataclasses.asdict(self)
-        if not self.env_options:
-            del data["env_options"]  # the ids of trials made before the field existed stay theirs
+        for added in ("env_options", "hyperparameters"):
+            if not data[added]:
+                del data[added]  # the ids of trials made before the field existed stay theirs
         model = self.reward_options.get("model")
         from tadpol.rewards.pocket import is_pocket_name
 
@@ -420,6 +423,9 @@ class Sweep:
     prompts: dict
     budgets: dict   # profile -> {"steps", "seeds", "eval_every", "eval_episodes"} as written
     env_options: dict = field(default_factory=dict)  # for every trial's env (e.g. {version: v4})
+    # The agent's preset fields every trial changes, over the profile's preset: part of a trial's
+    # identity (a new value is a new trial).
+    hyperparameters: dict = field(default_factory=dict)
     # Frames of its final policy each trial films into its run folder's video.mp4 (0: none); not
     # part of a trial's identity. The tables' contact sheets are cut from these films.
     video_frames: int = 0
@@ -474,7 +480,7 @@ class Sweep:
                     for seed in seeds:
                         out.append(Trial(self.name, env, method.label, reward, prompt, seed,
                                          steps, self.agent, dict(options), dict(method.shaping),
-                                         dict(self.env_options)))
+                                         dict(self.env_options), dict(self.hyperparameters)))
         return out
 
     def method_named(self, label: str) -> Method:
@@ -491,7 +497,7 @@ class Sweep:
 
 EVAL_OVERRIDES = ("eval_every", "eval_episodes")
 SWEEP_KEYS = ("name", "title", "table", "agent", "envs", "env_options", "methods", "prompts", "profiles",
-              "video_frames")
+              "hyperparameters", "video_frames")
 
 
 def load_sweep(path: str | Path) -> Sweep:
@@ -513,7 +519,8 @@ def load_sweep(path: str | Path) -> Sweep:
     video_frames = _read_video_frames(root, agent)
     return Sweep(path=path, name=name, title=root.get("title", str, name),
                  table=root.get("table", str, allowed=TABLES), agent=agent, envs=envs, methods=methods,
-                 prompts=prompts, budgets=budgets, env_options=env_options, video_frames=video_frames)
+                 prompts=prompts, budgets=budgets, env_options=env_options,
+                 hyperparameters=_read_hyperparameters(root, agent), video_frames=video_frames)
 
 
 def _read_methods(root: _Reader, path: Path, envs: tuple[str, ...]) -> tuple[Method, ...]:
@@ -628,6 +635,43 @@ def _read_env_options(root: _Reader, envs: tuple[str, ...]) -> dict:
             except TadpolError as error:
                 root.fail("env_options", f"{env}: {error}")
     return env_options
+
+
+def _read_hyperparameters(root: _Reader, agent: str) -> dict:
+    """`hyperparameters`: fields of the agent's preset dataclass, each of its field's type, whose
+    values together make a valid preset."""
+    if "hyperparameters" not in root.items:
+        return {}
+    values = _plain(root.items["hyperparameters"])
+    defaults = agent_named(agent).preset(agent_named(agent).default_preset)
+    fields = {f.name: getattr(defaults, f.name) for f in dataclasses.fields(defaults)}
+    if not isinstance(values, dict) or not values:
+        root.fail("hyperparameters", f"must be a mapping of {agent} preset fields, e.g. "
+                  f"{{{next(iter(fields))}: {next(iter(fields.values()))!r}}}")
+    for name, value in values.items():
+        if name not in fields:
+            root.fail("hyperparameters", f"{name!r} is not a field of the {agent} preset; choose from: "
+                      f"{', '.join(fields)}")
+        if not _of_type(value, fields[name]):
+            root.fail("hyperparameters", f"{name} is of type {type(fields[name]).__name__} "
+                      f"(its default is {fields[name]!r}), got {value!r}")
+    try:
+        type(defaults).from_dict({**defaults.to_dict(), **values})
+    except TadpolError as error:
+        root.fail("hyperparameters", str(error))
+    return values
+
+
+def _of_type(value, default) -> bool:
+    """Whether a YAML value can stand for a preset field whose default is `default` (an int
+    for a float, a list of ints for a tuple; a bool is no number)."""
+    if isinstance(default, bool) or isinstance(value, bool):
+        return isinstance(value, bool) and isinstance(default, bool)
+    if isinstance(default, tuple):
+        return isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+    if isinstance(default, float):
+        return isinstance(value, (int, float))
+    return isinstance(value, type(default))
 
 
 def _read_video_frames(root: _Reader, agent: str) -> int:

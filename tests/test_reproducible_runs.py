@@ -188,7 +188,8 @@ methods:
 prompts:
   inverted-double-pendulum: "a stick balancing vertically"
 profiles:
-  local: {steps: 2048, seeds: [0], eval_episodes: 1}
+  local: {steps: 512, seeds: [0], eval_episodes: 1}
+hyperparameters: {rollout_steps: 512}  # one RPO iteration, a quarter of the preset's
 """
 
 
@@ -429,7 +430,8 @@ envs: [inverted-double-pendulum]
 methods:
   - {label: Environment Reward, reward: gt}
 profiles:
-  local: {steps: 4096, seeds: [0], eval_episodes: 1}
+  local: {steps: 1024, seeds: [0], eval_episodes: 1}
+hyperparameters: {rollout_steps: 512}  # two RPO iterations of a quarter of the preset's
 """
 
 
@@ -444,24 +446,24 @@ def test_a_sweep_resumes_an_interrupted_trial_from_its_checkpoint(tmp_path):
     profile = sweep.profile_for(profile_named("local"))
     (trial,) = sweep.trials(profile)
     run_dir = trial_run_dir(results, profile, trial)
-    # The trial as run_trial trains it, killed after its first 2048-step iteration. A trial
+    # The trial as run_trial trains it, killed after its first 512-step iteration. A trial
     # checkpoints every 10 iterations (RunSettings' default); here every iteration, so that the
     # two-iteration trial has one at its half (the cadence is no part of what a resume checks).
     settings = dataclasses.replace(settings_for(trial, profile), checkpoint_every=1)
     with pytest.raises(Interrupted):
-        train(settings, run_dir, progress=False, on_iteration=interrupt_after(2048))
+        train(settings, run_dir, progress=False, on_iteration=interrupt_after(512))
     before = read_rows(run_dir)
-    assert [r["env_steps"] for r in before] == [2048] and not (run_dir / "summary.json").exists()
-    assert latest_checkpoint(run_dir).name == "step_0000002048"
+    assert [r["env_steps"] for r in before] == [512] and not (run_dir / "summary.json").exists()
+    assert latest_checkpoint(run_dir).name == "step_0000000512"
 
     assert run_sweep(sweep_file, "local", results=results, verbose=0) == {trial.trial_id: run_dir}
     rows = read_rows(run_dir)
     assert rows[:1] == before  # kept as written before the interruption, its times too
     # The first row after resuming is one iteration past the checkpoint, not a new iteration 1.
-    assert (rows[1]["iteration"], rows[1]["env_steps"]) == (2, 4096)
-    assert all(r["env_steps"] == 4096 for r in rows[1:])
+    assert (rows[1]["iteration"], rows[1]["env_steps"]) == (2, 1024)
+    assert all(r["env_steps"] == 1024 for r in rows[1:])
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert (summary["env_steps"], summary["iterations"]) == (4096, 2)
+    assert (summary["env_steps"], summary["iterations"]) == (1024, 2)
     config = json.loads((run_dir / "config.json").read_text())
-    assert [(r["from"], r["steps"]) for r in config["resumes"]] == [("step_0000002048", 4096)]
+    assert [(r["from"], r["steps"]) for r in config["resumes"]] == [("step_0000000512", 1024)]
     assert config["settings"]["checkpoint_every"] == settings_for(trial, profile).checkpoint_every

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import signal
@@ -31,7 +32,8 @@ methods:
 prompts:
   hopper: "a one-legged stick figure jumping forward"
 profiles:
-  local: {steps: 2048, seeds: [0]}
+  local: {steps: 512, seeds: [0]}
+hyperparameters: {rollout_steps: 512}  # one RPO iteration, a quarter of the preset's
 """
 TINY_TRIALS = 3  # its three methods on one env, one seed
 
@@ -107,6 +109,28 @@ def test_methods_run_where_they_say_and_env_options_reach_every_trial():
     assert sweep.paper_method("TADPol").label == "TADPol (paper): one frame, raw"
     assert sweep.paper_method("Environment Reward").label == "Environment Reward"
     assert sweep.paper_method("CLIP-SimPol") is None
+
+
+def test_a_sweeps_hyperparameters_reach_its_trials_and_are_part_of_their_identity(tmp_path):
+    from study.run import settings_for
+
+    plain = tmp_path / "plain.yaml"
+    plain.write_text(TINY.replace("hyperparameters: {rollout_steps: 512}", ""))
+    changed = tmp_path / "changed.yaml"
+    changed.write_text(TINY.replace("{rollout_steps: 512}", "{rollout_steps: 256, hidden: [32, 32], learning_rate: 1}"))
+    profile = load_profiles()["local"]
+    before, after = (load_sweep(p).trials(profile) for p in (plain, changed))
+    assert all(t.hyperparameters == {} for t in before)
+    # Over the profile's preset: the named fields change, the others keep the preset's values.
+    hp, preset_hp = (settings_for(t, profile).hyperparameters for t in (after[0], before[0]))
+    assert (hp["rollout_steps"], hp["hidden"], hp["learning_rate"]) == (256, [32, 32], 1.0)
+    assert {k: v for k, v in hp.items() if k not in ("rollout_steps", "hidden", "learning_rate")} == \
+        {k: v for k, v in preset_hp.items() if k not in ("rollout_steps", "hidden", "learning_rate")}
+    # A sweep without the key keeps the ids its trials had before the key existed; a value is a new trial.
+    assert {t.trial_id for t in before}.isdisjoint({t.trial_id for t in after})
+    legacy = {k: v for k, v in dataclasses.asdict(before[0]).items() if k != "hyperparameters"}
+    blob = json.dumps(legacy, sort_keys=True)
+    assert before[0].trial_id == hashlib.sha1(blob.encode()).hexdigest()[:10]
 
 
 def test_survival_alone_and_the_authors_preset_as_sweep_methods(tmp_path):
@@ -202,6 +226,20 @@ def test_a_sweep_sets_its_own_evaluation_cadence_without_changing_trial_identity
      ":5: methods[0].pocket_variant: only a TADPol method"),
     ("name: x\ntable: table1\nenvs: [hopper]\nmethods:\n  - {label: a, reward: tadpol, pocket_variant: triple}\n"
      "prompts: {hopper: hop}\n", ":5: methods[0].pocket_variant: unknown value 'triple'"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nhyperparameters: {rolout_steps: 512}\nmethods:\n"
+     "  - {label: a, reward: gt}\n", ":4: sweep.hyperparameters: 'rolout_steps' is not a field of the rpo preset"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nhyperparameters: {rollout_steps: 5.5}\nmethods:\n"
+     "  - {label: a, reward: gt}\n", "hyperparameters: rollout_steps is of type int (its default is 2048), got 5.5"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nhyperparameters: {anneal_lr: 1}\nmethods:\n"
+     "  - {label: a, reward: gt}\n", "hyperparameters: anneal_lr is of type bool"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nhyperparameters: {hidden: 64}\nmethods:\n"
+     "  - {label: a, reward: gt}\n", "hyperparameters: hidden is of type tuple"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nhyperparameters: {rollout_steps: 0}\nmethods:\n"
+     "  - {label: a, reward: gt}\n", "hyperparameters: preset rollout_steps must be at least 1"),
+    ("name: x\ntable: table1\nenvs: [hopper]\nhyperparameters: [512]\nmethods:\n"
+     "  - {label: a, reward: gt}\n", "hyperparameters: must be a mapping of rpo preset fields"),
+    ("name: x\ntable: table1\nagent: tdmpc\nenvs: [dog-run]\nhyperparameters: {rollout_steps: 512, lr: fast}\n"
+     "methods:\n  - {label: a, reward: gt}\n", "hyperparameters: lr is of type float (its default is"),
 ])
 def test_malformed_sweeps_are_refused_with_file_line_and_key(tmp_path, text, message):
     path = tmp_path / "bad.yaml"
