@@ -133,8 +133,8 @@ def pocket_dir(tmp_path_factory):
     # A fresh process: it renders (one GL context per process, see pocket/data.py).
     done = subprocess.run(
         [sys.executable, "-m", "tadpol.cli", "models", "pocket", "--env", "hopper", "--variant", "pair",
-         "--frames", "400", "--budget-s", "60", "--max-steps", "12", "--threads", "1", "--camera", "raised",
-         "--resolution", "24", "--validation-frames", "100", "--validate-every", "5",
+         "--frames", "200", "--budget-s", "60", "--max-steps", "12", "--threads", "1", "--camera", "raised",
+         "--resolution", "16", "--validation-frames", "50", "--validate-every", "5",
          "--out", str(out)],
         capture_output=True, text=True, timeout=600, env=dict(os.environ, MUJOCO_GL="egl"))
     assert done.returncode == 0, done.stderr[-2000:]
@@ -160,7 +160,7 @@ def test_trained_folder_reloads_by_path_and_matches_its_card(pocket_dir):
     assert info.extra["selected_step"] == best["step"] and info.extra["validation_kept"] == best
     best_step = best["step"]
     assert info.camera == "raised" and "--camera raised" in info.command
-    assert info.resolution == 24 and "--resolution 24" in info.command
+    assert info.resolution == 16 and "--resolution 16" in info.command
     card = (pocket_dir / "README.md").read_text()
     assert info.weights_sha256 in card and info.command in card
     assert "falling down" in card and "torso height" in card  # data and caption rules
@@ -174,9 +174,9 @@ def test_runs_scored_by_a_pocket_model_render_from_its_camera_at_its_resolution(
     from tadpol.agents.train import reward_env_options
 
     spec = RewardSpec(family="tadpol", prompt="hopping forward", model=str(pocket_dir))
-    # The model was trained on frames rendered at 24 x 24: a run renders at that size, not the
-    # profile's (resizing 32 or 64 to 24 is not what it saw).
-    assert reward_env_options({"size": 32}, spec) == {"size": 24, "camera": "raised", "render": True,
+    # The model was trained on frames rendered at 16 x 16: a run renders at that size, not the
+    # profile's (resizing 32 or 64 to 16 is not what it saw).
+    assert reward_env_options({"size": 32}, spec) == {"size": 16, "camera": "raised", "render": True,
                                                       "state": False}
     assert reward_env_options({"camera": "raised"}, spec)["camera"] == "raised"
     with pytest.raises(TadpolError, match="trained on frames from camera 'raised'; this run renders from 'track'"):
@@ -205,7 +205,7 @@ def test_reward_equals_the_formula_computed_by_hand(pocket_dir):
     unet = UNet2DModel.from_pretrained(pocket_dir / "unet").eval()
     abar = DDPMScheduler.from_pretrained(pocket_dir / "scheduler").alphas_cumprod[450]
     x = torch.nn.functional.interpolate(torch.from_numpy(frames).permute(0, 3, 1, 2).float() / 127.5 - 1,
-                                        size=(24, 24), mode="bilinear", antialias=True, align_corners=False)
+                                        size=(16, 16), mode="bilinear", antialias=True, align_corners=False)
     gap = info.frame_gap  # 4: row 2 (step 5) pairs with step 1 (row 1), row 5 (step 8) with step 4 (row 4)
     before = x[[0, 0, 1, 3, 3, 4]]
     x = torch.cat([before, x], 1)
