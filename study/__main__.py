@@ -1,9 +1,10 @@
-"""`python -m study run SWEEP.yaml [--profile P] [--service-replicas N]`, `python -m study table
-NAME [--profile P] [--from-trials]`, `python -m study plan SWEEP.yaml... [--profile P] [--gpus N --card C]
-[--service-replicas N] [--out FILE]` (what a run would do and cost, without running it),
-`python -m study figure3 [--profile P]` (the paper's Figure 3 view), `python -m study services
-[--stop]` (the reward services on the cluster) and `python -m study rehearse [--sweeps ...]`
-(the paper profile on a local multi-node cluster with stand-in weights)."""
+"""`python -m study run SWEEP.yaml [--profile P] [--service-replicas N] [--max-concurrent-trials N]`,
+`python -m study table NAME [--profile P] [--from-trials]`, `python -m study plan SWEEP.yaml...
+[--profile P] [--gpus N --card C] [--service-replicas N] [--out FILE]` (what a run would do and
+cost, without running it), `python -m study figure3 [--profile P]` (the paper's Figure 3 view),
+`python -m study services [--stop]` (the reward services on the cluster) and
+`python -m study rehearse [--sweeps ...]` (the paper profile on a local multi-node cluster with
+stand-in weights)."""
 
 from __future__ import annotations
 
@@ -67,6 +68,9 @@ def build_parser():
         p.add_argument("--service-replicas", type=int, default=None, metavar="N",
                        help="actors per reward service, each reserving the profile's service_gpus "
                             "(default: the profile's service_replicas; the numbers are the same)")
+    run.add_argument("--max-concurrent-trials", type=int, default=None, metavar="N",
+                     help="trials at once, at most (default: the profile's max_concurrent_trials; "
+                          "the numbers are the same)")
     for p in (run, table, plan, fig3, rehearse):
         p.add_argument("--results", type=Path, default=None,
                        help="results folder (default: the repository's results/)")
@@ -78,7 +82,8 @@ def _run(args, results: Path, command: str) -> None:
     from study.run import run_sweep
 
     run_sweep(args.sweep, args.profile, results, wait_for_gpus=args.wait_for_gpus,
-              seeds=args.seeds, service_replicas=args.service_replicas)
+              seeds=args.seeds, service_replicas=args.service_replicas,
+              max_concurrent_trials=args.max_concurrent_trials)
 
 
 def _table(args, results: Path, command: str) -> None:

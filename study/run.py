@@ -211,14 +211,16 @@ def service_report(handles: dict, specs: dict) -> dict:
 
 def run_sweep(sweep_path: str | Path, profile_name: str = "local", results: Path = DEFAULT_RESULTS,
               verbose: int = 1, wait_for_gpus: bool = False, seeds=None,
-              service_replicas: int | None = None) -> dict:
+              service_replicas: int | None = None, max_concurrent_trials: int | None = None) -> dict:
     """Run every trial of the sweep not finished yet (of `seeds` only, when given: the same trials
     as the full grid's, so a later full run reuses them), its reward services with
-    `service_replicas` actors each (None: the profile's); returns {trial_id: run_dir}."""
+    `service_replicas` actors each and at most `max_concurrent_trials` trials at once (None: the
+    profile's); returns {trial_id: run_dir}."""
     import ray
 
     sweep: Sweep = load_sweep(sweep_path)
-    profile = sweep.profile_for(profile_named(profile_name)).with_service_replicas(service_replicas)
+    profile = (sweep.profile_for(profile_named(profile_name)).with_service_replicas(service_replicas)
+               .with_max_concurrent_trials(max_concurrent_trials))
     trials = select_seeds(sweep.trials(profile), seeds)
     # Validate every trial's settings before anything starts (bad options fail here, at once).
     for trial in trials:

@@ -233,6 +233,16 @@ class Profile:
             raise SweepError(f"--service-replicas must be a positive integer, got {replicas}")
         return dataclasses.replace(self, service_replicas=int(replicas))
 
+    def with_max_concurrent_trials(self, trials: int | None) -> Profile:
+        """This profile running at most `trials` trials at once (None: its own); what
+        `--max-concurrent-trials` sets for one run (how many run at once changes no number a
+        trial makes: each builds and seeds its own run)."""
+        if trials is None:
+            return self
+        if trials < 1:
+            raise SweepError(f"--max-concurrent-trials must be a positive integer, got {trials}")
+        return dataclasses.replace(self, max_concurrent_trials=int(trials))
+
     def rehearsal_changes(self, base: Profile) -> list[str]:
         """'key: base value -> this value' for every setting a rehearsal changes (its header)."""
         skip = ("name", "description", "rehearses")

@@ -29,7 +29,13 @@ def pytest_collection_modifyitems(config, items):
     # fill whichever worker finishes its groups first: with a long group handed out last (xdist
     # orders groups by their number of tests unless told not to: the Makefile's
     # --no-loadscope-reorder), one worker ran it alone for a minute and a half at the end.
-    items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable: file order kept
+    # Among the slow groups, the modules on the local Ray come last and together, so that a worker
+    # goes from one to the next on the Ray it started (pytest_runtest_teardown) instead of
+    # starting it again after each module between them that needs none (a start and a stop
+    # cost ~9 s of 2 cores). The longest group, the rehearsal, starts a cluster of its own.
+    on_ray = {item.module.__name__ for item in items if "local_ray" in item.fixturenames}
+    items.sort(key=lambda item: (item.get_closest_marker("slow") is None,
+                                 item.module.__name__ in on_ray))  # stable: file order kept
 
 
 @pytest.hookimpl(wrapper=True)

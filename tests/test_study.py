@@ -253,11 +253,15 @@ def test_malformed_sweeps_are_refused_with_file_line_and_key(tmp_path, text, mes
 def test_malformed_sweep_on_the_cli_leaves_no_results(tmp_path, study_here):
     path = tmp_path / "bad.yaml"
     path.write_text("name: x\ntable: table1\nenvs: [hopper]\nmethods: [{label: a, reward: gt, kappa: 2}]\n")
+    good = tmp_path / "good.yaml"
+    good.write_text(TINY)
     results = tmp_path / "results"
-    code, _, err = study_here("run", str(path), "--results", str(results))
-    assert code == 2
-    assert "a ground-truth method takes no reward options" in err
-    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    for args, message in (([path], "a ground-truth method takes no reward options"),
+                          ([good, "--max-concurrent-trials", "0"], "--max-concurrent-trials must be a positive"),
+                          ([good, "--service-replicas", "0"], "--service-replicas must be a positive")):
+        code, _, err = study_here("run", *map(str, args), "--results", str(results))
+        assert code == 2 and message in err, err
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
     assert not results.exists()
 
 
@@ -319,12 +323,15 @@ def test_a_killed_sweep_resumes_and_its_table_equals_the_trials(tmp_path, env, s
     """One tiny sweep, end to end: its driver killed after the first trial finishes (the driver
     and everything it started), run again (the finished trials are kept untouched, the rest
     run), tabled (the table's numbers are the trials' own), and run a third time (nothing to run).
-    Its stub reward runs as one service replica (the local profile's two: test_reproducible_runs)."""
+    Its stub reward runs as one service replica (the local profile's two: test_reproducible_runs),
+    and its trials one at a time, in one kept trial process per run (a process's imports cost
+    more than one of these trials)."""
     sweep_file = tmp_path / "tiny.yaml"
     sweep_file.write_text(TINY)
     results = tmp_path / "results"
     runs = results / "local" / "runs" / "tinysweep"
-    run = ["run", str(sweep_file), "--results", str(results), "--service-replicas", "1"]
+    run = ["run", str(sweep_file), "--results", str(results), "--service-replicas", "1",
+           "--max-concurrent-trials", "1"]
     proc = subprocess.Popen([sys.executable, "-m", "study", *run], cwd=ROOT, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
