@@ -83,6 +83,18 @@ def tiny_model(model_cache):
     return lambda name: write_tiny_model(name, tiny_dir(model_cache), seed=TINY_SEED)
 
 
+@pytest.fixture(scope="session")
+def stand_in_hub(tmp_path_factory) -> Path:
+    """The paper models' stand-ins in a hub cache (tadpol.rewards.stand_ins), written once per
+    test process: seeded, so they are what any writing of them gives (their revisions too).
+    Read it in place; copy it (`shutil.copytree(..., symlinks=True)`) to change it."""
+    from tadpol.rewards.stand_ins import write_stand_in_cache
+
+    hub = tmp_path_factory.mktemp("stand-in-hub")
+    write_stand_in_cache(hub)
+    return hub
+
+
 @pytest.fixture(scope="module")
 def local_ray(model_cache):
     """The test process's local Ray (loopback only), with the shared model cache: TADPOL_CACHE is

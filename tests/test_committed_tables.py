@@ -64,20 +64,19 @@ def test_a_committed_table_is_what_the_code_makes_of_its_trials(name, tmp_path, 
 
 
 @pytest.mark.slow  # a process of its own: huggingface_hub reads HF_HUB_CACHE once, at import
-def test_the_committed_rehearsal_tables_are_what_the_code_makes_of_their_trials(tmp_path):
+def test_the_committed_rehearsal_tables_are_what_the_code_makes_of_their_trials(tmp_path, stand_in_hub):
     """The rehearsal's tables name their stand-in weights by the hub cache they resolve from:
-    written afresh (`tadpol models stand-ins`, seeded), then every table remade from its trials."""
+    this test process's stand-ins (seeded: what `tadpol models stand-ins` writes, test_stand_ins),
+    then every table remade from its trials."""
     names = sorted(p.name[: -len("_trials.csv")] for p in REHEARSAL.glob("*_trials.csv"))
     assert names
     out = tmp_path / "rehearsal"
     out.mkdir()
     for name in names:
         shutil.copy(REHEARSAL / f"{name}_trials.csv", out)
-    hub = tmp_path / "hub"
+    hub = shutil.copytree(stand_in_hub, tmp_path / "hub", symlinks=True)
     script = ("import sys\n"
               "from study.__main__ import main as study\n"
-              "from tadpol.cli import main as tadpol\n"
-              f"assert tadpol(['models', 'stand-ins', '--hub-cache', {str(hub)!r}]) == 0\n"
               "for name in sys.argv[1:]:\n"
               f"    assert study(['table', name, '--profile', 'rehearsal', '--from-trials',\n"
               f"                  '--results', {str(tmp_path)!r}]) == 0\n")

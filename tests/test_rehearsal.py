@@ -8,6 +8,7 @@ services placed by Ray, and every address dialled a loopback one."""
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 
@@ -53,7 +54,10 @@ def test_bad_rehearsal_input_is_one_line(tmp_path, study_here):
 
 
 @pytest.mark.slow
-def test_a_reduced_rehearsal_runs_on_a_three_node_cluster(tmp_path):
+def test_a_reduced_rehearsal_runs_on_a_three_node_cluster(tmp_path, stand_in_hub):
+    # The stand-ins are this test process's (the same as the rehearsal writes: seeded), found
+    # where the rehearsal keeps them, so that it does not write them again.
+    shutil.copytree(stand_in_hub, tmp_path / "rehearsal" / "_scratch" / "hub", symlinks=True)
     env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
     done = subprocess.run([sys.executable, "-m", "study", "rehearse", "--sweeps", "table2",
                            "--seeds", "1", "--no-figure3", "--results", str(tmp_path)],

@@ -51,10 +51,8 @@ pytestmark = pytest.mark.slow  # starts Ray, trains or runs the CLI end to end: 
 
 
 @pytest.fixture(scope="module")
-def hub_cache(tmp_path_factory):
-    cache = tmp_path_factory.mktemp("hub")
-    write_stand_in_cache(cache)
-    return cache
+def hub_cache(stand_in_hub):
+    return stand_in_hub
 
 
 def _load(cache: Path, families=FAMILIES, deleted=()) -> tuple[dict, dict]:
@@ -109,9 +107,15 @@ def test_the_paper_profile_resolves_every_model_from_the_cache_and_a_deleted_one
         assert after_deleting[family]["kind"] == "stand-in", after_deleting[family]
 
 
-def test_stand_in_writing_is_deterministic_and_marked(hub_cache, tmp_path):
-    again = write_stand_in_cache(tmp_path / "hub")
+def test_stand_in_writing_is_deterministic_and_marked(hub_cache, tmp_path, tadpol_here):
+    # Written again, by the command (in-process): the same contents, the same revisions.
+    done = tadpol_here("models", "stand-ins", "--hub-cache", tmp_path / "hub")
+    assert done.returncode == 0 and "stand-ins written; run the paper profile against them with " \
+        f"HF_HUB_CACHE={tmp_path / 'hub'}" in done.stdout, done.stderr
+    again = write_stand_in_cache(tmp_path / "hub")  # found, not rewritten
     first = {m: Path(p).name for m, p in write_stand_in_cache(hub_cache).items()}
-    assert {m: Path(p).name for m, p in again.items()} == first  # same contents, same revision
+    assert {m: Path(p).name for m, p in again.items()} == first
+    for model, snapshot in again.items():
+        assert f"{model}: {snapshot}" in done.stdout
     marker = json.loads((again[PAPER_MODELS["tadpol"]] / "tadpol_tiny.json").read_text())
     assert marker["kind"] == "stand-in" and marker["stands_in_for"] == PAPER_MODELS["tadpol"]
