@@ -276,8 +276,11 @@ def _header(sweep: Sweep, profile: Profile, prov: dict, models: RewardModels) ->
         lines += [f"> **{POCKET_NOTE[0].upper() + POCKET_NOTE[1:]}.**", ""]
     lines += [f"- profile: `{prov['profile']}`; budget: {prov['budget_env_steps']} env steps per "
               f"trial; seeds: {prov['seeds']}",
-              f"- made by `{prov['command']}` at commit `{prov['commit']}`, {prov['date']}",
-              "- reward models: " + "; ".join(f"**{m}**: {', '.join(v)}" for m, v in models.by_method.items()),
+              f"- made by `{prov['command']}` at commit `{prov['commit']}`, {prov['date']}"]
+    if sweep.hyperparameters:  # a sweep's own agent settings are part of what its numbers mean
+        lines.append(f"- {sweep.agent} hyperparameters set by the sweep, over the profile's preset: "
+                     + ", ".join(f"`{k}: {v}`" for k, v in sweep.hyperparameters.items()))
+    lines += ["- reward models: " + "; ".join(f"**{m}**: {', '.join(v)}" for m, v in models.by_method.items()),
               ""]
     return lines
 

@@ -369,6 +369,7 @@ def test_a_killed_sweep_resumes_and_its_table_equals_the_trials(tmp_path, env, s
     # The paper's task versions ran, and the table says which beside the paper's.
     assert "| Hopper-v4 | Survival alone |" in md and "Hopper-v4 (paper: Hopper-v3)" in md
     assert "**Survival alone**: no text reward: 1 per step" in md
+    assert "- rpo hyperparameters set by the sweep, over the profile's preset: `rollout_steps: 512`" in md
     stats = pd.read_csv(results / "local" / "tinysweep.csv")
     sweep = load_sweep(sweep_file)
     profile = load_profiles()["local"]
