@@ -118,7 +118,8 @@ def sweep_plan(sweep_path: str | Path, profile_name: str, results: Path, cluster
     from tadpol.rewards.profiles import describe_model, model_kind
 
     sweep = load_sweep(sweep_path)
-    profile: Profile = sweep.profile_for(profile_named(profile_name)).with_service_replicas(service_replicas)
+    profile: Profile = sweep.profile_for(profile_named(profile_name)).with_run_options(
+        service_replicas=service_replicas)
     trials: list[Trial] = sweep.trials(profile)
     for trial in trials:
         settings_for(trial, profile)  # the same validation `study run` does first

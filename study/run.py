@@ -219,8 +219,8 @@ def run_sweep(sweep_path: str | Path, profile_name: str = "local", results: Path
     import ray
 
     sweep: Sweep = load_sweep(sweep_path)
-    profile = (sweep.profile_for(profile_named(profile_name)).with_service_replicas(service_replicas)
-               .with_max_concurrent_trials(max_concurrent_trials))
+    profile = sweep.profile_for(profile_named(profile_name)).with_run_options(
+        service_replicas=service_replicas, max_concurrent_trials=max_concurrent_trials)
     trials = select_seeds(sweep.trials(profile), seeds)
     # Validate every trial's settings before anything starts (bad options fail here, at once).
     for trial in trials:

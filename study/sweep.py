@@ -224,24 +224,18 @@ class Profile:
         one = f"{self.service_gpus:g} GPU"
         return one if self.service_replicas == 1 else f"{self.service_replicas} replicas of {one}"
 
-    def with_service_replicas(self, replicas: int | None) -> Profile:
-        """This profile with `replicas` actors per reward service (None: its own); what
-        `--service-replicas` sets for one run or plan (replicas change no number a trial makes)."""
-        if replicas is None:
-            return self
-        if replicas < 1:
-            raise SweepError(f"--service-replicas must be a positive integer, got {replicas}")
-        return dataclasses.replace(self, service_replicas=int(replicas))
-
-    def with_max_concurrent_trials(self, trials: int | None) -> Profile:
-        """This profile running at most `trials` trials at once (None: its own); what
-        `--max-concurrent-trials` sets for one run (how many run at once changes no number a
-        trial makes: each builds and seeds its own run)."""
-        if trials is None:
-            return self
-        if trials < 1:
-            raise SweepError(f"--max-concurrent-trials must be a positive integer, got {trials}")
-        return dataclasses.replace(self, max_concurrent_trials=int(trials))
+    def with_run_options(self, **options: int | None) -> Profile:
+        """This profile with one run's own resource options, given as the fields they set
+        (`service_replicas`: `--service-replicas`, actors per reward service;
+        `max_concurrent_trials`: `--max-concurrent-trials`, trials at once); None keeps the
+        profile's. Neither changes a number a trial makes: replicas score as one model, and each
+        trial builds and seeds its own run."""
+        changes = {name: value for name, value in options.items() if value is not None}
+        for name, value in changes.items():
+            if value < 1:
+                flag = "--" + name.replace("_", "-")
+                raise SweepError(f"{flag} must be a positive integer, got {value}")
+        return dataclasses.replace(self, **{k: int(v) for k, v in changes.items()}) if changes else self
 
     def rehearsal_changes(self, base: Profile) -> list[str]:
         """'key: base value -> this value' for every setting a rehearsal changes (its header)."""
@@ -653,7 +647,8 @@ def _read_hyperparameters(root: _Reader, agent: str) -> dict:
     if "hyperparameters" not in root.items:
         return {}
     values = _plain(root.items["hyperparameters"])
-    defaults = agent_named(agent).preset(agent_named(agent).default_preset)
+    registered = agent_named(agent)
+    defaults = registered.preset(registered.default_preset)
     fields = {f.name: getattr(defaults, f.name) for f in dataclasses.fields(defaults)}
     if not isinstance(values, dict) or not values:
         root.fail("hyperparameters", f"must be a mapping of {agent} preset fields, e.g. "
@@ -666,7 +661,7 @@ def _read_hyperparameters(root: _Reader, agent: str) -> dict:
             root.fail("hyperparameters", f"{name} is of type {type(fields[name]).__name__} "
                       f"(its default is {fields[name]!r}), got {value!r}")
     try:
-        type(defaults).from_dict({**defaults.to_dict(), **values})
+        registered.preset_with(registered.default_preset, values)
     except TadpolError as error:
         root.fail("hyperparameters", str(error))
     return values

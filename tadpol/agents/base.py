@@ -80,6 +80,12 @@ class Agent(abc.ABC):
     def preset(self, name: str):
         """The named preset, or a one-line TadpolError listing the agent's presets."""
 
+    def preset_with(self, name: str, overrides: dict | None = None):
+        """The named preset with `overrides` (field -> value) over its fields, validated as a
+        preset: what a run's `--hp` pairs and a sweep's `hyperparameters` make of it."""
+        hp = self.preset(name)
+        return type(hp).from_dict({**hp.to_dict(), **overrides}) if overrides else hp
+
     def hyperparameters(self, settings):
         """The settings' hyperparameters as the preset dataclass."""
         return type(self.preset(self.default_preset)).from_dict(settings.hyperparameters)
@@ -98,9 +104,7 @@ class Agent(abc.ABC):
         prompt, reward_spec, shaping = check_run_inputs(env, reward, steps, prompt, reward_spec,
                                                         shaping, kwargs)
         preset = self.default_preset if preset is None else preset
-        hp = self.preset(preset)
-        if overrides:
-            hp = type(hp).from_dict({**hp.to_dict(), **overrides})
+        hp = self.preset_with(preset, overrides)
         options = reward_env_options({**(render or {}), **(env_options or {})}, reward_spec)
         options = self.run_env_options(env, hp, options)
         return RunSettings(env=env, reward=reward, prompt=prompt, steps=int(steps), seed=int(seed),
