@@ -204,11 +204,17 @@ class Profile:
     tdmpc_steps: int | None = None  # budget per TD-MPC trial when it differs from `steps`
     rehearses: str | None = None  # a rehearsal of this profile: its code path and trial grid
                                   # (every sweep's seeds for it), with the keys set here changed
+    hyperparameters: dict = field(default_factory=dict)  # agent -> its preset fields this profile
+                                                         # changes (e.g. a rehearsal's shorter rollout)
 
     def preset_for(self, agent: str) -> str | None:
         """The preset this profile trains `agent` with (its `<agent>_preset`; None: the agent's
         default)."""
         return getattr(self, f"{agent}_preset", None)
+
+    def hyperparameters_for(self, agent: str) -> dict:
+        """The preset fields this profile changes for `agent`'s trials (none: {})."""
+        return dict(self.hyperparameters.get(agent, {}))
 
     def steps_for(self, agent: str) -> int:
         """The default budget of `agent`'s trials (its `<agent>_steps` where set, else `steps`)."""
@@ -246,7 +252,20 @@ class Profile:
 
         return [f"{f.name}: {value(base, f.name)!r} -> {value(self, f.name)!r}"
                 for f in dataclasses.fields(self)
-                if f.name not in skip and value(base, f.name) != value(self, f.name)]
+                if f.name not in (*skip, "hyperparameters") and value(base, f.name) != value(self, f.name)
+                ] + self._hyperparameter_changes(base)
+
+    def _hyperparameter_changes(self, base: Profile) -> list[str]:
+        """'agent field: base value -> this value' for every preset field this profile sets to
+        another value than `base` trains that agent with (its preset, with its hyperparameters)."""
+        lines = []
+        for agent, fields in self.hyperparameters.items():
+            registered = agent_named(agent)
+            before = registered.preset_with(base.preset_for(agent) or registered.default_preset,
+                                            base.hyperparameters_for(agent))
+            lines += [f"{agent} {name}: {getattr(before, name)!r} -> {value!r}"
+                      for name, value in fields.items() if getattr(before, name) != value]
+        return lines
 
 
 PROFILE_KEYS = tuple(f.name for f in dataclasses.fields(Profile) if f.name != "name")
@@ -308,9 +327,16 @@ def load_profiles(path: Path = PROFILES_FILE) -> dict[str, Profile]:
             tdmpc_steps=_positive(r, "tdmpc_steps", base.get("tdmpc_steps")) if "tdmpc_steps" in r.items
             else base.get("tdmpc_steps"),
             rehearses=rehearses,
+            hyperparameters=_merged(base.get("hyperparameters", {}), _read_profile_hyperparameters(r)),
         )
         profiles[name] = profile
     return profiles
+
+
+def _merged(base: dict, given: dict) -> dict:
+    """Per-agent hyperparameters `given` over `base`'s, field by field (a rehearsal keeps the fields
+    of the profile it rehearses that it does not set)."""
+    return {agent: {**base.get(agent, {}), **given.get(agent, {})} for agent in {**base, **given}}
 
 
 def _positive(r: _Reader, key: str, default=None) -> int:
@@ -463,6 +489,10 @@ class Sweep:
             budget = self.budgets.get(profile.name, {})
             steps = budget.get("steps", default_steps)
         seeds = budget.get("seeds", list(profile.seeds))
+        # The sweep's hyperparameters over the profile's, as its steps over the profile's; under a
+        # rehearsal the profile's win, as its budget does (what fits the rehearsal's machine).
+        ours, theirs = self.hyperparameters, profile.hyperparameters_for(self.agent)
+        hyperparameters = {**ours, **theirs} if profile.rehearses else {**theirs, **ours}
         out = []
         for env in self.envs:
             for method in self.methods:
@@ -484,7 +514,7 @@ class Sweep:
                     for seed in seeds:
                         out.append(Trial(self.name, env, method.label, reward, prompt, seed,
                                          steps, self.agent, dict(options), dict(method.shaping),
-                                         dict(self.env_options), dict(self.hyperparameters)))
+                                         dict(self.env_options), dict(hyperparameters)))
         return out
 
     def method_named(self, label: str) -> Method:
@@ -642,11 +672,26 @@ def _read_env_options(root: _Reader, envs: tuple[str, ...]) -> dict:
 
 
 def _read_hyperparameters(root: _Reader, agent: str) -> dict:
-    """`hyperparameters`: fields of the agent's preset dataclass, each of its field's type, whose
-    values together make a valid preset."""
+    """A sweep's `hyperparameters`: fields of its agent's preset (_checked_hyperparameters)."""
+    if "hyperparameters" not in root.items:
+        return {}
+    return _checked_hyperparameters(root, _plain(root.items["hyperparameters"]), agent)
+
+
+def _read_profile_hyperparameters(root: _Reader) -> dict:
+    """A profile's `hyperparameters`: per agent, fields of its preset, e.g. {rpo: {rollout_steps: 512}}."""
     if "hyperparameters" not in root.items:
         return {}
     values = _plain(root.items["hyperparameters"])
+    if not isinstance(values, dict) or not values or any(a not in AGENT_NAMES for a in values):
+        root.fail("hyperparameters", f"must map agents ({', '.join(AGENT_NAMES)}) to their preset "
+                  "fields, e.g. {rpo: {rollout_steps: 512}}")
+    return {agent: _checked_hyperparameters(root, fields, agent) for agent, fields in values.items()}
+
+
+def _checked_hyperparameters(root: _Reader, values, agent: str) -> dict:
+    """`values` (the `hyperparameters` key of `root`) if they are fields of the agent's preset
+    dataclass, each of its field's type, whose values together make a valid preset."""
     registered = agent_named(agent)
     defaults = registered.preset(registered.default_preset)
     fields = {f.name: getattr(defaults, f.name) for f in dataclasses.fields(defaults)}

@@ -41,7 +41,10 @@ rehearsal:
     only the settings below changed so that every paper sweep runs on 2 cores in minutes.
     It tests that the paper's job runs, not the paper's claims.
   rehearses: paper
-  steps: 2048                  # budget: one RPO iteration (its rollout is 2048 env steps)
+  steps: 512                   # budget: one RPO iteration, of the rollout below
+  hyperparameters:             # over each agent's preset
+    rpo: {rollout_steps: 512}  # budget: a quarter of the paper's 2048-step rollout (its frames
+                               # are most of a rehearsal's scoring)
   tdmpc_steps: 2500            # budget: TD-MPC small's 2000 seed env steps, then one 500-step rollout
   frame_size: 32               # 512-pixel frames cost ~256x the rendering and scoring of 32
   eval_episodes: 1             # budget: one deterministic episode per evaluation (paper: 10)

@@ -19,11 +19,11 @@ from study.rehearse import PAPER_SWEEPS
 from study.sweep import SWEEPS_DIR, load_sweep, profile_named, rehearsal_note
 
 
-def test_the_rehearsal_changes_only_its_budget_frames_preset_and_weights():
+def test_the_rehearsal_changes_only_its_budget_frames_presets_and_weights():
     paper, rehearsal = profile_named("paper"), profile_named("rehearsal")
     changed = {line.split(":")[0] for line in rehearsal.rehearsal_changes(paper)}
     assert changed == {"steps", "tdmpc_steps", "frame_size", "eval_episodes", "tdmpc_preset",
-                       "stand_in"}
+                       "stand_in", "rpo rollout_steps"}
     assert rehearsal.reward_profile == "paper" and rehearsal.service_gpus == paper.service_gpus
     note = rehearsal_note(rehearsal)
     assert note.startswith("REHEARSAL") and "stand-in weights" in note and "512 -> 32" in note

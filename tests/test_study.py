@@ -16,7 +16,7 @@ import pandas as pd
 import pytest
 from conftest import PAPER_MODEL_COSTS, ROOT, _in_process
 
-from study.sweep import SweepError, load_profiles, load_sweep
+from study.sweep import SWEEPS_DIR, SweepError, load_profiles, load_sweep, profile_named
 from study.tables import collect, trial_metrics
 
 TINY = """\
@@ -131,6 +131,44 @@ def test_a_sweeps_hyperparameters_reach_its_trials_and_are_part_of_their_identit
     legacy = {k: v for k, v in dataclasses.asdict(before[0]).items() if k != "hyperparameters"}
     blob = json.dumps(legacy, sort_keys=True)
     assert before[0].trial_id == hashlib.sha1(blob.encode()).hexdigest()[:10]
+
+
+def test_a_profiles_hyperparameters_reach_its_agents_trials_under_the_sweeps(tmp_path):
+    from study.sweep import rehearsal_note
+
+    base = "  description: x\n  reward_profile: local\n  frame_size: 32\n  steps: 512\n  seeds: [0]\n"
+    profiles = tmp_path / "profiles.yaml"
+    profiles.write_text("small:\n" + base + "  hyperparameters: {rpo: {rollout_steps: 256, update_epochs: 2}}\n"
+                        "quick:\n  description: y\n  rehearses: small\n"
+                        "  hyperparameters: {rpo: {rollout_steps: 128}}\n")
+    small, quick = (load_profiles(profiles)[name] for name in ("small", "quick"))
+    sweep_file = tmp_path / "tiny.yaml"
+    sweep_file.write_text(TINY)  # the sweep sets rollout_steps: 512
+    sweep = load_sweep(sweep_file)
+    # The sweep's over the profile's, field by field, as its budget is over the profile's ...
+    assert {t.hyperparameters["rollout_steps"] for t in sweep.trials(small)} == {512}
+    assert {t.hyperparameters["update_epochs"] for t in sweep.trials(small)} == {2}
+    # ... except under a rehearsal, whose budget is the same for every sweep; a rehearsal keeps
+    # the rehearsed profile's other fields, and its header says what it changed, from what.
+    assert {(t.hyperparameters["rollout_steps"], t.hyperparameters["update_epochs"])
+            for t in sweep.trials(quick)} == {(128, 2)}
+    assert rehearsal_note(profile_named("rehearsal")).endswith("rpo rollout_steps: 2048 -> 512")
+    assert quick.rehearsal_changes(small) == ["rpo rollout_steps: 256 -> 128"]
+    # Another agent's trials are untouched, and so are their ids.
+    tdmpc = load_sweep(SWEEPS_DIR / "table3.yaml")
+    assert [t.trial_id for t in tdmpc.trials(profile_named("rehearsal"))] == \
+        [dataclasses.replace(t, hyperparameters={}).trial_id for t in tdmpc.trials(profile_named("rehearsal"))]
+    assert all(t.hyperparameters == {} for t in tdmpc.trials(profile_named("rehearsal")))
+    # Bad input is one line naming the file, the line and the key.
+    for bad, needle in (("{rpo: {rollout: 5}}", "'rollout' is not a field of the rpo preset"),
+                        ("{sac: {lr: 1}}", "must map agents (rpo, ppo, tdmpc)"),
+                        ("{rpo: {rollout_steps: 0}}", "rollout_steps must be at least 1"),
+                        ("[rpo]", "must map agents")):
+        profiles.write_text("small:\n" + base + f"  hyperparameters: {bad}\n")
+        with pytest.raises(SweepError) as error:
+            load_profiles(profiles)
+        message = str(error.value)
+        assert needle in message and "\n" not in message and "small.hyperparameters" in message, message
 
 
 def test_survival_alone_and_the_authors_preset_as_sweep_methods(tmp_path):
