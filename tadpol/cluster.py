@@ -22,6 +22,12 @@ import os
 LOOPBACK = "127.0.0.1"
 # Ray's switch for "resolve localhost to the host's address" (see the module docstring).
 LOOPBACK_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+# A local instance starts no Python workers ahead of work. Ray's default starts one per CPU when
+# the driver connects, for tasks; everything this project runs is an actor (trials, env runners,
+# reward services), and Ray gives each actor a worker of its own, so those sat idle for the
+# instance's life: about a second of CPU each to start, and 0.6 s of CPU each per idle minute
+# (measured on 2 cores).
+LOCAL_SYSTEM_CONFIG = {"prestart_worker_first_driver": False, "enable_worker_prestart": False}
 
 
 def is_loopback_address(address: str | None) -> bool:
@@ -61,7 +67,8 @@ def init_ray(**kwargs) -> None:
     # address="local": a new instance always. Without an address Ray joins whatever cluster
     # `ray start` last recorded on this machine (/tmp/ray/ray_current_cluster): another user's
     # run, or a rehearsal cluster left up, running its own code and holding its own actors.
-    ray.init(address="local", _node_ip_address=LOOPBACK, **kwargs)
+    system_config = {**LOCAL_SYSTEM_CONFIG, **kwargs.pop("_system_config", {})}
+    ray.init(address="local", _node_ip_address=LOOPBACK, _system_config=system_config, **kwargs)
 
 
 def listening_addresses(pids: set[int]) -> list[tuple[str, str, int]]:

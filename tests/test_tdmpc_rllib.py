@@ -85,7 +85,9 @@ def _obs(n=4, dim=3, seed=0):
 
 
 def test_checkpoint_restore_gives_the_same_actions(tmp_path):
-    hp = preset("small").replace(seed_steps=100, pretrain_updates=10, rollout_steps=100)
+    # A tenth of an update per agent step: what is checked is the state a restore brings back
+    # (weights, both Adam states, counters), which 30 gradient steps change as well as 210.
+    hp = preset("small").replace(seed_steps=100, pretrain_updates=10, rollout_steps=100, updates_per_step=0.1)
     algo = _config(hp).build_algo()
     obs = _obs()
     try:
