@@ -86,12 +86,19 @@ def tiny_model(model_cache):
 @pytest.fixture(scope="session")
 def stand_in_hub(tmp_path_factory) -> Path:
     """The paper models' stand-ins in a hub cache (tadpol.rewards.stand_ins), written once per
-    test process: seeded, so they are what any writing of them gives (their revisions too).
+    test session: seeded, so they are what any writing of them gives (their revisions too).
     Read it in place; copy it (`shutil.copytree(..., symlinks=True)`) to change it."""
+    import fcntl
+
     from tadpol.rewards.stand_ins import write_stand_in_cache
 
-    hub = tmp_path_factory.mktemp("stand-in-hub")
-    write_stand_in_cache(hub)
+    # Under xdist every worker's temp folder lies in one folder of the session's: the first
+    # worker to ask writes the stand-ins there (4.5 CPU-s), the others wait on the lock and find them.
+    root = tmp_path_factory.getbasetemp()
+    hub = (root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root) / "stand-in-hub"
+    with open(f"{hub}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        write_stand_in_cache(hub)  # where they are written already: found, not written again
     return hub
 
 
