@@ -277,6 +277,13 @@ def _header(sweep: Sweep, profile: Profile, prov: dict, models: RewardModels) ->
     lines += [f"- profile: `{prov['profile']}`; budget: {prov['budget_env_steps']} env steps per "
               f"trial; seeds: {prov['seeds']}",
               f"- made by `{prov['command']}` at commit `{prov['commit']}`, {prov['date']}"]
+    # The agent settings a profile sets (where the sweep does not set its own) are part of what
+    # its numbers mean too; a rehearsal's note above lists its own.
+    from_profile = {k: v for k, v in profile.hyperparameters_for(sweep.agent).items()
+                    if k not in sweep.hyperparameters}
+    if from_profile and not rehearsal:
+        lines.append(f"- {sweep.agent} hyperparameters set by the profile, over its preset: "
+                     + ", ".join(f"`{k}: {v}`" for k, v in from_profile.items()))
     if sweep.hyperparameters:  # a sweep's own agent settings are part of what its numbers mean
         lines.append(f"- {sweep.agent} hyperparameters set by the sweep, over the profile's preset: "
                      + ", ".join(f"`{k}: {v}`" for k, v in sweep.hyperparameters.items()))

@@ -154,11 +154,22 @@ def test_a_profiles_hyperparameters_reach_its_agents_trials_under_the_sweeps(tmp
             for t in sweep.trials(quick)} == {(128, 2)}
     assert rehearsal_note(profile_named("rehearsal")).endswith("rpo rollout_steps: 2048 -> 512")
     assert quick.rehearsal_changes(small) == ["rpo rollout_steps: 256 -> 128"]
+    # A table says which of the profile's fields its trials ran with (those the sweep did not set).
+    from study.tables import RewardModels, _header
+
+    prov = {"profile": "small", "budget_env_steps": 512, "seeds": [0], "command": "c", "commit": "x", "date": "d"}
+    header = _header(sweep, small, prov, RewardModels({}, False, False))
+    assert "- rpo hyperparameters set by the profile, over its preset: `update_epochs: 2`" in header
+    # A rehearsal's own (its note's) are not listed twice.
+    plain = tmp_path / "plain.yaml"
+    plain.write_text(TINY.replace("hyperparameters: {rollout_steps: 512}", ""))
+    rehearsed = _header(load_sweep(plain), profile_named("rehearsal"), prov, RewardModels({}, False, False))
+    assert rehearsed[0].endswith("rpo rollout_steps: 2048 -> 512**")
+    assert not any("set by the profile" in line for line in rehearsed)
     # Another agent's trials are untouched, and so are their ids.
-    tdmpc = load_sweep(SWEEPS_DIR / "table3.yaml")
-    assert [t.trial_id for t in tdmpc.trials(profile_named("rehearsal"))] == \
-        [dataclasses.replace(t, hyperparameters={}).trial_id for t in tdmpc.trials(profile_named("rehearsal"))]
-    assert all(t.hyperparameters == {} for t in tdmpc.trials(profile_named("rehearsal")))
+    tdmpc = load_sweep(SWEEPS_DIR / "table3.yaml").trials(profile_named("rehearsal"))
+    assert [t.trial_id for t in tdmpc] == [dataclasses.replace(t, hyperparameters={}).trial_id for t in tdmpc]
+    assert all(t.hyperparameters == {} for t in tdmpc)
     # Bad input is one line naming the file, the line and the key.
     for bad, needle in (("{rpo: {rollout: 5}}", "'rollout' is not a field of the rpo preset"),
                         ("{sac: {lr: 1}}", "must map agents (rpo, ppo, tdmpc)"),
