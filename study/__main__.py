@@ -31,7 +31,8 @@ def build_parser():
     table.add_argument("--from-trials", action="store_true",
                        help="read the trials from results/<profile>/<name>_trials.csv (what an earlier "
                             "`table` wrote) instead of the run folders: remakes the .md and .csv where the "
-                            "runs are not, and redraws the curves png from its csv")
+                            "runs are not, and redraws the curves png from its csv; a random policy's row is "
+                            "read from <name>_random_policy.json beside it (rolled out and recorded if absent)")
     plan = sub.add_parser("plan", help="what `run` would do: trials, reward services, resources, "
                                         "whether the weights are here, and its cost on a GPU "
                                         "cluster (runs nothing)")

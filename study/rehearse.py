@@ -378,6 +378,7 @@ def _checks(outcomes, listening, dialed, gpu_nodes, known_nodes) -> list[tuple[s
 def _readme(profile, shape, outcomes, stand_ins, hub_cache, node_names, gpu_nodes, listening,
             dialed, checks, wall_s, seeds) -> str:
     from study.run import reward_spec_for
+    from study.tables import describe_machine
     from tadpol.rewards.profiles import describe_model
 
     def node(node_id, service=None):
@@ -394,7 +395,7 @@ def _readme(profile, shape, outcomes, stand_ins, hub_cache, node_names, gpu_node
              "Made by `python -m study rehearse"
              + (f" --sweeps {' '.join(o.name for o in outcomes)}" if seeds else "")
              + (f" --seeds {' '.join(map(str, seeds))}" if seeds else "")
-             + f"` in {wall_s / 60:.1f} min on {_machine()}"
+             + f"` in {wall_s / 60:.1f} min on {describe_machine()}"
              + (f"; a REDUCED rehearsal: seeds {seeds} only" if seeds else "") + ".", "",
              f"- cluster: {shape.describe()}; each sweep submitted with `ray job submit` "
              "(`python -m study run SWEEP --profile rehearsal`)",
@@ -437,20 +438,6 @@ def _readme(profile, shape, outcomes, stand_ins, hub_cache, node_names, gpu_node
               "- IPv4 addresses named in the cluster's logs: " + (", ".join(sorted(dialed)) or "none"),
               ""]
     return "\n".join(lines)
-
-
-def _machine() -> str:
-    """The machine the rehearsal ran on, in words (its wall time is this machine's)."""
-    model = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    memory_gib = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
-    return f"{os.cpu_count()} CPU cores ({model}), {memory_gib:.0f} GiB, no GPU"
 
 
 def add_arguments(parser) -> None:

@@ -23,7 +23,6 @@ trials are not all finished says which are missing instead of averaging what is 
 from __future__ import annotations
 
 import datetime
-import functools
 import json
 import subprocess
 import sys
@@ -214,6 +213,25 @@ def this_command(argv: list[str] | None = None) -> str:
 
 def utc_now() -> str:
     return datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+
+
+def describe_machine() -> str:
+    """This machine in words (cores, CPU model, memory, GPUs): what a measurement made here is
+    a measurement of."""
+    import os
+
+    model = "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    memory_gib = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+    gpus = len(list(Path("/proc/driver/nvidia/gpus").glob("*")))
+    return (f"{os.cpu_count()} CPU cores ({model}), {memory_gib:.0f} GiB, "
+            + (f"{gpus} NVIDIA GPU(s)" if gpus else "no GPU"))
 
 
 @dataclass(frozen=True)
@@ -541,12 +559,12 @@ def ablation(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str,
     return "\n".join(_grid(rows, ["best", "final", "train_length", "eval", "length", "distance"], stats)), stats
 
 
-def random_policy(env: str, episodes: int = 20, seed: int = 0) -> dict:
+def random_policy(env: str, env_options: dict, episodes: int = 20, seed: int = 0) -> dict:
     """Ground-truth return and signed displacement of uniform random actions (the floor a learnt
     policy must clear), over `episodes` episodes of the task as trained (termination on)."""
     from tadpol.envs import make
 
-    e = make(env)
+    e = make(env, **env_options)
     returns, displacement = [], []
     try:
         e.action_space.seed(seed)
@@ -600,16 +618,17 @@ def direction_verdict(forward_seeds, backward_seeds) -> str:
     return "NOT opposite signs"
 
 
-def pocket_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, pd.DataFrame]:
+def pocket_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame, random: dict) -> tuple[str, pd.DataFrame]:
     """The miniature of Table 1 and of the prompt study: one row per method and prompt, a random
-    policy beside them, and the two checks the pocket models exist for, computed from the cells."""
+    policy beside them (`random`: random_policy_rows), and the two checks the pocket models exist
+    for, computed from the cells."""
     stats = aggregate(trials, ["env", "method", "prompt"])
     metrics = ["eval", "best", "displacement", "train_displacement", "velocity", "length"]
     lines = []
     for env in sweep.envs:
         rows = _cell_rows(sweep, env, profile)
         grid = _grid(rows, metrics, stats)
-        rnd = random_policy(env)
+        rnd = random[env]
         grid.append(f"| random policy (uniform actions, {rnd['n']} episodes) | {rnd['eval']:.1f} | "
                     f"{rnd['best']:.1f} | {rnd['displacement']:.2f} | {rnd['displacement']:.2f} | - | - |")
         lines += [f"## {env}", "", *grid, ""]
@@ -669,17 +688,11 @@ class UniformActions:
 
 def random_dog_policy(env: str, env_options: dict, episodes: int = 5, seed: int = 0) -> dict:
     """The final evaluation's numbers (dog task returns, posture) of uniform random actions, on the
-    env as the sweep's trials evaluate it. Seeded, so rolled out once per process for each env,
-    its options and the episodes: every dog sweep's table shows the same row (~9 s each)."""
-    return dict(_random_dog_policy(env, json.dumps(env_options, sort_keys=True), episodes, seed))
-
-
-@functools.cache
-def _random_dog_policy(env: str, env_options_json: str, episodes: int, seed: int) -> dict:
+    env as the sweep's trials evaluate it (~9 s of CPU)."""
     from tadpol.agents.tdmpc.evaluate import rollout, summarize, tap_dog_rewards
     from tadpol.envs import make
 
-    e = make(env, **{**json.loads(env_options_json), "render": False})
+    e = make(env, **{**env_options, "render": False})
     try:
         rows = rollout(UniformActions(e.action_space.shape[0], seed), e, episodes, seed, tap=tap_dog_rewards(e))
     finally:
@@ -688,6 +701,37 @@ def _random_dog_policy(env: str, env_options_json: str, episodes: int, seed: int
     return {"n": episodes, "dog_run": out["eval/dog-run_return_mean"], "dog_walk": out["eval/dog-walk_return_mean"],
             "dog_stand": out["eval/dog-stand_return_mean"],
             **{m: out[f"eval/posture/{m}_mean"] for m in POSTURE_METRICS}}
+
+
+# The layouts that show a random policy beside the trials, and how it is rolled out for one env.
+RANDOM_POLICIES = {"pocket": random_policy, "pocket-dog": random_dog_policy}
+
+
+def random_policy_file(results: Path, profile: Profile, name: str) -> Path:
+    """Where a table's random-policy rows are recorded, beside its trials file."""
+    return Path(results) / profile.name / f"{name}_random_policy.json"
+
+
+def random_policy_rows(sweep: Sweep, profile: Profile, results: Path, from_trials: bool) -> dict[str, dict]:
+    """The random-policy row of each of the sweep's envs, for a layout that shows one
+    (RANDOM_POLICIES).
+
+    Rolled out when the table is made from the run folders, and recorded beside the trials file
+    (with the commit, date and machine): a table remade from its trials reads the record, so it
+    comes out the same on any machine. A rollout alone would not: uniform actions on the dog's
+    contact-rich physics give other digits on another machine (5 seeded episodes: dog-stand return
+    21.20 on one, 20.70 on another, the same code). A trials file with no record beside it gets
+    one, rolled out here."""
+    from tadpol.io import write_text
+
+    roll_out = RANDOM_POLICIES[sweep.table]
+    path = random_policy_file(results, profile, sweep.name)
+    if from_trials and path.exists():
+        return json.loads(path.read_text())["rows"]
+    rows = {env: roll_out(env, sweep.env_options) for env in sweep.envs}
+    record = {"rows": rows, "rolled_out": {"commit": git_commit(), "date": utc_now(), "machine": describe_machine()}}
+    write_text(path, json.dumps(record, indent=1, sort_keys=True) + "\n")
+    return rows
 
 
 def prompt_posture_checks(sweep: Sweep, trials: pd.DataFrame, env: str) -> list[str]:
@@ -735,16 +779,17 @@ def prompt_posture_checks(sweep: Sweep, trials: pd.DataFrame, env: str) -> list[
     return lines
 
 
-def pocket_dog_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame) -> tuple[str, pd.DataFrame]:
+def pocket_dog_table(sweep: Sweep, profile: Profile, trials: pd.DataFrame, random: dict) -> tuple[str, pd.DataFrame]:
     """TD-MPC on the dog from its pocket model's reward, one row per method and prompt, a random
-    policy beside them: the dog task returns, the posture its final evaluation held, and whether
-    each prompt's agents hold the posture it names more than the other prompts' agents do."""
+    policy beside them (`random`: random_policy_rows): the dog task returns, the posture its final
+    evaluation held, and whether each prompt's agents hold the posture it names more than the other
+    prompts' agents do."""
     stats = aggregate(trials, ["env", "method", "prompt"])
     env = sweep.envs[0]
     rows = _cell_rows(sweep, env, profile)
     returns = ["dog_stand", "dog_walk", "dog_run"]
     shares = [f"share:{c}" for c in DOG_RULES.captions]
-    rnd = random_dog_policy(env, sweep.env_options)
+    rnd = random[env]
     random_label = f"random policy (uniform actions, {rnd['n']} episodes)"
     lines = ["## Returns and posture", "", *_grid(rows, [*returns, *POSTURE], stats, digits=2),
              f"| {random_label} | " + " | ".join(f"{rnd[m]:.2f}" for m in [*returns, *POSTURE]) + " |",
@@ -812,7 +857,8 @@ def write_table(name: str, profile_name: str = "local", results: Path = DEFAULT_
     trials are read from the trials file a run's `study table` wrote, not from the run folders
     (a table can be remade where its runs are not: they stay on the machine that ran them); the
     curves png is drawn again from the curves csv beside it (left as it is), the contact sheet
-    left as it is (it is cut from the runs' films). `command`: the
+    left as it is (it is cut from the runs' films), a random policy's row read from its record
+    (random_policy_rows). `command`: the
     command line the table records as the one that remakes it (default: the running process's)."""
     from study.sweep import SWEEPS_DIR
     from tadpol.io import atomic_path, write_text
@@ -830,7 +876,10 @@ def write_table(name: str, profile_name: str = "local", results: Path = DEFAULT_
 
         raise TadpolError(f"no table layout for {sweep.table!r} yet; known: {', '.join(LAYOUTS)}")
     models = reward_models(sweep, profile)  # first: it writes the missing tiny models the layout describes
-    body, stats = layout(sweep, profile, trials)
+    # The layouts with a random policy's row get it (recorded beside the trials: random_policy_rows).
+    beside = ({"random": random_policy_rows(sweep, profile, results, from_trials)}
+              if sweep.table in RANDOM_POLICIES else {})
+    body, stats = layout(sweep, profile, trials, **beside)
     prov = provenance(sweep, profile, trials, command)
     missing = trials[~trials["finished"]]
     lines = _header(sweep, profile, prov, models) + [body]

@@ -9,14 +9,14 @@ line that says when, where and by which command it was made. So a table cannot s
 with its trials, nor with the code that lays it out: a change to a layout or a note shows up here
 as the committed tables it changes, which are then remade (`--from-trials`) in the same commit.
 
-One exception, measured: the dog tables' random-policy rows are simulated afresh at table time,
-and the dog's contact-rich physics gives other digits on another machine (5 seeded random
-episodes: dog-stand return 21.20 where pocket-dog.md was made, 20.70 here, the same code at the
-commit that made it); those rows are checked for their shape only.
+A table with a random policy's row reads it from the record beside its trials
+(NAME_random_policy.json, rolled out once where the table was made from its runs): rolled out
+again, the dog's would come out with other digits on another machine.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -28,14 +28,11 @@ import pandas as pd
 import pytest
 from conftest import PAPER_MODEL_COSTS, ROOT
 
-from study.sweep import load_sweep
-
 LOCAL = ROOT / "results" / "local"
 REHEARSAL = ROOT / "results" / "rehearsal"
 TABLES = sorted(p.name[: -len("_trials.csv")] for p in LOCAL.glob("*_trials.csv"))
-# The dog tables' random-policy row is rolled out again where the table is made: its numbers are the
-# machine's (uniform actions on the dog tumble differently elsewhere), its place and columns are not.
-DOG_TABLES = {name for name in TABLES if load_sweep(ROOT / "sweeps" / f"{name}.yaml").table == "pocket-dog"}
+# What a table is made from, beside its trials file: the random policy's row where it shows one.
+INPUTS = ("_trials.csv", "_random_policy.json")
 PROVENANCE_COLUMNS = ["sweep", "profile", "budget_env_steps", "seeds", "commit", "date", "command"]
 
 
@@ -46,16 +43,16 @@ def test_every_committed_local_table_has_its_trials():
     assert made and made == TABLES
 
 
-# The dog tables run on one pytest worker: their random-policy row is rolled out once per process.
-@pytest.mark.parametrize("name", [pytest.param(name, marks=pytest.mark.xdist_group("dog-tables"))
-                                  if name in DOG_TABLES else name for name in TABLES])
+@pytest.mark.parametrize("name", TABLES)
 def test_a_committed_table_is_what_the_code_makes_of_its_trials(name, tmp_path, study_here, monkeypatch,
                                                                 model_cache):
     # The tiny models the local trials ran with are written into the shared cache by the tables.
     monkeypatch.setenv("TADPOL_CACHE", model_cache)
     out = tmp_path / "local"
     out.mkdir()
-    shutil.copy(LOCAL / f"{name}_trials.csv", out)
+    for suffix in INPUTS:
+        if (LOCAL / f"{name}{suffix}").exists():
+            shutil.copy(LOCAL / f"{name}{suffix}", out)
     for sheet in LOCAL.glob(f"{name}_sheet.png"):  # the sheet is drawn from the runs: kept as it is
         shutil.copy(sheet, out)
     code, _, err = study_here("table", name, "--profile", "local", "--from-trials", "--results", str(tmp_path))
@@ -90,15 +87,13 @@ def test_the_committed_rehearsal_tables_are_what_the_code_makes_of_their_trials(
 
 def assert_remade(out: Path, committed: Path, name: str, command: str) -> None:
     """The table remade in `out` is the committed one in `committed`, line for line and cell for
-    cell, apart from its provenance (made by `command`, at this commit, today); the trials file it
-    was made from is left untouched."""
+    cell, apart from its provenance (made by `command`, at this commit, today); the trials file
+    (and random-policy record) it was made from is left untouched."""
     made, theirs_lines = ((d / f"{name}.md").read_text().splitlines() for d in (out, committed))
     assert len(made) == len(theirs_lines), name
     for ours, theirs in zip(made, theirs_lines):
         if theirs.startswith("- made by `"):
             assert ours.startswith(f"- made by `{command}` at commit ")
-        elif name in DOG_TABLES and theirs.startswith("| random policy"):
-            assert ours.split("|")[1] == theirs.split("|")[1] and ours.count("|") == theirs.count("|")
         else:
             assert ours == theirs, name
 
@@ -106,7 +101,9 @@ def assert_remade(out: Path, committed: Path, name: str, command: str) -> None:
     assert list(ours.columns) == list(theirs.columns), name
     pd.testing.assert_frame_equal(ours.drop(columns=PROVENANCE_COLUMNS), theirs.drop(columns=PROVENANCE_COLUMNS))
     assert (ours["command"] == command).all()
-    assert (out / f"{name}_trials.csv").read_bytes() == (committed / f"{name}_trials.csv").read_bytes()
+    for suffix in INPUTS:  # what it was made from is left untouched
+        if (committed / f"{name}{suffix}").exists():
+            assert (out / f"{name}{suffix}").read_bytes() == (committed / f"{name}{suffix}").read_bytes()
 
 
 def test_from_trials_redraws_the_curves_from_their_csv_and_leaves_the_csv(tmp_path, study_here, monkeypatch,
@@ -125,6 +122,38 @@ def test_from_trials_redraws_the_curves_from_their_csv_and_leaves_the_csv(tmp_pa
     with Image.open(out / "pocket_curves.png") as made, Image.open(LOCAL / "pocket_curves.png") as committed:
         assert made.format == "PNG" and made.size == committed.size  # two curves (gt return, displacement)
     assert (out / "pocket_curves.csv").read_bytes() == (LOCAL / "pocket_curves.csv").read_bytes()
+
+
+def test_a_random_policy_row_is_read_from_its_record_and_rolled_out_where_there_is_none(
+        tmp_path, study_here, monkeypatch, model_cache):
+    """The pocket table remade from its trials alone: with no record beside them, its random
+    policy is rolled out here and recorded (with where and when); with a record, the row is the
+    record's, whatever a rollout here would give."""
+    from study.tables import random_policy
+
+    monkeypatch.setenv("TADPOL_CACHE", model_cache)
+    out = tmp_path / "local"
+    out.mkdir()
+    for suffix in ("_trials.csv", "_curves.csv"):
+        shutil.copy(LOCAL / f"pocket{suffix}", out)
+
+    def random_row():
+        code, _, err = study_here("table", "pocket", "--profile", "local", "--from-trials", "--results", str(tmp_path))
+        assert code == 0, err
+        (row,) = [line for line in (out / "pocket.md").read_text().splitlines() if line.startswith("| random policy")]
+        return row
+
+    row = random_row()
+    record = json.loads((out / "pocket_random_policy.json").read_text())
+    assert record["rows"] == {"hopper": random_policy("hopper", {})}
+    assert set(record["rolled_out"]) == {"commit", "date", "machine"} and "CPU cores" in record["rolled_out"]["machine"]
+    # Hopper's uniform actions give the same digits here as where the committed table was made.
+    committed = (LOCAL / "pocket.md").read_text().splitlines()
+    assert row in committed and record["rows"] == json.loads((LOCAL / "pocket_random_policy.json").read_text())["rows"]
+
+    record["rows"]["hopper"]["eval"] = 999.0
+    (out / "pocket_random_policy.json").write_text(json.dumps(record))
+    assert random_row().startswith("| random policy (uniform actions, 20 episodes) | 999.0 | ")
 
 
 def test_a_table_from_trials_without_a_trials_file_is_one_line(tmp_path, study_here):
