@@ -722,15 +722,31 @@ def random_policy_rows(sweep: Sweep, profile: Profile, results: Path, from_trial
     contact-rich physics give other digits on another machine (5 seeded episodes: dog-stand return
     21.20 on one, 20.70 on another, the same code). A trials file with no record beside it gets
     one, rolled out here."""
-    from tadpol.io import write_text
+    from tadpol.io import write_json
 
     roll_out = RANDOM_POLICIES[sweep.table]
     path = random_policy_file(results, profile, sweep.name)
     if from_trials and path.exists():
-        return json.loads(path.read_text())["rows"]
+        return _read_random_policy(path, sweep.envs)
     rows = {env: roll_out(env, sweep.env_options) for env in sweep.envs}
-    record = {"rows": rows, "rolled_out": {"commit": git_commit(), "date": utc_now(), "machine": describe_machine()}}
-    write_text(path, json.dumps(record, indent=1, sort_keys=True) + "\n")
+    write_json(path, {"rows": rows, "rolled_out": {"commit": git_commit(), "date": utc_now(),
+                                                   "machine": describe_machine()}})
+    return rows
+
+
+def _read_random_policy(path: Path, envs: list[str]) -> dict[str, dict]:
+    from tadpol.errors import TadpolError
+    from tadpol.io import shown_path
+
+    again = "delete it, and the table rolls the random policy out again"
+    try:
+        rows = json.loads(path.read_text())["rows"]
+        numbers = all(isinstance(v, (int, float)) for env in envs for v in rows[env].values())
+    except (ValueError, KeyError, TypeError, AttributeError) as error:
+        raise TadpolError(f"{shown_path(str(path))} is not a random-policy record of {', '.join(envs)} "
+                          f"({type(error).__name__}: {error}); {again}") from None
+    if not numbers:
+        raise TadpolError(f"{shown_path(str(path))} holds a random-policy row that is not all numbers; {again}")
     return rows
 
 

@@ -156,6 +156,24 @@ def test_a_random_policy_row_is_read_from_its_record_and_rolled_out_where_there_
     assert random_row().startswith("| random policy (uniform actions, 20 episodes) | 999.0 | ")
 
 
+@pytest.mark.parametrize("record", ['{"rows": ', '{"rows": {"walker2d": {}}}',
+                                    '{"rows": {"hopper": {"eval": "high"}}}'])
+def test_a_damaged_random_policy_record_is_one_line_and_leaves_the_table(record, tmp_path, study_here, monkeypatch,
+                                                                         model_cache):
+    monkeypatch.setenv("TADPOL_CACHE", model_cache)
+    out = tmp_path / "local"
+    out.mkdir()
+    for suffix in ("_trials.csv", "_curves.csv"):
+        shutil.copy(LOCAL / f"pocket{suffix}", out)
+    (out / "pocket_random_policy.json").write_text(record)
+    (out / "pocket.md").write_text("an earlier table\n")
+    code, _, err = study_here("table", "pocket", "--profile", "local", "--from-trials", "--results", str(tmp_path))
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert "pocket_random_policy.json" in err and "delete it, and the table rolls the random policy out again" in err
+    assert (out / "pocket.md").read_text() == "an earlier table\n"
+    assert (out / "pocket_random_policy.json").read_text() == record
+
+
 def test_a_table_from_trials_without_a_trials_file_is_one_line(tmp_path, study_here):
     code, _, err = study_here("table", "table1", "--profile", "local", "--from-trials", "--results", str(tmp_path))
     assert code == 2 and len(err.strip().splitlines()) == 1, err
