@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import os
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -218,8 +219,6 @@ def utc_now() -> str:
 def describe_machine() -> str:
     """This machine in words (cores, CPU model, memory, GPUs): what a measurement made here is
     a measurement of."""
-    import os
-
     model = "unknown CPU"
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():

@@ -43,6 +43,14 @@ def test_every_committed_local_table_has_its_trials():
     assert made and made == TABLES
 
 
+def test_every_committed_table_with_a_random_policy_row_has_its_record():
+    """Remade without its record, a table would roll its random policy out again (on the dog: other
+    digits elsewhere) and the remade table would still pass below; so the record must be committed."""
+    shown = sorted(name for name in TABLES if "\n| random policy" in (LOCAL / f"{name}.md").read_text())
+    recorded = sorted(p.name[: -len("_random_policy.json")] for p in LOCAL.glob("*_random_policy.json"))
+    assert shown and shown == recorded
+
+
 @pytest.mark.parametrize("name", TABLES)
 def test_a_committed_table_is_what_the_code_makes_of_its_trials(name, tmp_path, study_here, monkeypatch,
                                                                 model_cache):
