@@ -114,45 +114,46 @@ def assert_remade(out: Path, committed: Path, name: str, command: str) -> None:
             assert (out / f"{name}{suffix}").read_bytes() == (committed / f"{name}{suffix}").read_bytes()
 
 
-def test_from_trials_redraws_the_curves_from_their_csv_and_leaves_the_csv(tmp_path, study_here, monkeypatch,
-                                                                          model_cache):
-    """The learning curves' png is drawn again from the curves csv (a person restyling a plot needs
-    no run folder): the same figure size, both panels rows of the pocket table; the csv untouched."""
-    from PIL import Image
-
-    monkeypatch.setenv("TADPOL_CACHE", model_cache)
+@pytest.fixture
+def pocket_inputs(tmp_path, monkeypatch, model_cache) -> Path:
+    """results/local in tmp_path with the pocket table's trials and curves csv only (no record of
+    its random policy, no table): what `--from-trials` is given below."""
+    monkeypatch.setenv("TADPOL_CACHE", model_cache)  # the tiny models the tables describe
     out = tmp_path / "local"
     out.mkdir()
     for suffix in ("_trials.csv", "_curves.csv"):
         shutil.copy(LOCAL / f"pocket{suffix}", out)
+    return out
+
+
+def test_from_trials_redraws_the_curves_from_their_csv_and_leaves_the_csv(tmp_path, study_here, pocket_inputs):
+    """The learning curves' png is drawn again from the curves csv (a person restyling a plot needs
+    no run folder): the same figure size, both panels rows of the pocket table; the csv untouched."""
+    from PIL import Image
+
     code, _, err = study_here("table", "pocket", "--profile", "local", "--from-trials", "--results", str(tmp_path))
     assert code == 0, err
-    with Image.open(out / "pocket_curves.png") as made, Image.open(LOCAL / "pocket_curves.png") as committed:
+    with Image.open(pocket_inputs / "pocket_curves.png") as made, Image.open(LOCAL / "pocket_curves.png") as committed:
         assert made.format == "PNG" and made.size == committed.size  # two curves (gt return, displacement)
-    assert (out / "pocket_curves.csv").read_bytes() == (LOCAL / "pocket_curves.csv").read_bytes()
+    assert (pocket_inputs / "pocket_curves.csv").read_bytes() == (LOCAL / "pocket_curves.csv").read_bytes()
 
 
 def test_a_random_policy_row_is_read_from_its_record_and_rolled_out_where_there_is_none(
-        tmp_path, study_here, monkeypatch, model_cache):
+        tmp_path, study_here, pocket_inputs):
     """The pocket table remade from its trials alone: with no record beside them, its random
     policy is rolled out here and recorded (with where and when); with a record, the row is the
     record's, whatever a rollout here would give."""
     from study.tables import random_policy
 
-    monkeypatch.setenv("TADPOL_CACHE", model_cache)
-    out = tmp_path / "local"
-    out.mkdir()
-    for suffix in ("_trials.csv", "_curves.csv"):
-        shutil.copy(LOCAL / f"pocket{suffix}", out)
-
     def random_row():
         code, _, err = study_here("table", "pocket", "--profile", "local", "--from-trials", "--results", str(tmp_path))
         assert code == 0, err
-        (row,) = [line for line in (out / "pocket.md").read_text().splitlines() if line.startswith("| random policy")]
+        lines = (pocket_inputs / "pocket.md").read_text().splitlines()
+        (row,) = [line for line in lines if line.startswith("| random policy")]
         return row
 
     row = random_row()
-    record = json.loads((out / "pocket_random_policy.json").read_text())
+    record = json.loads((pocket_inputs / "pocket_random_policy.json").read_text())
     # What a rollout here gives (the committed record's digits are the machine's that made it).
     assert record["rows"] == {"hopper": random_policy("hopper", {})}
     assert set(record["rolled_out"]) == {"commit", "date", "machine"} and "CPU cores" in record["rolled_out"]["machine"]
@@ -160,26 +161,20 @@ def test_a_random_policy_row_is_read_from_its_record_and_rolled_out_where_there_
     assert row.startswith(f"| random policy (uniform actions, {rnd['n']} episodes) | {rnd['eval']:.1f} | ")
 
     record["rows"]["hopper"]["eval"] = 999.0
-    (out / "pocket_random_policy.json").write_text(json.dumps(record))
+    (pocket_inputs / "pocket_random_policy.json").write_text(json.dumps(record))
     assert random_row().startswith("| random policy (uniform actions, 20 episodes) | 999.0 | ")
 
 
 @pytest.mark.parametrize("record", ['{"rows": ', '{"rows": {"walker2d": {}}}',
                                     '{"rows": {"hopper": {"eval": "high"}}}'])
-def test_a_damaged_random_policy_record_is_one_line_and_leaves_the_table(record, tmp_path, study_here, monkeypatch,
-                                                                         model_cache):
-    monkeypatch.setenv("TADPOL_CACHE", model_cache)
-    out = tmp_path / "local"
-    out.mkdir()
-    for suffix in ("_trials.csv", "_curves.csv"):
-        shutil.copy(LOCAL / f"pocket{suffix}", out)
-    (out / "pocket_random_policy.json").write_text(record)
-    (out / "pocket.md").write_text("an earlier table\n")
+def test_a_damaged_random_policy_record_is_one_line_and_leaves_the_table(record, tmp_path, study_here, pocket_inputs):
+    (pocket_inputs / "pocket_random_policy.json").write_text(record)
+    (pocket_inputs / "pocket.md").write_text("an earlier table\n")
     code, _, err = study_here("table", "pocket", "--profile", "local", "--from-trials", "--results", str(tmp_path))
     assert code == 2 and len(err.strip().splitlines()) == 1, err
     assert "pocket_random_policy.json" in err and "delete it, and the table rolls the random policy out again" in err
-    assert (out / "pocket.md").read_text() == "an earlier table\n"
-    assert (out / "pocket_random_policy.json").read_text() == record
+    assert (pocket_inputs / "pocket.md").read_text() == "an earlier table\n"
+    assert (pocket_inputs / "pocket_random_policy.json").read_text() == record
 
 
 def test_a_table_from_trials_without_a_trials_file_is_one_line(tmp_path, study_here):
